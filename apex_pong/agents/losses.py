@@ -1,0 +1,126 @@
+"""The n-step double Q-learning loss with importance-sampling weights: the one TD formula.
+
+This module owns :func:`double_q_loss` (the learner's loss), :func:`double_q_td` (the TD error
+alone, what actors use for Ape-X initial priorities), so learner and actors share one formula,
+and :func:`batch_tensors` (a numpy batch of docs/internals.md as torch tensors).
+
+For a sampled transition (s, a, R, d, s') (see docs/internals.md: ``reward`` is the n-step return
+``sum_k gamma^k r_{t+k}``, ``discount`` is ``gamma^k`` or 0 if the episode terminated)::
+
+    a*     = argmax_a' Q_online(s', a')                  (double Q: van Hasselt et al. 2016)
+    y      = R + d * Q_target(s', a*)                    (n-step target: Ape-X, Horgan et al. 2018)
+    delta  = y - Q_online(s, a)
+    loss   = mean_i( w_i * huber(delta_i) )              (w: IS weights of prioritized replay, Schaul 2016)
+    priority_i = |delta_i|                                 (Ape-X: new priorities from the learner's TD)
+
+Departures from the paper: the paper (section 4.2) writes the one-step Q-learning update; this is
+the n-step double-Q form of Ape-X. Huber (smooth L1, delta 1) as in Mnih et al. 2015's error clipping.
+The online network's argmax and its Q(s, a) use the same noise sample for noisy nets.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+__all__ = ["LossOutput", "batch_tensors", "double_q_loss", "double_q_td"]
+
+
+class LossOutput(NamedTuple):
+    """What :func:`double_q_loss` returns (all tensors on the networks' device)."""
+
+    loss: torch.Tensor  # scalar, differentiable w.r.t. the online network
+    td_abs: torch.Tensor  # (B,) float32 |TD error|, detached: the new priorities
+    q_mean: torch.Tensor  # scalar float32, detached: mean Q_online(s, a) of the batch
+
+
+@torch.no_grad()
+def _double_q_target(
+    online: nn.Module,
+    target: nn.Module,
+    next_obs: torch.Tensor,
+    reward: torch.Tensor,
+    discount: torch.Tensor,
+) -> torch.Tensor:
+    """y = R + d * Q_target(s', argmax_a Q_online(s', a)), float32, no gradient."""
+    a_star = online(next_obs).argmax(dim=1, keepdim=True)
+    q_next = target(next_obs).float().gather(1, a_star).squeeze(1)
+    return reward.float() + discount.float() * q_next
+
+
+def double_q_td(
+    online: nn.Module,
+    target: nn.Module,
+    obs: torch.Tensor,
+    action: torch.Tensor,
+    reward: torch.Tensor,
+    discount: torch.Tensor,
+    next_obs: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """TD error ``delta = y - Q_online(s, a)`` and ``Q_online(s, a)``, both float32 ``(B,)``.
+
+    ``delta`` carries the gradient of ``Q_online(s, a)`` when grad mode is on. ``online`` and
+    ``target`` may be the same module (an actor's single network).
+    """
+    y = _double_q_target(online, target, next_obs, reward, discount)
+    q_sa = online(obs).float().gather(1, action.long().view(-1, 1)).squeeze(1)
+    return y - q_sa, q_sa
+
+
+def double_q_loss(
+    online: nn.Module,
+    target: nn.Module,
+    obs: torch.Tensor,
+    action: torch.Tensor,
+    reward: torch.Tensor,
+    discount: torch.Tensor,
+    next_obs: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    huber_delta: float = 1.0,
+) -> LossOutput:
+    """Importance-weighted Huber loss of the n-step double-Q TD error (see module docstring).
+
+    ``weights`` None means all ones (uniform replay).
+    """
+    delta, q_sa = double_q_td(online, target, obs, action, reward, discount, next_obs)
+    # huber(delta) with y fixed: smooth_l1(q_sa, y) == smooth_l1(delta, 0) per element.
+    per_sample = F.huber_loss(delta, torch.zeros_like(delta), reduction="none", delta=huber_delta)
+    loss = (per_sample * weights.float()).mean() if weights is not None else per_sample.mean()
+    return LossOutput(loss=loss, td_abs=delta.detach().abs(), q_mean=q_sa.detach().mean())
+
+
+def batch_tensors(
+    batch: Mapping[str, np.ndarray], device: torch.device | str = "cpu"
+) -> dict[str, torch.Tensor]:
+    """Torch views of a batch: ``obs``, ``next_obs`` (uint8 pixels stay uint8), ``action``, ``reward``,
+    ``discount`` and, if present, ``weights``. Accepts the sampled format (full ``obs``/``next_obs``)
+    or the replay wire format for pixels (``frames`` + ``obs_idx``/``next_obs_idx``)."""
+    if "obs" in batch:
+        obs, next_obs = batch["obs"], batch["next_obs"]
+    elif "frames" in batch:
+        frames = batch["frames"]
+        obs, next_obs = frames[batch["obs_idx"]], frames[batch["next_obs_idx"]]
+    else:
+        raise ValueError(
+            f"batch keys {sorted(batch)} are invalid; allowed: 'obs'/'next_obs' or 'frames'/'obs_idx'"
+        )
+    device = torch.device(device)
+    nb = device.type == "cuda"
+    out = {
+        "obs": torch.from_numpy(np.ascontiguousarray(obs)).to(device, non_blocking=nb),
+        "next_obs": torch.from_numpy(np.ascontiguousarray(next_obs)).to(device, non_blocking=nb),
+        "action": torch.from_numpy(np.asarray(batch["action"], dtype=np.int64)).to(device, non_blocking=nb),
+        "reward": torch.from_numpy(np.asarray(batch["reward"], dtype=np.float32)).to(device, non_blocking=nb),
+        "discount": torch.from_numpy(np.asarray(batch["discount"], dtype=np.float32)).to(
+            device, non_blocking=nb
+        ),
+    }
+    if "weights" in batch:
+        w = np.asarray(batch["weights"], dtype=np.float32)
+        out["weights"] = torch.from_numpy(w).to(device, non_blocking=nb)
+    return out

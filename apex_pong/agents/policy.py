@@ -1,0 +1,198 @@
+"""Exploration schedules and the actor-side :class:`Policy` (acting and Ape-X initial priorities).
+
+This module owns:
+
+- ``exp_epsilon(t, eps0, k, floor)``: the paper's eps = eps0 * exp(-t / k) (section 4.4), with a floor;
+- ``linear_epsilon(t, start, end, decay_steps)``: the common linear decay (Mnih et al. 2015);
+- ``apex_epsilons(num_actors, base, alpha)``: Ape-X's per-actor eps_i = base^(1 + alpha i/(N-1))
+  (Horgan et al. 2018, section 4.1: base 0.4, alpha 7);
+- :class:`Policy`: a CPU (or GPU) copy of the Q-network for actors: epsilon-greedy or noisy-greedy
+  actions for a batch of K observations, weight updates with a version, and the initial priorities
+  |TD| of a transition batch computed with the same formula as the learner (:mod:`losses`).
+
+Departures from the paper:
+
+- The paper's decay constant "k=1000k" is ambiguous (1,000 or 1,000 x 1,000 steps). Here ``k`` is
+  counted in env steps (one step of one game), default 1,000,000 (reading "1000k" as 1000 thousand);
+  pass ``k=1000`` for the other reading. ``t`` is whatever env-step counter the caller owns (all
+  games of the sequential trainer summed). A floor (default 0.01) keeps some exploration; the paper
+  lets eps go to 0.
+- Noisy nets act greedily on the noisy network with the noise resampled on every ``act`` call (one
+  noise sample for all K rows of the call); epsilon is ignored (paper section 4.7).
+- Initial priorities use the policy's single network as both online and target network (actors
+  hold no target network), with the noise-free mean weights for noisy nets.
+
+Threads: :class:`Policy` never calls ``torch.set_num_threads``. An actor process should call
+``torch.set_num_threads(1)`` itself (many actors share the cores; batch-K inference is small).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+
+from apex_pong.agents.losses import batch_tensors, double_q_td
+from apex_pong.agents.networks import DEFAULT_HIDDEN, QNetwork
+from apex_pong.agents.noisy import DEFAULT_SIGMA_0
+
+__all__ = ["Policy", "apex_epsilons", "exp_epsilon", "linear_epsilon"]
+
+
+def _check_unit(name: str, value: float) -> None:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name}={value} is invalid; allowed: 0 <= {name} <= 1")
+
+
+def exp_epsilon(t: float, eps0: float = 1.0, k: float = 1_000_000.0, floor: float = 0.01) -> float:
+    """The paper's schedule, ``max(floor, eps0 * exp(-t / k))`` (section 4.4: eps0 = 1.0, "k=1000k").
+
+    ``t`` and ``k`` are in env steps; see the module docstring for the reading of "1000k".
+    """
+    if t < 0:
+        raise ValueError(f"t={t} is invalid; allowed: t >= 0 (env steps)")
+    if not k > 0:
+        raise ValueError(f"k={k} is invalid; allowed: k > 0 (env steps)")
+    _check_unit("eps0", eps0)
+    _check_unit("floor", floor)
+    return max(float(floor), float(eps0) * math.exp(-float(t) / float(k)))
+
+
+def linear_epsilon(t: float, start: float = 1.0, end: float = 0.01, decay_steps: float = 100_000.0) -> float:
+    """Linear decay from ``start`` to ``end`` over ``decay_steps`` env steps, then ``end``.
+
+    The Nature DQN's schedule (Mnih et al. 2015: 1.0 -> 0.1 over 1M frames); defaults are this project's.
+    """
+    if t < 0:
+        raise ValueError(f"t={t} is invalid; allowed: t >= 0 (env steps)")
+    if not decay_steps > 0:
+        raise ValueError(f"decay_steps={decay_steps} is invalid; allowed: decay_steps > 0 (env steps)")
+    _check_unit("start", start)
+    _check_unit("end", end)
+    frac = min(1.0, float(t) / float(decay_steps))
+    return float(start) + frac * (float(end) - float(start))
+
+
+def apex_epsilons(num_actors: int, base: float = 0.4, alpha: float = 7.0) -> np.ndarray:
+    """Ape-X per-actor epsilons ``eps_i = base^(1 + alpha * i / (N - 1))``, i = 0..N-1; N = 1 gives base.
+
+    Horgan et al. 2018, section 4.1 (Atari): base 0.4, alpha 7. Returns float64 ``(num_actors,)``.
+    """
+    if int(num_actors) != num_actors or num_actors < 1:
+        raise ValueError(f"num_actors={num_actors} is invalid; allowed: an integer >= 1")
+    if not 0.0 < base < 1.0:
+        raise ValueError(f"base={base} is invalid; allowed: 0 < base < 1")
+    if alpha < 0:
+        raise ValueError(f"alpha={alpha} is invalid; allowed: alpha >= 0")
+    n = int(num_actors)
+    if n == 1:
+        return np.array([float(base)])
+    i = np.arange(n, dtype=np.float64)
+    return float(base) ** (1.0 + float(alpha) * i / (n - 1))
+
+
+class Policy:
+    """The actor's copy of the Q-network.
+
+    Args:
+        obs_shape, num_actions, noisy, dueling, hidden, sigma_0: as :class:`QNetwork` (as the learner's).
+        device: where inference runs ('cpu' for actors; 'cuda' is accepted).
+        seed: seeds the epsilon-greedy draws and the noise (None: fresh entropy).
+    """
+
+    def __init__(
+        self,
+        obs_shape: Sequence[int],
+        num_actions: int,
+        noisy: bool = False,
+        dueling: bool = False,
+        hidden: Sequence[int] = DEFAULT_HIDDEN,
+        device: str = "cpu",
+        sigma_0: float = DEFAULT_SIGMA_0,
+        seed: int | None = None,
+    ) -> None:
+        self.device = torch.device(device)
+        self.net = QNetwork(
+            obs_shape, num_actions, noisy=noisy, dueling=dueling, hidden=hidden, sigma_0=sigma_0
+        )
+        self.net.to(self.device).requires_grad_(False)
+        # Plain nets act in eval mode; noisy nets stay in train mode so that their noise is used.
+        self.net.train(self.net.noisy)
+        self.num_actions = int(num_actions)
+        self.noisy = bool(noisy)
+        self._rng = np.random.default_rng(seed)
+        self._torch_gen: torch.Generator | None = None
+        if seed is not None:
+            self._torch_gen = torch.Generator(device=self.device)
+            self._torch_gen.manual_seed(int(seed))
+        self._version = -1
+
+    @property
+    def version(self) -> int:
+        """Version of the weights last given to :meth:`set_weights` (-1: still the random init)."""
+        return self._version
+
+    def set_weights(self, weights: Mapping[str, np.ndarray], version: int) -> None:
+        """Load weights from ``DQNLearnerCore.get_weights()`` (numpy arrays by parameter name)."""
+        with warnings.catch_warnings():
+            # Arrays decoded from msgpack are read-only; load_state_dict only reads them (it copies).
+            warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+            state = {k: torch.from_numpy(np.asarray(v)) for k, v in weights.items()}
+            self.net.load_state_dict(state, strict=True)
+        self._version = int(version)
+
+    def get_weights(self) -> dict[str, np.ndarray]:
+        """The policy's weights as CPU numpy copies (same keys as the learner's)."""
+        return {k: v.detach().cpu().numpy().copy() for k, v in self.net.state_dict().items()}
+
+    def greedy_q(self, obs: np.ndarray) -> np.ndarray:
+        """Q-values ``(K, A)`` float32 of the network as used for acting (noise resampled if noisy)."""
+        with torch.inference_mode():
+            if self.noisy:
+                self.net.reset_noise(self._torch_gen)
+            x = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
+            return self.net(x).float().cpu().numpy()
+
+    def act(self, obs: np.ndarray, epsilon: float | np.ndarray = 0.0) -> np.ndarray:
+        """Actions int64 ``(K,)`` for a batch of K observations ``(K, *obs_shape)``.
+
+        Epsilon-greedy (paper eq. 15: with probability epsilon a uniformly random action) with a
+        scalar or per-row ``epsilon`` in [0, 1]. Noisy nets: greedy on the noisy net, epsilon ignored.
+        """
+        obs = np.asarray(obs)
+        k = obs.shape[0]
+        greedy = self.greedy_q(obs).argmax(axis=1).astype(np.int64)
+        if self.noisy:
+            return greedy
+        eps = np.asarray(epsilon, dtype=np.float64)
+        if eps.ndim not in (0, 1) or (eps.ndim == 1 and eps.shape[0] != k):
+            raise ValueError(f"epsilon of shape {eps.shape} is invalid; allowed: a scalar or shape ({k},)")
+        if np.any(eps < 0) or np.any(eps > 1):
+            raise ValueError(f"epsilon={epsilon} is invalid; allowed: 0 <= epsilon <= 1")
+        if not np.any(eps > 0):
+            return greedy
+        explore = self._rng.random(k) < eps
+        random_actions = self._rng.integers(0, self.num_actions, size=k, dtype=np.int64)
+        return np.where(explore, random_actions, greedy)
+
+    def initial_priorities(self, batch: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Ape-X initial priorities |TD| float32 ``(B,)`` of a transition batch, with this policy's weights.
+
+        ``batch`` holds ``obs``, ``next_obs``, ``action``, ``reward``, ``discount`` (sampled format) or the
+        pixel wire format (``frames``, ``obs_idx``, ``next_obs_idx``). The network serves as both online
+        and target network; noisy layers use their mean weights. Same TD code as the learner's loss.
+        """
+        t = batch_tensors(batch, self.device)
+        was_training = self.net.training
+        self.net.eval()
+        try:
+            with torch.inference_mode():
+                delta, _ = double_q_td(
+                    self.net, self.net, t["obs"], t["action"], t["reward"], t["discount"], t["next_obs"]
+                )
+                return delta.abs().cpu().numpy().astype(np.float32, copy=False)
+        finally:
+            self.net.train(was_training)
