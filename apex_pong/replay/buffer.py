@@ -1,0 +1,382 @@
+"""Replay buffers: FIFO ring of transitions plus a sampling distribution (uniform or prioritized).
+
+This module owns the insertion order (a ring: the oldest transition is overwritten first), the
+counters, the sampling distribution and the importance-sampling weights; ``storage.py`` owns the
+arrays and ``sum_tree.py`` the priority sums. Both buffers satisfy the :class:`Replay` protocol
+and come from :func:`make_replay`.
+
+Prioritized replay follows Schaul et al. (2016) as Ape-X (Horgan et al. 2018) uses it:
+
+- ``P(i) = p_i^alpha / sum_k p_k^alpha`` with ``p_i = |priority_i| + eps``; new transitions without
+  a priority get the largest ``p`` seen so far (1.0 at first); Ape-X actors send their own
+  initial priorities in the batch's ``priority`` column.
+- Sampling is stratified: the total is cut into ``batch_size`` equal segments and one prefix sum
+  is drawn uniformly in each (as in the paper's rank-free proportional variant).
+- ``w_i = (N * P(i))^-beta``, divided by the largest weight *of the batch* (as Dopamine and most
+  Ape-X implementations do; the paper's text divides by the largest weight over the buffer,
+  which needs a min-tree and only rescales the loss by a constant per batch).
+- ``beta`` goes linearly from ``beta0`` to 1, either over ``beta_steps`` calls of :meth:`sample`
+  (learner updates) or as the caller sets it with :meth:`set_beta_progress`; the latter wins once
+  called.
+
+Late priority updates: ``sample`` returns ``indices`` that are *insert ids* (int64, the
+transition's number among all inserts of this buffer; slot = id % capacity). Ape-X priorities
+come back several updates later, when the slot may hold a newer transition;
+:meth:`update_priorities` compares the id with the one stored in the slot and drops stale ones.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from apex_pong.replay.storage import PixelStorage, StateStorage, TransitionStorage
+from apex_pong.replay.sum_tree import SumTree
+
+__all__ = ["PrioritizedReplay", "Replay", "ReplayBuffer", "UniformReplay", "make_replay"]
+
+
+@runtime_checkable
+class Replay(Protocol):
+    """What trainers and the replay actor use; see ``docs/internals.md`` (Replay)."""
+
+    def add(self, batch: Mapping[str, np.ndarray]) -> int: ...
+
+    def sample(self, batch_size: int) -> dict[str, np.ndarray]: ...
+
+    def update_priorities(self, indices: npt.ArrayLike, priorities: npt.ArrayLike) -> int: ...
+
+    def set_beta_progress(self, fraction: float) -> None: ...
+
+    def state(self) -> dict[str, Any]: ...
+
+    def __len__(self) -> int: ...
+
+    @property
+    def inserts(self) -> int: ...
+
+    @property
+    def samples(self) -> int: ...
+
+
+def _check_batch_size(batch_size: object) -> int:
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"batch_size={batch_size!r} is invalid; allowed: an integer >= 1")
+    return int(batch_size)
+
+
+class ReplayBuffer(abc.ABC):
+    """FIFO ring over a :class:`TransitionStorage`; subclasses choose which slots to sample.
+
+    ``sample`` writes into arrays preallocated per batch size: the returned arrays are
+    overwritten by the next ``sample`` of the same size, so copy what you keep longer (the Ray
+    replay actor serialises them at once, the sequential trainer uses them before sampling again).
+    """
+
+    def __init__(self, storage: TransitionStorage, seed: int | None = None) -> None:
+        self.storage = storage
+        self.capacity = storage.capacity
+        self._rng = np.random.default_rng(seed)
+        # Insert id held by each slot; -1: empty, or invalidated (its frames were evicted).
+        self._ids = np.full(self.capacity, -1, dtype=np.int64)
+        self._num_live = 0
+        self._inserts = 0
+        self._samples = 0
+        self._sample_calls = 0
+        self._invalidated = 0
+        self._stale_updates = 0
+        self._beta_progress: float | None = None
+
+    # ---------------------------------------------------------------- insertion
+    def add(self, batch: Mapping[str, np.ndarray]) -> int:
+        """Insert a transition batch (wire format); returns how many transitions were stored.
+
+        At capacity the oldest transitions are overwritten. A batch larger than the capacity
+        keeps only its last ``capacity`` rows (the others would be evicted at once).
+        """
+        size = self.storage.check(batch)
+        priorities = None
+        if "priority" in batch:
+            priorities = np.asarray(batch["priority"], dtype=np.float64)
+            if priorities.shape != (size,):
+                raise ValueError(f"batch['priority'] has shape {priorities.shape}; allowed: ({size},)")
+            if not np.all(np.isfinite(priorities)):
+                raise ValueError("batch['priority'] holds a non-finite value; allowed: finite numbers")
+        if size == 0:
+            return 0
+        keep = min(size, self.capacity)
+        rows = slice(size - keep, size)
+        ids = np.arange(self._inserts + size - keep, self._inserts + size, dtype=np.int64)
+        slots = ids % self.capacity
+        overwritten = int(np.count_nonzero(self._ids[slots] >= 0))
+        self.storage.write(slots, batch, rows)
+        self._ids[slots] = ids
+        self._num_live += keep - overwritten
+        self._inserts += size
+        self._on_insert(slots, None if priorities is None else priorities[rows])
+        dead = self.storage.expired_slots(self._ids)
+        if dead.size:
+            self._invalidate(dead)
+        return keep
+
+    def _invalidate(self, slots: np.ndarray) -> None:
+        self._ids[slots] = -1
+        self._num_live -= int(slots.size)
+        self._invalidated += int(slots.size)
+
+    def _on_insert(self, slots: np.ndarray, priorities: np.ndarray | None) -> None:  # noqa: B027
+        """Hook: new transitions at ``slots`` (priorities given by the producer, or None)."""
+
+    # ---------------------------------------------------------------- sampling
+    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
+        """``batch_size`` transitions (with replacement) in the sampled format of docs/internals.md."""
+        batch_size = _check_batch_size(batch_size)
+        if self._num_live == 0:
+            raise ValueError("cannot sample from an empty replay; allowed: after add() stored transitions")
+        out = self.storage.out_arrays(batch_size)
+        slots = self._choose(batch_size, out["weights"])
+        self.storage.gather(slots, out)
+        np.take(self._ids, slots, out=out["indices"])
+        self._samples += batch_size
+        self._sample_calls += 1
+        return dict(out)
+
+    @abc.abstractmethod
+    def _choose(self, batch_size: int, weights_out: np.ndarray) -> np.ndarray:
+        """Slots to sample (int64) among live ones; write the IS weights into ``weights_out``."""
+
+    def update_priorities(self, indices: npt.ArrayLike, priorities: npt.ArrayLike) -> int:
+        """Set new priorities of sampled transitions; returns how many were applied.
+
+        ``indices`` are the ``indices`` of a sample (insert ids); an update for a transition that
+        has been overwritten or invalidated since is dropped. Uniform replay ignores updates.
+        """
+        ids = np.asarray(indices, dtype=np.int64).reshape(-1)
+        prios = np.asarray(priorities, dtype=np.float64).reshape(-1)
+        if ids.shape != prios.shape:
+            raise ValueError(f"priorities has {prios.size} entries for {ids.size} indices; allowed: equal")
+        if not np.all(np.isfinite(prios)):
+            raise ValueError("priorities hold a non-finite value; allowed: finite numbers")
+        if ids.size and ids.min() < 0:
+            raise ValueError(
+                f"index {int(ids.min())} is invalid"
+                "; allowed: indices returned by sample() (>= 0)"
+            )
+        fresh = self._ids[ids % self.capacity] == ids
+        self._stale_updates += int(ids.size - np.count_nonzero(fresh))
+        return self._apply_priorities(ids[fresh] % self.capacity, prios[fresh])
+
+    def _apply_priorities(self, slots: np.ndarray, priorities: np.ndarray) -> int:
+        return 0
+
+    def set_beta_progress(self, fraction: float) -> None:
+        """Where the importance-sampling exponent is between ``beta0`` (0.0) and 1 (1.0)."""
+        fraction = float(fraction)
+        if not np.isfinite(fraction) or fraction < 0.0:
+            raise ValueError(f"fraction={fraction!r} is invalid; allowed: >= 0 (values above 1 count as 1)")
+        self._beta_progress = min(fraction, 1.0)
+
+    # ---------------------------------------------------------------- counters
+    def __len__(self) -> int:
+        """Transitions that can be sampled now."""
+        return self._num_live
+
+    @property
+    def inserts(self) -> int:
+        """Transitions inserted over the buffer's life (evicted ones included)."""
+        return self._inserts
+
+    @property
+    def samples(self) -> int:
+        """Transitions sampled over the buffer's life (batch sizes summed)."""
+        return self._samples
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.storage.nbytes + self._ids.nbytes)
+
+    def state(self) -> dict[str, Any]:
+        """Counters for metrics and logs: ``size``, ``capacity``, ``inserts``, ``samples``, ..."""
+        st: dict[str, Any] = {
+            "size": len(self),
+            "capacity": self.capacity,
+            "inserts": self._inserts,
+            "samples": self._samples,
+            "sample_calls": self._sample_calls,
+            "invalidated": self._invalidated,
+            "stale_priority_updates": self._stale_updates,
+            "nbytes": self.nbytes,
+        }
+        if isinstance(self.storage, PixelStorage):
+            st["frame_capacity"] = self.storage.frame_capacity
+            st["frames_written"] = self.storage.frames_written
+            st["frames_reused"] = self.storage.frames_reused
+        return st
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(size={len(self)}, capacity={self.capacity}, inserts={self._inserts})"
+
+
+class UniformReplay(ReplayBuffer):
+    """Every live transition equally likely; ``weights`` are all ones."""
+
+    def _choose(self, batch_size: int, weights_out: np.ndarray) -> np.ndarray:
+        filled = min(self._inserts, self.capacity)  # the ring fills slots 0.. in order
+        weights_out.fill(1.0)
+        if self._num_live * 2 < filled:
+            # Mostly invalidated (tiny pixel buffers): draw among the live slots directly.
+            live = np.flatnonzero(self._ids >= 0)
+            return live[self._rng.integers(0, live.size, batch_size)]
+        slots = self._rng.integers(0, filled, batch_size)
+        if self._num_live < filled:
+            bad = np.flatnonzero(self._ids[slots] < 0)
+            while bad.size:  # rejection: at most half the slots are dead, so this ends quickly
+                slots[bad] = self._rng.integers(0, filled, bad.size)
+                bad = bad[self._ids[slots[bad]] < 0]
+        return slots
+
+    def set_beta_progress(self, fraction: float) -> None:
+        super().set_beta_progress(fraction)  # validated, without effect
+
+    @property
+    def beta(self) -> float:
+        return 0.0
+
+
+class PrioritizedReplay(ReplayBuffer):
+    """Proportional prioritized replay over a :class:`SumTree` (see the module docstring)."""
+
+    def __init__(
+        self,
+        storage: TransitionStorage,
+        alpha: float = 0.6,
+        beta0: float = 0.4,
+        beta_steps: int = 0,
+        eps: float = 1e-6,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__(storage, seed)
+        self.alpha = float(alpha)
+        if not np.isfinite(self.alpha) or self.alpha < 0.0:
+            raise ValueError(f"alpha={alpha!r} is invalid; allowed: >= 0 (0 is uniform, Ape-X uses 0.6)")
+        self.beta0 = float(beta0)
+        if not 0.0 <= self.beta0 <= 1.0:
+            raise ValueError(f"beta0={beta0!r} is invalid; allowed: 0 <= beta0 <= 1 (Ape-X uses 0.4)")
+        if isinstance(beta_steps, bool) or not isinstance(beta_steps, (int, np.integer)) or beta_steps < 0:
+            raise ValueError(
+                f"beta_steps={beta_steps!r} is invalid"
+                "; allowed: an integer >= 0 (0: set_beta_progress only)"
+            )
+        self.beta_steps = int(beta_steps)
+        self.eps = float(eps)
+        if not np.isfinite(self.eps) or self.eps <= 0.0:
+            raise ValueError(f"eps={eps!r} is invalid; allowed: > 0 (e.g. 1e-6)")
+        self.tree = SumTree(self.capacity)
+        self._max_priority = 1.0  # largest |p| + eps seen: what new transitions get
+        self._u = np.empty(0, dtype=np.float64)
+
+    @property
+    def beta(self) -> float:
+        """The importance-sampling exponent the next sample uses."""
+        if self._beta_progress is not None:
+            progress = self._beta_progress
+        elif self.beta_steps > 0:
+            progress = min(1.0, self._sample_calls / self.beta_steps)
+        else:
+            progress = 0.0
+        return self.beta0 + (1.0 - self.beta0) * progress
+
+    @property
+    def max_priority(self) -> float:
+        return self._max_priority
+
+    def _on_insert(self, slots: np.ndarray, priorities: np.ndarray | None) -> None:
+        if priorities is None:
+            self.tree.update(slots, self._max_priority**self.alpha)
+            return
+        p = np.abs(priorities) + self.eps
+        if p.size:
+            self._max_priority = max(self._max_priority, float(p.max()))
+        self.tree.update(slots, p**self.alpha)
+
+    def _apply_priorities(self, slots: np.ndarray, priorities: np.ndarray) -> int:
+        p = np.abs(priorities) + self.eps
+        if p.size:
+            self._max_priority = max(self._max_priority, float(p.max()))
+            self.tree.update(slots, p**self.alpha)
+        return int(p.size)
+
+    def _invalidate(self, slots: np.ndarray) -> None:
+        super()._invalidate(slots)
+        self.tree.update(slots, 0.0)
+
+    def _choose(self, batch_size: int, weights_out: np.ndarray) -> np.ndarray:
+        total = self.tree.total
+        if self._u.shape[0] != batch_size:
+            self._u = np.empty(batch_size, dtype=np.float64)
+            self._strata = np.arange(batch_size, dtype=np.float64)
+        u = self._rng.random(batch_size, out=self._u)
+        u += self._strata
+        u *= total / batch_size
+        slots = self.tree.find(u)
+        prob = self.tree.get(slots) / total
+        w = (self._num_live * prob) ** (-self.beta)
+        w /= w.max()
+        weights_out[:] = w
+        return slots
+
+    def state(self) -> dict[str, Any]:
+        st = super().state()
+        st.update(beta=self.beta, max_priority=self._max_priority, priority_total=self.tree.total)
+        return st
+
+
+def make_replay(
+    obs_type: str,
+    capacity: int,
+    obs_shape: tuple[int, ...],
+    prioritized: bool = True,
+    alpha: float = 0.6,
+    beta0: float = 0.4,
+    beta_steps: int = 0,
+    eps: float = 1e-6,
+    seed: int | None = None,
+    frame_stack: int = 4,
+    *,
+    frame_capacity: int | None = None,
+) -> ReplayBuffer:
+    """A replay buffer for ``obs_type`` ``"state"`` (``obs_shape`` ``(D,)``) or ``"pixels"``.
+
+    For pixels ``obs_shape`` is the env's ``(frame_stack, H, W)`` (or just ``(H, W)``);
+    ``frame_capacity`` sizes the frame ring (default 1.25 x ``capacity``). ``beta_steps`` counts
+    ``sample`` calls; 0 leaves beta at ``beta0`` until :meth:`~ReplayBuffer.set_beta_progress`.
+    """
+    shape = tuple(int(d) for d in np.atleast_1d(np.asarray(obs_shape, dtype=np.int64)))
+    storage: TransitionStorage
+    if obs_type == "state":
+        if len(shape) != 1:
+            raise ValueError(f"obs_shape={obs_shape!r} is invalid for state observations; allowed: (D,)")
+        storage = StateStorage(capacity, shape)
+    elif obs_type == "pixels":
+        if len(shape) == 3:
+            if shape[0] != frame_stack:
+                raise ValueError(
+                    f"obs_shape={obs_shape!r} stacks {shape[0]} frames but frame_stack={frame_stack}"
+                    "; allowed: equal"
+                )
+            shape = shape[1:]
+        if len(shape) != 2:
+            raise ValueError(
+                f"obs_shape={obs_shape!r} is invalid for pixels"
+                "; allowed: (frame_stack, H, W) or (H, W)"
+            )
+        storage = PixelStorage(capacity, frame_stack, shape, frame_capacity=frame_capacity)
+    else:
+        raise ValueError(f"obs_type={obs_type!r} is invalid; allowed: 'state', 'pixels'")
+    if prioritized:
+        return PrioritizedReplay(storage, alpha=alpha, beta0=beta0, beta_steps=beta_steps, eps=eps, seed=seed)
+    return UniformReplay(storage, seed=seed)

@@ -1,0 +1,334 @@
+"""Transition storage for the replay buffer: where the arrays live and how batches are gathered.
+
+This module owns the memory layout, not the sampling distribution (``buffer.py``) or the FIFO
+order (also ``buffer.py``: it hands out the slots). Two layouts:
+
+- :class:`StateStorage`: ``obs`` / ``next_obs`` float32 ``(capacity, D)`` stored directly.
+- :class:`PixelStorage`: each 84x84 frame once, in a frame ring; a transition holds the ring
+  sequence numbers of its ``2 * S`` frames. 100,000 transitions with ``S = 4`` take about 0.9 GB
+  instead of the 5.6 GB of stored stacks.
+
+Pixel batches arrive in the wire format of ``docs/internals.md``: ``frames`` ``(F, H, W)`` plus
+``obs_idx`` / ``next_obs_idx`` ``(B, S)`` rows into ``frames``. A batch is self-contained (any
+consumer can decode it with ``frames[obs_idx]``), so a frame that several consecutive batches need
+travels in each of them; the optional keys ``stream`` (int64 ``(1,)``, one id per producer) and
+``frame_ids`` (int64 ``(F,)``, the producer's frame counter) let the storage recognise a frame it
+already holds and keep it once. Without them every frame of the batch is appended.
+
+Frame eviction: the frame ring is larger than the transition ring (``frame_capacity``, default
+1.25 x capacity), so with episodes longer than ``4 * (S - 1)`` steps a transition leaves the
+transition ring before its frames leave the frame ring. With shorter episodes (or batches without
+frame ids) frames can run out first; :meth:`PixelStorage.expired_slots` then names the stored
+transitions whose oldest frame was overwritten and the buffer invalidates them, so a sample never
+shows a frame of another transition.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Mapping
+
+import numpy as np
+
+__all__ = ["PixelStorage", "StateStorage", "TransitionStorage"]
+
+_SCALARS = {"action": np.int64, "reward": np.float32, "discount": np.float32}
+
+
+def _positive_int(name: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name}={value!r} is invalid; allowed: an integer >= 1")
+    return int(value)
+
+
+def _column(batch: Mapping[str, np.ndarray], key: str, size: int) -> np.ndarray:
+    if key not in batch:
+        raise ValueError(f"batch lacks key {key!r}; allowed keys: see docs/internals.md (transition batches)")
+    arr = np.asarray(batch[key])
+    if arr.shape != (size,):
+        raise ValueError(f"batch[{key!r}] has shape {arr.shape}; allowed: ({size},)")
+    return arr
+
+
+class TransitionStorage:
+    """The columns every layout shares: ``action``, ``reward``, ``discount``."""
+
+    obs_shape: tuple[int, ...]
+    obs_dtype: type = np.float32
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = _positive_int("capacity", capacity)
+        self.action = np.zeros(self.capacity, dtype=np.int64)
+        self.reward = np.zeros(self.capacity, dtype=np.float32)
+        self.discount = np.zeros(self.capacity, dtype=np.float32)
+        self._out: dict[int, dict[str, np.ndarray]] = {}
+
+    def check(self, batch: Mapping[str, np.ndarray]) -> int:
+        """Validate ``batch`` against this layout (raises ``ValueError``); its number of transitions."""
+        if not isinstance(batch, Mapping):
+            raise ValueError(f"batch is a {type(batch).__name__}; allowed: a dict of numpy arrays")
+        if "action" not in batch:
+            raise ValueError(
+                "batch lacks key 'action'"
+                "; allowed keys: see docs/internals.md (transition batches)"
+            )
+        size = int(np.shape(batch["action"])[0]) if np.ndim(batch["action"]) else -1
+        if size < 0:
+            raise ValueError("batch['action'] is a scalar; allowed: an array with a leading batch axis")
+        for key in _SCALARS:
+            _column(batch, key, size)
+        return size
+
+    def write(self, slots: np.ndarray, batch: Mapping[str, np.ndarray], rows: slice) -> None:
+        """Store rows ``rows`` of a batch that passed :meth:`check` at ``slots``."""
+        for key, dtype in _SCALARS.items():
+            getattr(self, key)[slots] = np.asarray(batch[key])[rows].astype(dtype, copy=False)
+
+    def out_arrays(self, batch_size: int) -> dict[str, np.ndarray]:
+        """The preallocated arrays a sample of ``batch_size`` is written into (reused per size)."""
+        out = self._out.get(batch_size)
+        if out is None:
+            out = {
+                "obs": np.empty((batch_size, *self.obs_shape), dtype=self.obs_dtype),
+                "next_obs": np.empty((batch_size, *self.obs_shape), dtype=self.obs_dtype),
+                "action": np.empty(batch_size, dtype=np.int64),
+                "reward": np.empty(batch_size, dtype=np.float32),
+                "discount": np.empty(batch_size, dtype=np.float32),
+                "weights": np.empty(batch_size, dtype=np.float32),
+                "indices": np.empty(batch_size, dtype=np.int64),
+            }
+            if len(self._out) >= 4:  # a few batch sizes at most; drop the oldest
+                self._out.pop(next(iter(self._out)))
+            self._out[batch_size] = out
+        return out
+
+    def expired_slots(self, ids: np.ndarray) -> np.ndarray:
+        """Live slots whose transition can no longer be shown (none for this layout)."""
+        return np.empty(0, dtype=np.int64)
+
+    def gather(self, slots: np.ndarray, out: dict[str, np.ndarray]) -> None:
+        for key in _SCALARS:
+            np.take(getattr(self, key), slots, out=out[key])
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of every array this storage holds, sample output buffers included."""
+        arrays = [a for a in vars(self).values() if isinstance(a, np.ndarray)]
+        arrays += [a for out in self._out.values() for a in out.values()]
+        arrays += [a for table in getattr(self, "_streams", {}).values() for a in table]
+        return sum(int(a.nbytes) for a in arrays)
+
+
+class StateStorage(TransitionStorage):
+    """State observations: float32 ``obs`` and ``next_obs`` of shape ``(capacity, *obs_shape)``."""
+
+    obs_dtype = np.float32
+
+    def __init__(self, capacity: int, obs_shape: tuple[int, ...]) -> None:
+        super().__init__(capacity)
+        self.obs_shape = tuple(int(d) for d in obs_shape)
+        if not self.obs_shape or any(d < 1 for d in self.obs_shape):
+            raise ValueError(f"obs_shape={obs_shape!r} is invalid; allowed: positive dimensions, e.g. (6,)")
+        self.obs = np.zeros((self.capacity, *self.obs_shape), dtype=np.float32)
+        self.next_obs = np.zeros((self.capacity, *self.obs_shape), dtype=np.float32)
+
+    def check(self, batch: Mapping[str, np.ndarray]) -> int:
+        size = super().check(batch)
+        for key in ("obs", "next_obs"):
+            if key not in batch:
+                raise ValueError(
+                    f"batch lacks key {key!r}"
+                    "; allowed: state batches carry 'obs' and 'next_obs'"
+                )
+            arr = np.asarray(batch[key])
+            if arr.shape != (size, *self.obs_shape):
+                raise ValueError(f"batch[{key!r}] has shape {arr.shape}; allowed: ({size}, {self.obs_shape})")
+        return size
+
+    def write(self, slots: np.ndarray, batch: Mapping[str, np.ndarray], rows: slice) -> None:
+        for key in ("obs", "next_obs"):
+            getattr(self, key)[slots] = np.asarray(batch[key])[rows]
+        super().write(slots, batch, rows)
+
+    def gather(self, slots: np.ndarray, out: dict[str, np.ndarray]) -> None:
+        np.take(self.obs, slots, axis=0, out=out["obs"])
+        np.take(self.next_obs, slots, axis=0, out=out["next_obs"])
+        super().gather(slots, out)
+
+
+class PixelStorage(TransitionStorage):
+    """Stacks of ``frame_stack`` uint8 frames, each frame kept once in a frame ring.
+
+    ``frame_capacity`` frames are allocated (default ``capacity + capacity // 4``, at least enough
+    for two full stacks per transition of a small buffer). ``stream_window`` is how far back (in a
+    producer's frame counter) a frame can be recognised as already stored; ``max_streams`` how many
+    producers are tracked at once (the least recently seen one is forgotten first).
+    """
+
+    obs_dtype = np.uint8
+
+    def __init__(
+        self,
+        capacity: int,
+        frame_stack: int = 4,
+        frame_shape: tuple[int, int] = (84, 84),
+        frame_capacity: int | None = None,
+        stream_window: int = 16384,
+        max_streams: int = 64,
+    ) -> None:
+        super().__init__(capacity)
+        self.frame_stack = _positive_int("frame_stack", frame_stack)
+        self.frame_shape = tuple(int(d) for d in frame_shape)
+        if len(self.frame_shape) != 2 or any(d < 1 for d in self.frame_shape):
+            raise ValueError(
+                f"frame_shape={frame_shape!r} is invalid"
+                "; allowed: (height, width), e.g. (84, 84)"
+            )
+        self.obs_shape = (self.frame_stack, *self.frame_shape)
+        if frame_capacity is None:
+            frame_capacity = max(self.capacity + self.capacity // 4, 4 * self.frame_stack)
+        self.frame_capacity = _positive_int("frame_capacity", frame_capacity)
+        self.stream_window = _positive_int("stream_window", stream_window)
+        self.max_streams = _positive_int("max_streams", max_streams)
+        self.frames = np.zeros((self.frame_capacity, *self.frame_shape), dtype=np.uint8)
+        # Frame sequence numbers (monotone over the buffer's life); slot = seq % frame_capacity.
+        self.obs_seq = np.zeros((self.capacity, self.frame_stack), dtype=np.int64)
+        self.next_seq = np.zeros((self.capacity, self.frame_stack), dtype=np.int64)
+        self.min_seq = np.zeros(self.capacity, dtype=np.int64)
+        self.frames_written = 0
+        self.frames_reused = 0
+        # stream id -> (producer frame id, our seq) per id % stream_window.
+        self._streams: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        # A lower bound of min_seq over the live transitions (see expired_slots).
+        self._lowest_live_seq: float = np.inf
+        self._seq_buf = np.empty((0, self.frame_stack), dtype=np.int64)
+
+    @property
+    def oldest_live_seq(self) -> int:
+        """Frames with a sequence number below this have been overwritten."""
+        return max(0, self.frames_written - self.frame_capacity)
+
+    def _stream_table(self, stream: int) -> tuple[np.ndarray, np.ndarray]:
+        table = self._streams.get(stream)
+        if table is None:
+            if len(self._streams) >= self.max_streams:
+                self._streams.popitem(last=False)
+            window = self.stream_window
+            table = (np.full(window, -1, dtype=np.int64), np.zeros(window, dtype=np.int64))
+            self._streams[stream] = table
+        else:
+            self._streams.move_to_end(stream)
+        return table
+
+    def check(self, batch: Mapping[str, np.ndarray]) -> int:
+        size = super().check(batch)
+        if "frames" not in batch:
+            raise ValueError(
+                "batch lacks key 'frames'"
+                "; allowed: pixel batches carry 'frames', 'obs_idx', 'next_obs_idx'"
+            )
+        frames = np.asarray(batch["frames"])
+        if frames.ndim != 3 or frames.shape[1:] != self.frame_shape or frames.dtype != np.uint8:
+            raise ValueError(
+                f"batch['frames'] is {frames.dtype} {frames.shape}"
+                f"; allowed: uint8 (F, {self.frame_shape[0]}, "
+                f"{self.frame_shape[1]})"
+            )
+        num = frames.shape[0]
+        if num > self.frame_capacity:
+            raise ValueError(f"batch has {num} frames; allowed: at most frame_capacity={self.frame_capacity}")
+        for key in ("obs_idx", "next_obs_idx"):
+            if key not in batch:
+                raise ValueError(
+                    f"batch lacks key {key!r}"
+                    "; allowed: pixel batches carry 'obs_idx' and 'next_obs_idx'"
+                )
+            idx = np.asarray(batch[key])
+            if idx.shape != (size, self.frame_stack) or not np.issubdtype(idx.dtype, np.integer):
+                raise ValueError(
+                    f"batch[{key!r}] is {idx.dtype} {idx.shape}"
+                    f"; allowed: integer ({size}, {self.frame_stack})"
+                )
+            if idx.size and (idx.min() < 0 or idx.max() >= num):
+                raise ValueError(
+                    f"batch[{key!r}] holds rows outside the batch's frames"
+                    f"; allowed: 0..{num - 1}"
+                )
+        if "frame_ids" in batch and np.shape(batch["frame_ids"]) != (num,):
+            raise ValueError(
+                f"batch['frame_ids'] has shape {np.shape(batch['frame_ids'])}"
+                f"; allowed: ({num},)"
+            )
+        return size
+
+    def _store_frames(self, batch: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Put the batch's frames into the ring (skipping known ones); their seq numbers ``(F,)``."""
+        frames = np.asarray(batch["frames"])
+        num = frames.shape[0]
+        seq = np.empty(num, dtype=np.int64)
+        new = np.ones(num, dtype=bool)
+        table = None
+        if "frame_ids" in batch:
+            ids = np.asarray(batch["frame_ids"], dtype=np.int64)
+            stream = int(np.asarray(batch.get("stream", 0)).reshape(-1)[0])
+            table = self._stream_table(stream)
+            known_id, known_seq = table
+            pos = ids % self.stream_window
+            cand = known_seq[pos]
+            # Reuse only frames that survive this batch's own appends (at most `num` of them).
+            new = (known_id[pos] != ids) | (cand < self.frames_written + num - self.frame_capacity)
+            seq[~new] = cand[~new]
+        num_new = int(new.sum())
+        start = self.frames_written
+        seq[new] = np.arange(start, start + num_new, dtype=np.int64)
+        ring = seq[new] % self.frame_capacity
+        first = min(num_new, self.frame_capacity - start % self.frame_capacity)
+        # Contiguous copies (at most two, at the wrap) beat a fancy-index scatter.
+        src = frames if num_new == num else frames[new]
+        if num_new:
+            self.frames[ring[0] : ring[0] + first] = src[:first]
+            if num_new > first:
+                self.frames[: num_new - first] = src[first:]
+        self.frames_written += num_new
+        self.frames_reused += num - num_new
+        if table is not None:
+            known_id, known_seq = table
+            pos = ids[new] % self.stream_window
+            known_id[pos] = ids[new]
+            known_seq[pos] = seq[new]
+        return seq
+
+    def write(self, slots: np.ndarray, batch: Mapping[str, np.ndarray], rows: slice) -> None:
+        seq = self._store_frames(batch)
+        for key, target in (("obs_idx", self.obs_seq), ("next_obs_idx", self.next_seq)):
+            target[slots] = seq[np.asarray(batch[key])[rows]]
+        low = np.minimum(self.obs_seq[slots].min(axis=1), self.next_seq[slots].min(axis=1))
+        self.min_seq[slots] = low
+        if low.size:
+            self._lowest_live_seq = min(self._lowest_live_seq, int(low.min()))
+        super().write(slots, batch, rows)
+
+    def expired_slots(self, ids: np.ndarray) -> np.ndarray:
+        """Live slots (``ids >= 0``) whose transition references an overwritten frame.
+
+        Cheap in the common case: a full scan runs only when the frame ring's low-water mark has
+        passed the remembered lower bound of the live transitions' oldest frames.
+        """
+        limit = self.oldest_live_seq
+        if limit <= self._lowest_live_seq:
+            return np.empty(0, dtype=np.int64)
+        live = ids >= 0
+        dead = live & (self.min_seq < limit)
+        still = live & ~dead
+        self._lowest_live_seq = int(self.min_seq[still].min()) if still.any() else np.inf
+        return np.flatnonzero(dead)
+
+    def gather(self, slots: np.ndarray, out: dict[str, np.ndarray]) -> None:
+        if self._seq_buf.shape[0] != slots.shape[0]:
+            self._seq_buf = np.empty((slots.shape[0], self.frame_stack), dtype=np.int64)
+        buf = self._seq_buf
+        for src, key in ((self.obs_seq, "obs"), (self.next_seq, "next_obs")):
+            np.take(src, slots, axis=0, out=buf)
+            np.remainder(buf, self.frame_capacity, out=buf)
+            np.take(self.frames, buf, axis=0, out=out[key])
+        super().gather(slots, out)
