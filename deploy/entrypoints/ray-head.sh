@@ -1,0 +1,84 @@
+#!/usr/bin/env bash
+# Start a Ray head node; then, unless APEX_TRAIN=0, run the trainer on it (train.sh): replay and
+# learner stay on the head, actors spread over the workers. With APEX_TRAIN=0 the head keeps
+# running in the foreground until stopped (SIGTERM/SIGINT stop Ray cleanly).
+#
+# Environment (defaults for localhost):
+#   RAY_NODE_IP=127.0.0.1        address of this node ("auto": the container's address)
+#   RAY_PORT=6379                GCS port the workers join
+#   RAY_DASHBOARD_HOST=127.0.0.1 Ray dashboard bind address (port RAY_DASHBOARD_PORT=8265)
+#   RAY_METRICS_EXPORT_PORT=8080 this node's Prometheus endpoint
+#   RAY_TEMP_DIR=/tmp/ray        Ray's temp dir; Prometheus reads
+#                                $RAY_TEMP_DIR/prom_metrics_service_discovery.json
+#   RAY_NUM_CPUS                 CPUs the head offers (unset: all)
+#   RAY_AUTH_MODE, RAY_AUTH_TOKEN  token authentication (see common.sh)
+#   APEX_TRAIN=1                 0: only the head, no training
+#   RAY_WAIT_S=120               how long to wait for the head to answer
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+# shellcheck source=common.sh
+. "$here/common.sh"
+ensure_token head
+
+RAY_DASHBOARD_HOST="${RAY_DASHBOARD_HOST:-127.0.0.1}"
+RAY_DASHBOARD_PORT="${RAY_DASHBOARD_PORT:-8265}"
+APEX_TRAIN="${APEX_TRAIN:-1}"
+
+ray_pid=""
+child=""
+cleanup() {
+    # Stop only this script's Ray node (`ray stop` would stop every Ray on the machine).
+    if [ -n "$ray_pid" ] && kill -0 "$ray_pid" 2>/dev/null; then
+        log "stopping the Ray head"
+        kill -TERM "$ray_pid" 2>/dev/null || true
+        wait "$ray_pid" 2>/dev/null || true
+    fi
+}
+forward() {
+    # Pass SIGTERM/SIGINT on to the trainer (it checkpoints and exits); bash would otherwise
+    # hold the signal until its foreground child ends.
+    if [ -n "$child" ]; then kill -TERM "$child" 2>/dev/null || true; else exit 143; fi
+}
+trap cleanup EXIT
+trap forward TERM INT
+
+log "starting Ray head on $RAY_NODE_IP:$RAY_PORT (temp dir $RAY_TEMP_DIR)"
+# shellcheck disable=SC2046
+"$RAY_BIN" start --head --block \
+    --node-ip-address="$RAY_NODE_IP" \
+    --port="$RAY_PORT" \
+    --dashboard-host="$RAY_DASHBOARD_HOST" \
+    --dashboard-port="$RAY_DASHBOARD_PORT" \
+    --metrics-export-port="$RAY_METRICS_EXPORT_PORT" \
+    --temp-dir="$RAY_TEMP_DIR" \
+    --disable-usage-stats \
+    $(num_cpus_flag) &
+ray_pid=$!
+
+deadline=$(( $(date +%s) + ${RAY_WAIT_S:-120} ))
+until "$RAY_BIN" health-check --address "$RAY_NODE_IP:$RAY_PORT" >/dev/null 2>&1; do
+    if ! kill -0 "$ray_pid" 2>/dev/null; then
+        log "ray start exited before the head came up"
+        exit 1
+    fi
+    if [ "$(date +%s)" -ge "$deadline" ]; then
+        log "the Ray head did not come up within ${RAY_WAIT_S:-120}s"
+        exit 1
+    fi
+    sleep 1
+done
+
+if [ "$APEX_TRAIN" = "1" ]; then
+    RAY_ADDRESS="$RAY_NODE_IP:$RAY_PORT" "$here/train.sh" "$@" &
+    child=$!
+else
+    log "head is up; APEX_TRAIN=0, not training. Waiting until stopped."
+    child=$ray_pid
+fi
+status=0
+wait "$child" || status=$?
+# `wait` returns early when a trapped signal arrives: wait for the child to finish for real.
+while kill -0 "$child" 2>/dev/null; do
+    wait "$child" || status=$?
+done
+exit "$status"

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Run `apex-pong train` against a running Ray cluster (or sequentially with APEX_NUM_ACTORS=0).
+# Extra arguments are passed to `apex-pong train` after the ones built here, so they win.
+#
+# Environment:
+#   RAY_ADDRESS=auto          Ray cluster to join (ignored when APEX_NUM_ACTORS=0)
+#   APEX_NUM_ACTORS=2         Ape-X actors (0: sequential, no Ray)
+#   APEX_ALGO=dqn             dqn or noisy
+#   APEX_ENV_STEPS=1000000    budget in env steps
+#   APEX_REDIS_URL            e.g. redis://redis:6379 (unset: the run directory keeps the records)
+#   APEX_METRICS_PORT=8000    the exporter Prometheus scrapes
+#   APEX_METRICS_HOST=127.0.0.1  its bind address (compose: 0.0.0.0 inside the container network)
+#   APEX_RUN_DIR              run directory (unset: runs/<preset>__<algo>__<seed>__<time>)
+#   APEX_TRAIN_ARGS           more flags, word-split (e.g. "--obs state --env-preset changing")
+set -euo pipefail
+
+APEX_BIN="${APEX_BIN:-$(command -v apex-pong || true)}"
+if [ -z "$APEX_BIN" ]; then
+    echo "train.sh: no 'apex-pong' on PATH: pip install -e . (or activate the project's venv)" >&2
+    exit 2
+fi
+
+num_actors="${APEX_NUM_ACTORS:-2}"
+args=(train
+    --algo "${APEX_ALGO:-dqn}"
+    --num-actors "$num_actors"
+    --env-steps "${APEX_ENV_STEPS:-1000000}"
+    --metrics-port "${APEX_METRICS_PORT:-8000}"
+    --metrics-host "${APEX_METRICS_HOST:-127.0.0.1}")
+if [ "$num_actors" != "0" ]; then
+    args+=(--ray-address "${RAY_ADDRESS:-auto}")
+fi
+if [ -n "${APEX_REDIS_URL:-}" ]; then
+    args+=(--redis-url "$APEX_REDIS_URL")
+fi
+if [ -n "${APEX_RUN_DIR:-}" ]; then
+    args+=(--run-dir "$APEX_RUN_DIR")
+fi
+# shellcheck disable=SC2206
+extra=(${APEX_TRAIN_ARGS:-})
+
+echo "train.sh: $APEX_BIN ${args[*]} ${extra[*]} $*" >&2
+exec "$APEX_BIN" "${args[@]}" "${extra[@]}" "$@"
