@@ -163,8 +163,7 @@ class ReplayBuffer(abc.ABC):
             raise ValueError("priorities hold a non-finite value; allowed: finite numbers")
         if ids.size and ids.min() < 0:
             raise ValueError(
-                f"index {int(ids.min())} is invalid"
-                "; allowed: indices returned by sample() (>= 0)"
+                f"index {int(ids.min())} is invalid; allowed: indices returned by sample() (>= 0)"
             )
         fresh = self._ids[ids % self.capacity] == ids
         self._stale_updates += int(ids.size - np.count_nonzero(fresh))
@@ -268,8 +267,7 @@ class PrioritizedReplay(ReplayBuffer):
             raise ValueError(f"beta0={beta0!r} is invalid; allowed: 0 <= beta0 <= 1 (Ape-X uses 0.4)")
         if isinstance(beta_steps, bool) or not isinstance(beta_steps, (int, np.integer)) or beta_steps < 0:
             raise ValueError(
-                f"beta_steps={beta_steps!r} is invalid"
-                "; allowed: an integer >= 0 (0: set_beta_progress only)"
+                f"beta_steps={beta_steps!r} is invalid; allowed: an integer >= 0 (0: set_beta_progress only)"
             )
         self.beta_steps = int(beta_steps)
         self.eps = float(eps)
@@ -352,7 +350,7 @@ def make_replay(
     """A replay buffer for ``obs_type`` ``"state"`` (``obs_shape`` ``(D,)``) or ``"pixels"``.
 
     For pixels ``obs_shape`` is the env's ``(frame_stack, H, W)`` (or just ``(H, W)``);
-    ``frame_capacity`` sizes the frame ring (default 1.25 x ``capacity``). ``beta_steps`` counts
+    ``frame_capacity`` sizes the frame ring (default 1.25 x ``capacity`` + 1024). ``beta_steps`` counts
     ``sample`` calls; 0 leaves beta at ``beta0`` until :meth:`~ReplayBuffer.set_beta_progress`.
     """
     shape = tuple(int(d) for d in np.atleast_1d(np.asarray(obs_shape, dtype=np.int64)))
@@ -371,8 +369,7 @@ def make_replay(
             shape = shape[1:]
         if len(shape) != 2:
             raise ValueError(
-                f"obs_shape={obs_shape!r} is invalid for pixels"
-                "; allowed: (frame_stack, H, W) or (H, W)"
+                f"obs_shape={obs_shape!r} is invalid for pixels; allowed: (frame_stack, H, W) or (H, W)"
             )
         storage = PixelStorage(capacity, frame_stack, shape, frame_capacity=frame_capacity)
     else:

@@ -16,7 +16,7 @@ travels in each of them; the optional keys ``stream`` (int64 ``(1,)``, one id pe
 already holds and keep it once. Without them every frame of the batch is appended.
 
 Frame eviction: the frame ring is larger than the transition ring (``frame_capacity``, default
-1.25 x capacity), so with episodes longer than ``4 * (S - 1)`` steps a transition leaves the
+1.25 x capacity + 1024), so with episodes longer than ``4 * S`` steps a transition leaves the
 transition ring before its frames leave the frame ring. With shorter episodes (or batches without
 frame ids) frames can run out first; :meth:`PixelStorage.expired_slots` then names the stored
 transitions whose oldest frame was overwritten and the buffer invalidates them, so a sample never
@@ -69,8 +69,7 @@ class TransitionStorage:
             raise ValueError(f"batch is a {type(batch).__name__}; allowed: a dict of numpy arrays")
         if "action" not in batch:
             raise ValueError(
-                "batch lacks key 'action'"
-                "; allowed keys: see docs/internals.md (transition batches)"
+                "batch lacks key 'action'; allowed keys: see docs/internals.md (transition batches)"
             )
         size = int(np.shape(batch["action"])[0]) if np.ndim(batch["action"]) else -1
         if size < 0:
@@ -137,8 +136,7 @@ class StateStorage(TransitionStorage):
         for key in ("obs", "next_obs"):
             if key not in batch:
                 raise ValueError(
-                    f"batch lacks key {key!r}"
-                    "; allowed: state batches carry 'obs' and 'next_obs'"
+                    f"batch lacks key {key!r}; allowed: state batches carry 'obs' and 'next_obs'"
                 )
             arr = np.asarray(batch[key])
             if arr.shape != (size, *self.obs_shape):
@@ -159,10 +157,10 @@ class StateStorage(TransitionStorage):
 class PixelStorage(TransitionStorage):
     """Stacks of ``frame_stack`` uint8 frames, each frame kept once in a frame ring.
 
-    ``frame_capacity`` frames are allocated (default ``capacity + capacity // 4``, at least enough
-    for two full stacks per transition of a small buffer). ``stream_window`` is how far back (in a
-    producer's frame counter) a frame can be recognised as already stored; ``max_streams`` how many
-    producers are tracked at once (the least recently seen one is forgotten first).
+    ``frame_capacity`` frames are allocated (default ``capacity + capacity // 4 + 1024``).
+    ``stream_window`` is how far back (in a producer's frame counter) a frame can be recognised
+    as already stored; ``max_streams`` how many producers are tracked at once (the least recently
+    seen one is forgotten first).
     """
 
     obs_dtype = np.uint8
@@ -181,12 +179,13 @@ class PixelStorage(TransitionStorage):
         self.frame_shape = tuple(int(d) for d in frame_shape)
         if len(self.frame_shape) != 2 or any(d < 1 for d in self.frame_shape):
             raise ValueError(
-                f"frame_shape={frame_shape!r} is invalid"
-                "; allowed: (height, width), e.g. (84, 84)"
+                f"frame_shape={frame_shape!r} is invalid; allowed: (height, width), e.g. (84, 84)"
             )
         self.obs_shape = (self.frame_stack, *self.frame_shape)
         if frame_capacity is None:
-            frame_capacity = max(self.capacity + self.capacity // 4, 4 * self.frame_stack)
+            # 25% for episode starts (S frames each) plus room for the frames that the newest
+            # transitions' successors and the oldest ones' predecessors occupy (~(n + S) x K).
+            frame_capacity = self.capacity + self.capacity // 4 + 1024
         self.frame_capacity = _positive_int("frame_capacity", frame_capacity)
         self.stream_window = _positive_int("stream_window", stream_window)
         self.max_streams = _positive_int("max_streams", max_streams)
@@ -224,8 +223,7 @@ class PixelStorage(TransitionStorage):
         size = super().check(batch)
         if "frames" not in batch:
             raise ValueError(
-                "batch lacks key 'frames'"
-                "; allowed: pixel batches carry 'frames', 'obs_idx', 'next_obs_idx'"
+                "batch lacks key 'frames'; allowed: pixel batches carry 'frames', 'obs_idx', 'next_obs_idx'"
             )
         frames = np.asarray(batch["frames"])
         if frames.ndim != 3 or frames.shape[1:] != self.frame_shape or frames.dtype != np.uint8:
@@ -240,8 +238,7 @@ class PixelStorage(TransitionStorage):
         for key in ("obs_idx", "next_obs_idx"):
             if key not in batch:
                 raise ValueError(
-                    f"batch lacks key {key!r}"
-                    "; allowed: pixel batches carry 'obs_idx' and 'next_obs_idx'"
+                    f"batch lacks key {key!r}; allowed: pixel batches carry 'obs_idx' and 'next_obs_idx'"
                 )
             idx = np.asarray(batch[key])
             if idx.shape != (size, self.frame_stack) or not np.issubdtype(idx.dtype, np.integer):
@@ -251,13 +248,11 @@ class PixelStorage(TransitionStorage):
                 )
             if idx.size and (idx.min() < 0 or idx.max() >= num):
                 raise ValueError(
-                    f"batch[{key!r}] holds rows outside the batch's frames"
-                    f"; allowed: 0..{num - 1}"
+                    f"batch[{key!r}] holds rows outside the batch's frames; allowed: 0..{num - 1}"
                 )
         if "frame_ids" in batch and np.shape(batch["frame_ids"]) != (num,):
             raise ValueError(
-                f"batch['frame_ids'] has shape {np.shape(batch['frame_ids'])}"
-                f"; allowed: ({num},)"
+                f"batch['frame_ids'] has shape {np.shape(batch['frame_ids'])}; allowed: ({num},)"
             )
         return size
 
