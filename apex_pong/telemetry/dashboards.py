@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ __all__ = [
     "Query",
     "all_expressions",
     "build_all",
+    "promql_metric_names",
     "render",
     "write_all",
 ]
@@ -110,13 +112,21 @@ def training_panels() -> list[Panel]:
         Panel("Weights version", (Query(f"max(apex_weights_version{{{R}}})"),),
               "none", "stat", 6, 4, "Newest weights the learner published.", 0),
         Panel(
-            "Episode reward (mean over $smoothing)",
+            "Episode reward",
             (
-                Query(_smoothed_mean("apex_episode_reward", "run, algo"), "{{algo}} {{run}} (all actors)"),
-                Query(_smoothed_mean("apex_episode_reward", "run, algo, actor"), "{{algo}} actor {{actor}}"),
+                Query(
+                    f"avg by (run, algo) (apex_episode_reward_mean{{{R}}})", "{{algo}} {{run}} (actors mean)"
+                ),
+                Query(f"apex_episode_reward_mean{{{R}}}", "{{algo}} actor {{actor}}"),
+                Query(
+                    "histogram_quantile(0.5, sum by (run, algo, le) "
+                    f"(increase(apex_episode_reward_bucket{{{R}}}[$smoothing])))",
+                    "{{algo}} {{run}} median over $smoothing",
+                ),
             ),
             "none", width=12, height=9,
-            description="Mean return of the episodes that ended in each $smoothing window.",
+            description="Per actor: mean return of its last 100 episodes. Median: of all episodes "
+            "that ended in the last $smoothing.",
         ),
         Panel(
             "Episode length (mean over $smoothing)",
@@ -377,6 +387,36 @@ def all_expressions(dashboard: dict[str, Any]) -> Iterator[tuple[str, str]]:
     for panel in dashboard["panels"]:
         for target in panel.get("targets", []):
             yield panel["title"], target["expr"]
+
+
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"|\'(?:[^\'\\]|\\.)*\'')
+_BRACES = re.compile(r"\{[^{}]*\}")
+_BRACKETS = re.compile(r"\[[^\[\]]*\]")
+_GROUPING = re.compile(r"\b(?:by|without|on|ignoring|group_left|group_right)\s*\([^()]*\)")
+_IDENT = re.compile(r"[A-Za-z_:][A-Za-z0-9_:]*")
+_HISTOGRAM_SUFFIXES = ("_bucket", "_sum", "_count")
+
+
+def promql_metric_names(expr: str, histograms: frozenset[str] | set[str] = frozenset()) -> set[str]:
+    """Metric names a PromQL expression reads: ``apex_*`` names and recording rules (with ``:``).
+
+    Label matchers, strings, ranges and grouping clauses are removed first. A name in
+    `histograms` followed by ``_bucket``, ``_sum`` or ``_count`` is reported as the histogram.
+    """
+    text = _STRING.sub('""', expr)
+    text = _BRACES.sub(" ", text)
+    text = _BRACKETS.sub(" ", text)
+    text = _GROUPING.sub(" ", text)
+    names = set()
+    for ident in _IDENT.findall(text):
+        if not (ident.startswith("apex_") or ":" in ident):
+            continue
+        for suffix in _HISTOGRAM_SUFFIXES:
+            if ident.endswith(suffix) and ident[: -len(suffix)] in histograms:
+                ident = ident[: -len(suffix)]
+                break
+        names.add(ident)
+    return names
 
 
 def _main(argv: list[str] | None = None) -> int:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -123,6 +124,10 @@ METRICS: tuple[MetricSpec, ...] = (
         EPISODE_REWARD_BUCKETS,
     ),
     MetricSpec(
+        "apex_episode_reward_mean", "gauge", _A,
+        "Mean return of the actor's last episodes (reward_window of them, default 100).",
+    ),
+    MetricSpec(
         "apex_episode_length", "histogram", _A, "Length of finished episodes, in env steps.",
         EPISODE_LENGTH_BUCKETS,
     ),
@@ -168,6 +173,11 @@ class Metrics:
         actors: actor ids whose series should exist from the start (see `register_actors`).
         reward_buckets: bucket bounds of the episode-reward histogram (default -20..20 by 2,
             matching Pong to 20 points).
+        reward_window: episodes in the per-actor moving average ``apex_episode_reward_mean``.
+
+    Why a moving-average gauge beside the reward histogram: prometheus_client leaves out the
+    ``_sum`` of a histogram with negative buckets (OpenMetrics), so ``_sum / _count`` cannot
+    give the mean return; the histogram still gives quantiles (``histogram_quantile``).
 
     Actor ids may be ints or strings; they are exported as ``str(actor)``. The sequential
     trainer uses actor ``0``.
@@ -182,6 +192,7 @@ class Metrics:
         *,
         actors: Iterable[int | str] = (),
         reward_buckets: Sequence[float] | None = None,
+        reward_window: int = 100,
     ) -> None:
         if not run:
             raise ValueError("run must be a non-empty string")
@@ -189,6 +200,10 @@ class Metrics:
             raise ValueError("algo must be a non-empty string")
         if port < -1 or port > 65535:
             raise ValueError(f"port must be -1 (ephemeral), 0 (no exporter) or 1..65535, got {port}")
+        if reward_window < 1:
+            raise ValueError(f"reward_window must be >= 1, got {reward_window}")
+        self.reward_window = int(reward_window)
+        self._recent_rewards: dict[str, deque[float]] = {}
         self.run = str(run)
         self.algo = str(algo)
         self.registry = CollectorRegistry(auto_describe=True)
@@ -306,10 +321,17 @@ class Metrics:
         self._advance(self._actor(actor)["apex_actor_env_steps_total"], "steps", str(actor), total)
 
     def episode(self, actor: int | str, reward: float, length: int) -> None:
-        """One finished episode of `actor`: counts it and observes its return and length."""
+        """One finished episode of `actor`: counts it, observes its return and length and
+        updates the actor's moving-average return."""
         children = self._actor(actor)
+        reward = float(reward)
         children["apex_episodes_total"].inc()
-        children["apex_episode_reward"].observe(float(reward))
+        children["apex_episode_reward"].observe(reward)
+        with self._lock:
+            recent = self._recent_rewards.setdefault(str(actor), deque(maxlen=self.reward_window))
+            recent.append(reward)
+            mean = sum(recent) / len(recent)
+        children["apex_episode_reward_mean"].set(mean)
         children["apex_episode_length"].observe(_check_finite_nonneg("length", length))
 
     def episodes_total(self, actor: int | str, total: int) -> None:
@@ -407,7 +429,7 @@ class Metrics:
     # ------------------------------------------------------------------ reading back
 
     def value(self, name: str, actor: int | str | None = None) -> float:
-        """Current value of a counter or gauge (the ``_sum`` for a histogram); for tests/progress."""
+        """Current value of a counter or gauge (observation count for a histogram)."""
         spec = _SPECS.get(name)
         if spec is None:
             raise ValueError(f"unknown metric {name!r}; known: {sorted(_SPECS)}")
@@ -416,6 +438,6 @@ class Metrics:
             if actor is None:
                 raise ValueError(f"{name} is per actor: pass actor=")
             labels["actor"] = str(actor)
-        sample = name + "_sum" if spec.kind == "histogram" else name
+        sample = name + "_count" if spec.kind == "histogram" else name
         value = self.registry.get_sample_value(sample, labels)
         return math.nan if value is None else float(value)
