@@ -171,7 +171,7 @@ class DQNLearnerCore:
             )
         self.optimizer.zero_grad(set_to_none=True)
         out.loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(self._params, self.grad_clip, foreach=True)
+        grad_norm = self._clip_grad_norm()
         self.optimizer.step()
         self.num_updates += 1
         if self.num_updates % self.target_update_interval == 0:
@@ -195,6 +195,19 @@ class DQNLearnerCore:
             "q_mean": float(stats[1]),
             "grad_norm": float(stats[2]),
         }
+
+    @torch.no_grad()
+    def _clip_grad_norm(self) -> torch.Tensor:
+        """Global-norm clipping like ``torch.nn.utils.clip_grad_norm_`` in four foreach ops.
+
+        Same maths (coef = max_norm / (norm + 1e-6), capped at 1), without its per-call grouping,
+        which costs about 0.1 ms: 5-10% of a state-MLP step. Returns the norm before clipping.
+        """
+        grads = [p.grad for p in self._params if p.grad is not None]
+        norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+        coef = torch.clamp(self.grad_clip / (norm + 1e-6), max=1.0)
+        torch._foreach_mul_(grads, coef)
+        return norm
 
     @torch.no_grad()
     def sync_target(self) -> None:

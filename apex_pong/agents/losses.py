@@ -20,6 +20,7 @@ The online network's argmax and its Q(s, a) use the same noise sample for noisy 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import NamedTuple
 
@@ -111,16 +112,20 @@ def batch_tensors(
         )
     device = torch.device(device)
     nb = device.type == "cuda"
-    out = {
-        "obs": torch.from_numpy(np.ascontiguousarray(obs)).to(device, non_blocking=nb),
-        "next_obs": torch.from_numpy(np.ascontiguousarray(next_obs)).to(device, non_blocking=nb),
-        "action": torch.from_numpy(np.asarray(batch["action"], dtype=np.int64)).to(device, non_blocking=nb),
-        "reward": torch.from_numpy(np.asarray(batch["reward"], dtype=np.float32)).to(device, non_blocking=nb),
-        "discount": torch.from_numpy(np.asarray(batch["discount"], dtype=np.float32)).to(
-            device, non_blocking=nb
-        ),
-    }
-    if "weights" in batch:
-        w = np.asarray(batch["weights"], dtype=np.float32)
-        out["weights"] = torch.from_numpy(w).to(device, non_blocking=nb)
+
+    def tensor(a: np.ndarray, dtype: type | None = None) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=dtype)).to(device, non_blocking=nb)
+
+    with warnings.catch_warnings():
+        # Replay and msgpack hand out read-only arrays; the learner only reads them.
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        out = {
+            "obs": tensor(obs),
+            "next_obs": tensor(next_obs),
+            "action": tensor(batch["action"], np.int64),
+            "reward": tensor(batch["reward"], np.float32),
+            "discount": tensor(batch["discount"], np.float32),
+        }
+        if "weights" in batch:
+            out["weights"] = tensor(batch["weights"], np.float32)
     return out

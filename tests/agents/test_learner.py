@@ -9,7 +9,7 @@ import pytest
 import torch
 from agents_batches import make_batch
 
-from apex_pong.agents import DQNLearnerCore, Policy
+from apex_pong.agents import DQNLearnerCore, Policy, batch_tensors, double_q_loss
 
 STATE = (6,)
 PIXELS = (4, 84, 84)
@@ -60,11 +60,32 @@ def test_target_sync_every_interval() -> None:
         assert same() == (i % 3 == 0), f"after update {i}"
 
 
-def test_grad_clip_reported_before_clipping() -> None:
-    learner = small_learner(grad_clip=1e-3)
+def test_grad_clip_matches_torch_clip_grad_norm() -> None:
     batch = make_batch(STATE, 16)
     batch["reward"] *= 100
-    assert learner.update(batch)["grad_norm"] > 1e-3
+    learner = small_learner(grad_clip=1e-3)
+    reference = small_learner(grad_clip=1e-3)
+    t = batch_tensors(batch)
+    out = double_q_loss(
+        reference.online,
+        reference.target,
+        t["obs"],
+        t["action"],
+        t["reward"],
+        t["discount"],
+        t["next_obs"],
+        t["weights"],
+    )
+    out.loss.backward()
+    expected_norm = torch.nn.utils.clip_grad_norm_(reference.online.parameters(), 1e-3)
+    clipped = [p.grad.clone() for p in reference.online.parameters()]
+    # Stop right after clipping: compare grads, not the Adam step.
+    learner.optimizer.step = lambda: None
+    got = learner.update(batch)
+    assert got["grad_norm"] == pytest.approx(float(expected_norm), rel=1e-5)
+    assert got["grad_norm"] > 1e-3
+    for p, c in zip(learner.online.parameters(), clipped):
+        assert torch.allclose(p.grad, c, rtol=1e-5, atol=1e-9)
 
 
 def test_state_dict_round_trip_weights_only() -> None:

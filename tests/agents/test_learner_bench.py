@@ -1,0 +1,35 @@
+"""Smoke test of the learner benchmark (tiny budgets): it runs and reports what it promises."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from apex_pong.bench import learner_bench
+
+
+@pytest.mark.parametrize(("obs", "precision"), [("state", "fp32"), ("pixels", "bf16")])
+def test_run_learner_benchmark_smoke(obs: str, precision: str) -> None:
+    result = learner_bench.run_learner_benchmark(
+        obs=obs, batch_size=4, seconds=0.05, precision=precision, rounds=1, replay_capacity=64, prefetch=True
+    )
+    for key in ("bare", "bare_double_q", "real", "real_prefetch"):
+        assert result[key]["samples_per_s"] > 0
+    assert result["torch_threads"] >= 1
+    assert result["ratio_real_over_bare"] > 0
+    assert {"sample_ms", "update_ms", "priorities_ms"} <= set(result["real"])
+    json.dumps(result)
+
+
+def test_main_json_and_bad_input(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(learner_bench, "_default_capacity", lambda obs: 64)
+    assert (
+        learner_bench.main(
+            ["--obs", "state", "--batch-size", "8", "--seconds", "0.05", "--rounds", "1", "--json"]
+        )
+        == 0
+    )
+    assert json.loads(capsys.readouterr().out)["obs"] == "state"
+    assert learner_bench.main(["--batch-size", "0", "--seconds", "0.05"]) == 2
+    assert "batch_size=0" in capsys.readouterr().err
