@@ -46,7 +46,7 @@ class Replay(Protocol):
 
     def add(self, batch: Mapping[str, np.ndarray]) -> int: ...
 
-    def sample(self, batch_size: int) -> dict[str, np.ndarray]: ...
+    def sample(self, batch_size: int, out: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]: ...
 
     def update_priorities(self, indices: npt.ArrayLike, priorities: npt.ArrayLike) -> int: ...
 
@@ -72,9 +72,10 @@ def _check_batch_size(batch_size: object) -> int:
 class ReplayBuffer(abc.ABC):
     """FIFO ring over a :class:`TransitionStorage`; subclasses choose which slots to sample.
 
-    ``sample`` writes into arrays preallocated per batch size: the returned arrays are
-    overwritten by the next ``sample`` of the same size, so copy what you keep longer (the Ray
-    replay actor serialises them at once, the sequential trainer uses them before sampling again).
+    ``sample`` gathers with vectorised ``np.take`` into output arrays: by default fresh ones the
+    caller owns (safe with prefetch queues and threads; on this project's machines as fast as
+    reusing arrays, since the allocator hands back the same pages), or the caller's own
+    preallocated set passed as ``out`` (from :meth:`sample_buffers`), refilled in place.
     """
 
     def __init__(self, storage: TransitionStorage, seed: int | None = None) -> None:
@@ -132,18 +133,33 @@ class ReplayBuffer(abc.ABC):
         """Hook: new transitions at ``slots`` (priorities given by the producer, or None)."""
 
     # ---------------------------------------------------------------- sampling
-    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
-        """``batch_size`` transitions (with replacement) in the sampled format of docs/internals.md."""
+    def sample_buffers(self, batch_size: int) -> dict[str, np.ndarray]:
+        """A set of output arrays for ``sample(batch_size, out=...)``."""
+        return self.storage.out_arrays(_check_batch_size(batch_size))
+
+    def sample(self, batch_size: int, out: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """``batch_size`` transitions (with replacement) in the sampled format of docs/internals.md.
+
+        Keys: ``obs``, ``next_obs``, ``action``, ``reward``, ``discount``, ``weights``, ``indices``.
+        With ``out`` (see :meth:`sample_buffers`) the arrays are written in place and ``out`` is
+        returned; the previous contents are then gone.
+        """
         batch_size = _check_batch_size(batch_size)
         if self._num_live == 0:
             raise ValueError("cannot sample from an empty replay; allowed: after add() stored transitions")
-        out = self.storage.out_arrays(batch_size)
+        if out is None:
+            out = self.storage.out_arrays(batch_size)
+        elif out["indices"].shape != (batch_size,):
+            raise ValueError(
+                f"out holds arrays for {out['indices'].shape[0]} transitions"
+                f"; allowed: batch_size={batch_size}"
+            )
         slots = self._choose(batch_size, out["weights"])
         self.storage.gather(slots, out)
-        np.take(self._ids, slots, out=out["indices"])
+        np.take(self._ids, slots, out=out["indices"], mode="clip")
         self._samples += batch_size
         self._sample_calls += 1
-        return dict(out)
+        return out
 
     @abc.abstractmethod
     def _choose(self, batch_size: int, weights_out: np.ndarray) -> np.ndarray:
@@ -326,6 +342,10 @@ class PrioritizedReplay(ReplayBuffer):
         w /= w.max()
         weights_out[:] = w
         return slots
+
+    @property
+    def nbytes(self) -> int:
+        return super().nbytes + self.tree.nbytes
 
     def state(self) -> dict[str, Any]:
         st = super().state()

@@ -61,7 +61,6 @@ class TransitionStorage:
         self.action = np.zeros(self.capacity, dtype=np.int64)
         self.reward = np.zeros(self.capacity, dtype=np.float32)
         self.discount = np.zeros(self.capacity, dtype=np.float32)
-        self._out: dict[int, dict[str, np.ndarray]] = {}
 
     def check(self, batch: Mapping[str, np.ndarray]) -> int:
         """Validate ``batch`` against this layout (raises ``ValueError``); its number of transitions."""
@@ -84,22 +83,16 @@ class TransitionStorage:
             getattr(self, key)[slots] = np.asarray(batch[key])[rows].astype(dtype, copy=False)
 
     def out_arrays(self, batch_size: int) -> dict[str, np.ndarray]:
-        """The preallocated arrays a sample of ``batch_size`` is written into (reused per size)."""
-        out = self._out.get(batch_size)
-        if out is None:
-            out = {
-                "obs": np.empty((batch_size, *self.obs_shape), dtype=self.obs_dtype),
-                "next_obs": np.empty((batch_size, *self.obs_shape), dtype=self.obs_dtype),
-                "action": np.empty(batch_size, dtype=np.int64),
-                "reward": np.empty(batch_size, dtype=np.float32),
-                "discount": np.empty(batch_size, dtype=np.float32),
-                "weights": np.empty(batch_size, dtype=np.float32),
-                "indices": np.empty(batch_size, dtype=np.int64),
-            }
-            if len(self._out) >= 4:  # a few batch sizes at most; drop the oldest
-                self._out.pop(next(iter(self._out)))
-            self._out[batch_size] = out
-        return out
+        """Fresh arrays for a sample of ``batch_size`` (the sampled format of docs/internals.md)."""
+        return {
+            "obs": np.empty((batch_size, *self.obs_shape), dtype=self.obs_dtype),
+            "next_obs": np.empty((batch_size, *self.obs_shape), dtype=self.obs_dtype),
+            "action": np.empty(batch_size, dtype=np.int64),
+            "reward": np.empty(batch_size, dtype=np.float32),
+            "discount": np.empty(batch_size, dtype=np.float32),
+            "weights": np.empty(batch_size, dtype=np.float32),
+            "indices": np.empty(batch_size, dtype=np.int64),
+        }
 
     def expired_slots(self, ids: np.ndarray) -> np.ndarray:
         """Live slots whose transition can no longer be shown (none for this layout)."""
@@ -107,13 +100,12 @@ class TransitionStorage:
 
     def gather(self, slots: np.ndarray, out: dict[str, np.ndarray]) -> None:
         for key in _SCALARS:
-            np.take(getattr(self, key), slots, out=out[key])
+            np.take(getattr(self, key), slots, out=out[key], mode="clip")
 
     @property
     def nbytes(self) -> int:
-        """Bytes of every array this storage holds, sample output buffers included."""
+        """Bytes of every array this storage holds."""
         arrays = [a for a in vars(self).values() if isinstance(a, np.ndarray)]
-        arrays += [a for out in self._out.values() for a in out.values()]
         arrays += [a for table in getattr(self, "_streams", {}).values() for a in table]
         return sum(int(a.nbytes) for a in arrays)
 
@@ -149,8 +141,8 @@ class StateStorage(TransitionStorage):
         super().write(slots, batch, rows)
 
     def gather(self, slots: np.ndarray, out: dict[str, np.ndarray]) -> None:
-        np.take(self.obs, slots, axis=0, out=out["obs"])
-        np.take(self.next_obs, slots, axis=0, out=out["next_obs"])
+        np.take(self.obs, slots, axis=0, out=out["obs"], mode="clip")
+        np.take(self.next_obs, slots, axis=0, out=out["next_obs"], mode="clip")
         super().gather(slots, out)
 
 
@@ -323,7 +315,7 @@ class PixelStorage(TransitionStorage):
             self._seq_buf = np.empty((slots.shape[0], self.frame_stack), dtype=np.int64)
         buf = self._seq_buf
         for src, key in ((self.obs_seq, "obs"), (self.next_seq, "next_obs")):
-            np.take(src, slots, axis=0, out=buf)
+            np.take(src, slots, axis=0, out=buf, mode="clip")
             np.remainder(buf, self.frame_capacity, out=buf)
-            np.take(self.frames, buf, axis=0, out=out[key])
+            np.take(self.frames, buf, axis=0, out=out[key], mode="clip")
         super().gather(slots, out)

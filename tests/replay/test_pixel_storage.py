@@ -160,11 +160,11 @@ def test_memory_of_100k_pixel_transitions_is_under_1_gb() -> None:
     storage = replay.storage
     assert isinstance(storage, PixelStorage)
     assert storage.frame_capacity >= 125_000  # 25% margin over one frame per transition
-    total = replay.nbytes + replay.tree.nbytes
+    total = replay.nbytes  # every array of the buffer: frame ring, indices, columns, sum tree
     assert total <= 1_000_000_000, total
-    # ... and still under with a sample of 512 stacks (the preallocated output) allocated
-    storage.out_arrays(512)
-    assert replay.nbytes + replay.tree.nbytes <= 1_000_000_000
+    # ... and still under with a sample of 512 stacks (the output arrays) beside it
+    out = replay.sample_buffers(512)
+    assert total + sum(a.nbytes for a in out.values()) <= 1_000_000_000
 
 
 @pytest.mark.parametrize(

@@ -169,6 +169,21 @@ def test_sample_returns_the_stored_transition() -> None:
     np.testing.assert_array_equal(s["indices"], s["action"])  # insert ids = numbers here
 
 
+def test_samples_do_not_alias_and_out_is_refilled_in_place() -> None:
+    replay = prioritized(64)
+    replay.add(state_batch(range(64)))
+    first = replay.sample(16)
+    kept = first["obs"].copy()
+    replay.sample(16)
+    np.testing.assert_array_equal(first["obs"], kept)  # a later sample leaves earlier ones alone
+    out = replay.sample_buffers(16)
+    again = replay.sample(16, out=out)
+    assert again is out
+    np.testing.assert_array_equal(out["obs"][:, 0], out["action"])
+    with pytest.raises(ValueError, match="batch_size=8"):
+        replay.sample(8, out=out)
+
+
 def test_new_transitions_get_the_max_priority() -> None:
     replay = prioritized(8, alpha=0.5, eps=0.0 + 1e-6)
     replay.add(state_batch(range(2)))
