@@ -1,0 +1,321 @@
+"""Fixtures that start real services on 127.0.0.1, on ephemeral ports, in a tmp dir.
+
+- `start_prometheus`: a factory; ``start_prometheus(config_text)`` runs the ``prometheus`` binary
+  from PATH with that config and a tmp TSDB and returns a `Service` once ``/-/ready`` answers.
+- `redis_url`: a private ``redis-server`` (no persistence) for one test; yields its URL.
+- `metrics_source`: the run whose exporter Prometheus scrapes in test_prometheus.py. Today a
+  stand-in that feeds a `Metrics` exporter with realistic values from a thread; to test against
+  a real short training run instead, replace only this fixture's body (see its docstring).
+
+A missing binary skips with the reason; under APEX_PONG_STRICT=1 (CI) a skip is a failure.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import shutil
+import socket
+import subprocess
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+LOOPBACK = "127.0.0.1"
+
+
+def free_port() -> int:
+    """A TCP port that was free on 127.0.0.1 a moment ago (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
+def require_binary(name: str) -> str:
+    """Path of `name` on PATH, or skip the test saying how to install it."""
+    path = shutil.which(name)
+    if path is None:
+        pytest.skip(f"'{name}' is not on PATH: apt-get install -y {_PACKAGES.get(name, name)}")
+    return path
+
+
+_PACKAGES = {
+    "prometheus": "prometheus", "promtool": "prometheus", "redis-server": "redis-server", "ss": "iproute2",
+}
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str, interval_s: float = 0.2) -> None:
+    """Poll `predicate` until it is true; fail the test naming `what` after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if predicate():
+                return
+        except (OSError, urllib.error.URLError, ValueError):
+            pass
+        time.sleep(interval_s)
+    pytest.fail(f"timed out after {timeout_s:.0f}s waiting for {what}")
+
+
+def listening_addresses(pid: int | None = None, port: int | None = None) -> list[str]:
+    """Local addresses (``host:port``) of TCP listeners, of one process and/or one port (``ss``)."""
+    require_binary("ss")
+    out = subprocess.run(["ss", "-Hltnp"], capture_output=True, text=True, check=True).stdout
+    found = []
+    for line in out.splitlines():
+        cols = line.split()
+        if len(cols) < 4:
+            continue
+        local = cols[3]
+        if port is not None and not local.endswith(f":{port}"):
+            continue
+        if pid is not None and f"pid={pid}," not in line:
+            continue
+        found.append(local)
+    return found
+
+
+class Helpers:
+    """The module's helpers, handed to tests as the `services` fixture (a test module cannot
+    import this conftest by name reliably: tests/conftest.py has the same module name)."""
+
+    free_port = staticmethod(free_port)
+    require_binary = staticmethod(require_binary)
+    wait_until = staticmethod(wait_until)
+    listening_addresses = staticmethod(listening_addresses)
+
+
+@pytest.fixture(scope="session")
+def services() -> type[Helpers]:
+    """`free_port`, `require_binary`, `wait_until`, `listening_addresses`."""
+    return Helpers
+
+
+@dataclass
+class Service:
+    """A server process this test session started."""
+
+    name: str
+    proc: subprocess.Popen
+    port: int
+    workdir: Path
+    log: Path
+
+    @property
+    def url(self) -> str:
+        return f"http://{LOOPBACK}:{self.port}"
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+
+    def log_tail(self, n: int = 30) -> str:
+        try:
+            return "\n".join(self.log.read_text(errors="replace").splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+@pytest.fixture(scope="module")
+def start_prometheus(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Callable[[str], Service]]:
+    """Factory: start Prometheus with a config text on 127.0.0.1:<ephemeral>, tmp TSDB.
+
+    Module-scoped, like `metrics_source`: one Prometheus and one run serve a test module.
+    """
+    binary = require_binary("prometheus")
+    started: list[Service] = []
+
+    def start(config_text: str) -> Service:
+        workdir = tmp_path_factory.mktemp(f"prometheus-{len(started)}")
+        (workdir / "data").mkdir()
+        config = workdir / "prometheus.yml"
+        config.write_text(config_text)
+        port = free_port()
+        log = workdir / "prometheus.log"
+        with log.open("wb") as log_file:
+            proc = subprocess.Popen(
+                [
+                    binary,
+                    f"--config.file={config}",
+                    f"--storage.tsdb.path={workdir / 'data'}",
+                    f"--web.listen-address={LOOPBACK}:{port}",
+                    "--storage.tsdb.retention.time=1h",
+                ],
+                stdout=log_file,
+                stderr=subprocess.STDOUT,
+                cwd=workdir,
+            )
+        service = Service("prometheus", proc, port, workdir, log)
+        started.append(service)
+
+        def ready() -> bool:
+            if proc.poll() is not None:
+                pytest.fail(f"prometheus exited with {proc.returncode}:\n{service.log_tail()}")
+            with urllib.request.urlopen(f"{service.url}/-/ready", timeout=2) as resp:
+                return resp.status == 200
+
+        wait_until(ready, 30, "prometheus /-/ready")
+        return service
+
+    yield start
+    for service in started:
+        service.stop()
+
+
+@pytest.fixture
+def redis_server(tmp_path: Path) -> Iterator[Service]:
+    """A private redis-server on 127.0.0.1:<ephemeral>, no persistence, data dir in tmp."""
+    binary = require_binary("redis-server")
+    workdir = tmp_path / "redis"
+    workdir.mkdir()
+    port = free_port()
+    log = workdir / "redis.log"
+    with log.open("wb") as log_file:
+        proc = subprocess.Popen(
+            [binary, "--bind", LOOPBACK, "--port", str(port), "--save", "", "--appendonly", "no",
+             "--dir", str(workdir), "--daemonize", "no", "--protected-mode", "yes"],
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+        )
+    service = Service("redis-server", proc, port, workdir, log)
+
+    def pong() -> bool:
+        if proc.poll() is not None:
+            pytest.fail(f"redis-server exited with {proc.returncode}:\n{service.log_tail()}")
+        with socket.create_connection((LOOPBACK, port), timeout=1) as conn:
+            conn.sendall(b"PING\r\n")
+            return conn.recv(16).startswith(b"+PONG")
+
+    wait_until(pong, 15, "redis-server PING")
+    yield service
+    service.stop()
+
+
+@pytest.fixture
+def redis_url(redis_server: Service) -> str:
+    """``redis://127.0.0.1:<port>/0`` of a redis-server started for this test."""
+    return f"redis://{LOOPBACK}:{redis_server.port}/0"
+
+
+# ---------------------------------------------------------------------- the scraped run
+
+
+@dataclass(frozen=True)
+class MetricsSource:
+    """What Prometheus scrapes: ``host:port`` of a /metrics endpoint and the run it reports.
+
+    `not_applicable`: metric names this run legitimately never sets (their panels may hold
+    only NaN), e.g. noisy sigma in a DQN run or weight pulls in a sequential run.
+    `pid`: the process serving the endpoint (for the listening-address check).
+    """
+
+    target: str
+    run: str
+    algo: str
+    pid: int
+    not_applicable: frozenset[str] = field(default_factory=frozenset)
+
+    @property
+    def port(self) -> int:
+        return int(self.target.rsplit(":", 1)[1])
+
+
+def feed_like_a_run(metrics, stop: threading.Event, num_actors: int = 2, tick_s: float = 0.05) -> None:
+    """Report what a small Ape-X DQN run reports, at a made-up but plausible pace.
+
+    Cumulative counts go through the absolute-total setters, as the runner's do.
+    """
+    rng = random.Random(0)
+    steps = [0] * num_actors
+    episodes = [0] * num_actors
+    episode_len = [0] * num_actors
+    updates = inserts = samples = 0
+    version, speed, t = 0, 1.0, 0
+    capacity, batch = 100_000, 32
+    metrics.register_actors(range(num_actors))
+    while not stop.is_set():
+        t += 1
+        for a in range(num_actors):
+            n = 8 * rng.randint(3, 5)  # K=8 envs, a few vector steps per tick
+            steps[a] += n
+            episode_len[a] += n
+            inserts += n
+            metrics.actor_steps_total(a, steps[a])
+            eps = 0.4 ** (1 + 7 * a / max(num_actors - 1, 1))
+            metrics.actor_epsilon(a, eps)
+            if episode_len[a] >= rng.randint(400, 1200):
+                skill = min(t / 2000.0, 1.0)
+                reward = max(-20.0, min(20.0, rng.gauss(-15 + 20 * skill, 3)))
+                metrics.episode(a, round(reward), episode_len[a])
+                episodes[a] += 1
+                episode_len[a] = 0
+            if t % 4 == a % 4:
+                metrics.weight_pull(a, rng.uniform(0.002, 0.006))
+            metrics.actor_weights_lag(a, rng.randint(0, 3))
+            if t == 50 and a == num_actors - 1:
+                metrics.actor_restart(a)
+        new_updates = rng.randint(1, 3)
+        for _ in range(new_updates):
+            updates += 1
+            samples += batch
+            metrics.replay_sample_seconds(rng.uniform(0.0004, 0.0015))
+        loss = 0.5 * math.exp(-updates / 3000) + 0.05 * rng.random()
+        metrics.learner_update(
+            loss, 0.1 + updates / 2000, step_seconds=rng.uniform(0.015, 0.03),
+            grad_norm=rng.uniform(1, 5), updates=new_updates,
+        )
+        if updates // 10 > version:
+            version = updates // 10
+            metrics.weights(version)
+        metrics.replay(min(inserts, capacity), inserts, samples)
+        speed = min(2.0, max(0.5, speed + rng.gauss(0, 0.01)))
+        metrics.medium_speed(speed)
+        stop.wait(tick_s)
+
+
+@pytest.fixture(scope="module")
+def metrics_source() -> Iterator[MetricsSource]:
+    """The run Prometheus scrapes; today a stand-in.
+
+    To use a real short training run instead, replace this body with, for example::
+
+        port = free_port()
+        proc = subprocess.Popen(["apex-pong", "train", "--num-actors", "0", "--obs", "state",
+                                 "--env-steps", "200000", "--metrics-port", str(port),
+                                 "--run-dir", str(tmp_path / "run")])
+        wait_until(lambda: urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics").status == 200,
+                   60, "the trainer's exporter")
+        yield MetricsSource(f"127.0.0.1:{port}", run="run", algo="dqn", pid=proc.pid,
+                            not_applicable=frozenset({"apex_noisy_sigma_mean",
+                                                      "apex_actor_weight_pull_seconds"}))
+        proc.terminate(); proc.wait(30)
+
+    (a budget long enough to outlast the test; the run label is the run directory's name).
+    """
+    from apex_pong.telemetry.metrics import Metrics
+
+    metrics = Metrics("itest", "dqn", port=-1, host=LOOPBACK)
+    stop = threading.Event()
+    feeder = threading.Thread(target=feed_like_a_run, args=(metrics, stop), daemon=True)
+    feeder.start()
+    try:
+        yield MetricsSource(
+            f"{LOOPBACK}:{metrics.port}", run="itest", algo="dqn", pid=os.getpid(),
+            not_applicable=frozenset({"apex_noisy_sigma_mean"}),
+        )
+    finally:
+        stop.set()
+        feeder.join(timeout=5)
+        metrics.close()
