@@ -242,10 +242,12 @@ class PixelStorage(TransitionStorage):
                 raise ValueError(
                     f"batch[{key!r}] holds rows outside the batch's frames; allowed: 0..{num - 1}"
                 )
-        if "frame_ids" in batch and np.shape(batch["frame_ids"]) != (num,):
-            raise ValueError(
-                f"batch['frame_ids'] has shape {np.shape(batch['frame_ids'])}; allowed: ({num},)"
-            )
+        if "frame_ids" in batch:
+            ids = np.asarray(batch["frame_ids"])
+            if ids.shape != (num,) or not np.issubdtype(ids.dtype, np.integer):
+                raise ValueError(f"batch['frame_ids'] is {ids.dtype} {ids.shape}; allowed: integer ({num},)")
+            if ids.size and ids.min() < 0:
+                raise ValueError(f"batch['frame_ids'] holds {int(ids.min())}; allowed: ids >= 0")
         return size
 
     def _store_frames(self, batch: Mapping[str, np.ndarray]) -> np.ndarray:

@@ -175,6 +175,7 @@ def test_memory_of_100k_pixel_transitions_is_under_1_gb() -> None:
         (lambda b: b.update(next_obs_idx=b["next_obs_idx"][:, :2]), "next_obs_idx"),
         (lambda b: b.pop("frames"), "frames"),
         (lambda b: b.update(frame_ids=b["frame_ids"][:1]), "frame_ids"),
+        (lambda b: b.update(frame_ids=b["frame_ids"] - 100), "frame_ids"),
     ],
 )
 def test_pixel_batch_validation(mutate, match: str) -> None:
