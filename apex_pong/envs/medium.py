@@ -56,7 +56,7 @@ def random_walk_step(speed: float, z: float, sigma: float, low: float, high: flo
 def random_walk_step_batch(speed: np.ndarray, z: np.ndarray, sigma: float, low: float,
                            high: float) -> np.ndarray:
     """``random_walk_step`` on arrays (same formula, same rounding)."""
-    return np.clip(speed + sigma * z, low, high)
+    return np.minimum(np.maximum(speed + sigma * z, low), high)
 
 
 class RandomWalkMedium(Medium):

@@ -38,8 +38,8 @@ def opponent_move_batch(paddle_y: np.ndarray, ball_y: np.ndarray, ball_vx: np.nd
                         reach: float, speed: float, center: float, lo: float, hi: float) -> np.ndarray:
     """``opponent_move`` on arrays (same formula, same rounding)."""
     target = np.where(ball_vx < 0.0, ball_y - aim * reach, center)
-    d = np.clip(target - paddle_y, -speed, speed)
-    return np.clip(paddle_y + d, lo, hi)
+    d = np.minimum(np.maximum(target - paddle_y, -speed), speed)
+    return np.minimum(np.maximum(paddle_y + d, lo), hi)
 
 
 def agent_move(paddle_y: float, dy: float, lo: float, hi: float) -> float:
@@ -50,4 +50,4 @@ def agent_move(paddle_y: float, dy: float, lo: float, hi: float) -> float:
 
 def agent_move_batch(paddle_y: np.ndarray, dy: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """``agent_move`` on arrays."""
-    return np.clip(paddle_y + dy, lo, hi)
+    return np.minimum(np.maximum(paddle_y + dy, lo), hi)

@@ -149,10 +149,56 @@ def advance_ball(x: float, y: float, vx: float, vy: float, inside: bool, ratio: 
     return x, y, vx, vy, inside, 0, hit
 
 
+EVENT_EPS = 1e-9  # margin of the free-flight test (positions are O(1), rounding O(1e-16))
+SCALAR_EVENT_LIMIT = 48  # up to this many balls with events in a call: scalar loop, else passes
+
+
 def advance_balls(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, inside: np.ndarray,
-                  ratio: np.ndarray, left_y: np.ndarray, right_y: np.ndarray, g: tuple[float, ...],
-                  t: float = 1.0) -> tuple[np.ndarray, ...]:
+                  ratio: np.ndarray | float, left_y: np.ndarray, right_y: np.ndarray, g: tuple[float, ...],
+                  t: float = 1.0, scalar_limit: int = SCALAR_EVENT_LIMIT) -> tuple[np.ndarray, ...]:
     """``advance_ball`` for K balls at once (arrays of shape ``(K,)``; inputs are not modified).
+
+    Returns the same seven values as ``advance_ball``, as arrays. Most balls meet nothing in a
+    step, so a conservative free-flight test (the straight segment stays ``EVENT_EPS`` away from
+    every wall, boundary and contact line) moves those with one vectorized ``x + vx * t``, the
+    very expression the scalar code ends with. The few others go through ``advance_ball`` itself
+    (at most ``scalar_limit`` of them) or through vectorized event passes
+    (``advance_balls_passes``); both give the scalar result bit for bit.
+    """
+    y_lo, y_hi, lc, rc, x0, x1 = g[:6]
+    ratio = np.broadcast_to(np.asarray(ratio, dtype=np.float64), x.shape)
+    nx = x + vx * t
+    ny = y + vy * t
+    lo_x = np.minimum(x, nx)
+    hi_x = np.maximum(x, nx)
+    lo_y = np.minimum(y, ny)
+    hi_y = np.maximum(y, ny)
+    eps = EVENT_EPS
+    near = ((lo_y <= y_lo + eps) | (hi_y >= y_hi - eps) | (lo_x <= lc + eps) | (hi_x >= rc - eps)
+            | ((lo_x <= x0 + eps) & (hi_x >= x0 - eps)) | ((lo_x <= x1 + eps) & (hi_x >= x1 - eps)))
+    outcome = np.zeros(x.shape, dtype=np.int8)
+    hit = np.zeros(x.shape, dtype=np.int8)
+    inside = inside.copy()
+    nvx = vx.copy()
+    nvy = vy.copy()
+    idx = np.flatnonzero(near)
+    if idx.size == 0:
+        return nx, ny, nvx, nvy, inside, outcome, hit
+    if idx.size <= scalar_limit:
+        rows = zip(x[idx].tolist(), y[idx].tolist(), vx[idx].tolist(), vy[idx].tolist(), inside[idx].tolist(),
+                   ratio[idx].tolist(), left_y[idx].tolist(), right_y[idx].tolist())
+        out = list(zip(*[advance_ball(*row, g, t) for row in rows]))
+    else:
+        out = advance_balls_passes(x[idx], y[idx], vx[idx], vy[idx], inside[idx], ratio[idx], left_y[idx],
+                                   right_y[idx], g, t)
+    nx[idx], ny[idx], nvx[idx], nvy[idx], inside[idx], outcome[idx], hit[idx] = out
+    return nx, ny, nvx, nvy, inside, outcome, hit
+
+
+def advance_balls_passes(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, inside: np.ndarray,
+                         ratio: np.ndarray, left_y: np.ndarray, right_y: np.ndarray, g: tuple[float, ...],
+                         t: float = 1.0) -> tuple[np.ndarray, ...]:
+    """``advance_ball`` for K balls in vectorized event passes (no scalar code per ball).
 
     Every pass finds each ball's next event; balls whose time is used up sit still. Passes after
     the first work on the balls that still have time left only.

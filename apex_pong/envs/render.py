@@ -68,7 +68,7 @@ def rect_origin(lo: float, scale: float, extent: int, size: int = OBS_SIZE) -> i
 
 def rect_origin_batch(lo: np.ndarray, scale: float, extent: int, size: int = OBS_SIZE) -> np.ndarray:
     """``rect_origin`` on arrays (truncation towards zero, as ``int``)."""
-    return np.clip((lo * scale).astype(np.int64), 0, size - extent)
+    return np.minimum(np.maximum((lo * scale).astype(np.int64), 0), size - extent)
 
 
 def draw_frame(frame: np.ndarray, bx: float, by: float, left_y: float, right_y: float,

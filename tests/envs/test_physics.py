@@ -15,6 +15,7 @@ from apex_pong.envs.physics import (
     HIT_OPPONENT,
     advance_ball,
     advance_balls,
+    advance_balls_passes,
     refract,
 )
 
@@ -148,7 +149,15 @@ def test_goal_outcome(vx, outcome):
     assert out == outcome and hit == HIT_NONE
 
 
-def test_batched_physics_equals_scalar_bit_for_bit():
+@pytest.mark.parametrize(
+    "batched_fn",
+    [
+        pytest.param(lambda *a, t: advance_balls(*a, t=t), id="free-flight+scalar"),
+        pytest.param(lambda *a, t: advance_balls(*a, t=t, scalar_limit=0), id="free-flight+passes"),
+        pytest.param(lambda *a, t: advance_balls_passes(*a, t=t), id="passes"),
+    ],
+)
+def test_batched_physics_equals_scalar_bit_for_bit(batched_fn):
     rng = np.random.default_rng(7)
     n = 400
     x = rng.uniform(0.0, 1.0, n)
@@ -163,7 +172,7 @@ def test_batched_physics_equals_scalar_bit_for_bit():
     ly = rng.uniform(GEO.paddle_lo, GEO.paddle_hi, n)
     ry = rng.uniform(GEO.paddle_lo, GEO.paddle_hi, n)
     for t in (1.0, 7.5):
-        batched = advance_balls(x, y, vx, vy, inside, ratio, ly, ry, G, t=t)
+        batched = batched_fn(x, y, vx, vy, inside, ratio, ly, ry, G, t=t)
         rows = zip(x.tolist(), y.tolist(), vx.tolist(), vy.tolist(), inside.tolist(), ratio.tolist(),
                    ly.tolist(), ry.tolist())
         scalar = [advance_ball(*args, G, t=t) for args in rows]
