@@ -28,6 +28,7 @@ come back several updates later, when the slot may hold a newer transition;
 from __future__ import annotations
 
 import abc
+import sys
 from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -63,6 +64,10 @@ class Replay(Protocol):
     def samples(self) -> int: ...
 
 
+def _refcounts(arrays: tuple[np.ndarray, ...]) -> list[int]:
+    return [sys.getrefcount(a) for a in arrays]
+
+
 def _check_batch_size(batch_size: object) -> int:
     if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
         raise ValueError(f"batch_size={batch_size!r} is invalid; allowed: an integer >= 1")
@@ -72,11 +77,16 @@ def _check_batch_size(batch_size: object) -> int:
 class ReplayBuffer(abc.ABC):
     """FIFO ring over a :class:`TransitionStorage`; subclasses choose which slots to sample.
 
-    ``sample`` gathers with vectorised ``np.take`` into output arrays: by default fresh ones the
-    caller owns (safe with prefetch queues and threads; on this project's machines as fast as
-    reusing arrays, since the allocator hands back the same pages), or the caller's own
-    preallocated set passed as ``out`` (from :meth:`sample_buffers`), refilled in place.
+    ``sample`` gathers with vectorised ``np.take`` into preallocated output arrays. The buffer
+    keeps a few sets per batch size and refills a set only when nothing outside the buffer still
+    references its arrays (CPython reference counts: a kept batch, a queued prefetch, a
+    ``torch.from_numpy`` view all count), so a returned batch is never overwritten behind the
+    caller's back, and a loop that drops each batch before the next-but-one sample reuses two
+    sets without allocating (fresh 30 MB pixel arrays cost page faults: about 2.5x slower).
+    ``out`` (from :meth:`sample_buffers`) makes the caller manage one set itself.
     """
+
+    _POOL_SETS = 8  # output sets kept per batch size; more batches held at once get fresh arrays
 
     def __init__(self, storage: TransitionStorage, seed: int | None = None) -> None:
         self.storage = storage
@@ -91,6 +101,9 @@ class ReplayBuffer(abc.ABC):
         self._invalidated = 0
         self._stale_updates = 0
         self._beta_progress: float | None = None
+        # batch size -> [(arrays, their reference counts when only the pool holds them)]
+        self._out_pool: dict[int, list[tuple[tuple[np.ndarray, ...], list[int]]]] = {}
+        self._out_keys: tuple[str, ...] = ()
 
     # ---------------------------------------------------------------- insertion
     def add(self, batch: Mapping[str, np.ndarray]) -> int:
@@ -148,7 +161,7 @@ class ReplayBuffer(abc.ABC):
         if self._num_live == 0:
             raise ValueError("cannot sample from an empty replay; allowed: after add() stored transitions")
         if out is None:
-            out = self.storage.out_arrays(batch_size)
+            out = self._pooled_out(batch_size)
         elif out["indices"].shape != (batch_size,):
             raise ValueError(
                 f"out holds arrays for {out['indices'].shape[0]} transitions"
@@ -160,6 +173,25 @@ class ReplayBuffer(abc.ABC):
         self._samples += batch_size
         self._sample_calls += 1
         return out
+
+    def _pooled_out(self, batch_size: int) -> dict[str, np.ndarray]:
+        """Output arrays nobody else references (reused), or a new set."""
+        pool = self._out_pool.get(batch_size)
+        if pool is None:
+            if len(self._out_pool) >= 2:  # a trainer uses one or two batch sizes
+                self._out_pool.pop(next(iter(self._out_pool)))
+            pool = self._out_pool[batch_size] = []
+        for arrays, baseline in pool:
+            if _refcounts(arrays) == baseline:
+                return dict(zip(self._out_keys, arrays))
+        fresh = self.storage.out_arrays(batch_size)
+        if len(pool) < self._POOL_SETS:
+            self._out_keys = tuple(fresh)
+            arrays = tuple(fresh.values())
+            del fresh
+            pool.append((arrays, _refcounts(arrays)))
+            return dict(zip(self._out_keys, arrays))
+        return fresh
 
     @abc.abstractmethod
     def _choose(self, batch_size: int, weights_out: np.ndarray) -> np.ndarray:

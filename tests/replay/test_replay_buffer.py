@@ -176,6 +176,19 @@ def test_samples_do_not_alias_and_out_is_refilled_in_place() -> None:
     kept = first["obs"].copy()
     replay.sample(16)
     np.testing.assert_array_equal(first["obs"], kept)  # a later sample leaves earlier ones alone
+    # output arrays are reused only once nothing outside the buffer references them
+    view = first["next_obs"][:, :1]
+    kept_next = view.copy()
+    del first
+    queued = [replay.sample(16) for _ in range(10)]  # more than the pool keeps: fresh ones then
+    np.testing.assert_array_equal(view, kept_next)
+    assert len({id(b["obs"]) for b in queued}) == 10
+    del queued
+    seen = set()
+    for _ in range(6):  # a loop that keeps one batch at a time cycles through two sets
+        batch = replay.sample(16)
+        seen.add(id(batch["obs"]))
+    assert len(seen) == 2
     out = replay.sample_buffers(16)
     again = replay.sample(16, out=out)
     assert again is out
