@@ -1,11 +1,14 @@
 """Ball physics: exact-time events, Snell refraction at the layer, paddle bounces.
 
-Pure functions, no gymnasium. Each routine exists twice with the *same formulas in the same
-order*: a scalar one on Python floats (the single env's hot path: a numpy scalar op costs about
-1 us, a float op about 30 ns) and a batched one on numpy arrays of shape ``(K,)`` (the vector
-env). ``tests/envs/test_physics.py`` checks that the two agree bit for bit, which is what makes
-K vector games equal K single games. Trigonometry on the (rare) hit and serve events goes
-through ``math`` in both, so the two never differ by a libm ulp.
+Pure functions, no gymnasium. ``advance_ball`` works on Python floats (the single env's hot
+path: a numpy scalar op costs about 1 us, a float op about 30 ns). ``advance_balls`` moves K
+balls given as numpy arrays ``(K,)`` (the vector env): in a step most balls meet nothing, so it
+moves those with one vectorized ``x + vx * t`` (the scalar code's own last line) and hands the
+few near a wall, boundary or paddle to ``advance_ball``, or, when there are many, to the
+vectorized event passes of ``advance_balls_passes`` (the same formulas in the same order).
+``tests/envs/test_physics.py`` checks that all paths agree bit for bit, which is what makes K
+vector games equal K single games. Trigonometry on the (rare) hits goes through ``math``
+everywhere, so no path differs from another by a libm ulp.
 
 Model. The ball is a point (its centre) moving in straight lines at constant velocity between
 events. Within one call the events below are found in time order and resolved at their exact

@@ -243,7 +243,10 @@ class RefractivePongEnv(gym.Env):
         self._ly = self._ry = self._center
         self._serve()
         if self._pixels:
-            self._chunk = np.zeros((_CHUNK_FRAMES, OBS_SIZE, OBS_SIZE), dtype=np.uint8)
+            if self._chunk.shape[0] != _CHUNK_FRAMES:
+                self._chunk = np.zeros((_CHUNK_FRAMES, OBS_SIZE, OBS_SIZE), dtype=np.uint8)
+            else:
+                self._chunk[:] = 0
             s = self.params.frame_stack
             draw_frame(self._chunk[s - 1], self._bx, self._by, self._ly, self._ry, self._layout)
             self._chunk[: s - 1] = self._chunk[s - 1]
@@ -345,19 +348,20 @@ class RefractivePongEnv(gym.Env):
     def _push_frame(self) -> np.ndarray:
         """Draw the newest frame and return a copy of the last ``frame_stack`` frames.
 
-        Frames live in a chunk of ``_CHUNK_FRAMES`` zeroed frames: frame t is drawn once into a
-        fresh (already zero) slot, so nothing is erased or shifted, and the observation is one
-        contiguous copy of the last ``frame_stack`` slots. When the chunk is full a new one
-        starts with the last ``frame_stack - 1`` frames. Returning a copy (not a view) is what
-        gymnasium's checker demands: no two observations may share memory, since users keep
-        them (replay buffers); it also keeps the env's frames safe from writes into an obs.
+        Frames live in a private chunk of ``_CHUNK_FRAMES`` zeroed frames: frame t is drawn once
+        into a fresh (already zero) slot, so nothing is erased or shifted, and the observation is
+        one contiguous copy of the last ``frame_stack`` slots. When the chunk is full its last
+        ``frame_stack - 1`` frames move to the front and the rest is zeroed in one memset.
+        Returning a copy (not a view) is what gymnasium's checker demands: no two observations
+        may share memory, since users keep them (replay buffers); it also keeps the env's frames
+        safe from writes into an obs.
         """
         pos = self._fpos + 1
         s = self.params.frame_stack
-        if pos == _CHUNK_FRAMES:
-            chunk = np.zeros((_CHUNK_FRAMES, OBS_SIZE, OBS_SIZE), dtype=np.uint8)
-            chunk[: s - 1] = self._chunk[_CHUNK_FRAMES - s + 1:]
-            self._chunk = chunk
+        if pos == _CHUNK_FRAMES:  # wrap: keep the last s - 1 frames, zero the rest (one memset)
+            chunk = self._chunk
+            chunk[: s - 1] = chunk[_CHUNK_FRAMES - s + 1:]
+            chunk[s - 1:] = 0
             pos = s - 1
         lay = self._layout
         frame = self._chunk[pos]
