@@ -10,6 +10,7 @@
 #   RAY_METRICS_EXPORT_PORT=8080 this node's Prometheus endpoint
 #   RAY_TEMP_DIR=/tmp/ray        Ray's temp dir; Prometheus reads
 #                                $RAY_TEMP_DIR/prom_metrics_service_discovery.json
+#   RAY_HEAD_ARGS  more flags for `ray start`, word-split
 #   RAY_NUM_CPUS                 CPUs the head offers (unset: all)
 #   RAY_AUTH_MODE, RAY_AUTH_TOKEN  token authentication (see common.sh)
 #   APEX_TRAIN=1                 0: only the head, no training
@@ -43,7 +44,7 @@ trap cleanup EXIT
 trap forward TERM INT
 
 log "starting Ray head on $RAY_NODE_IP:$RAY_PORT (temp dir $RAY_TEMP_DIR)"
-# shellcheck disable=SC2046
+# shellcheck disable=SC2046,SC2086
 "$RAY_BIN" start --head --block \
     --node-ip-address="$RAY_NODE_IP" \
     --port="$RAY_PORT" \
@@ -52,7 +53,7 @@ log "starting Ray head on $RAY_NODE_IP:$RAY_PORT (temp dir $RAY_TEMP_DIR)"
     --metrics-export-port="$RAY_METRICS_EXPORT_PORT" \
     --temp-dir="$RAY_TEMP_DIR" \
     --disable-usage-stats \
-    $(num_cpus_flag) &
+    $(num_cpus_flag) ${RAY_HEAD_ARGS:-} &
 ray_pid=$!
 
 deadline=$(( $(date +%s) + ${RAY_WAIT_S:-120} ))

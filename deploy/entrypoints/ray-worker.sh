@@ -6,6 +6,7 @@
 #   RAY_HEAD_ADDRESS=127.0.0.1:6379  the head's GCS address (compose: ray-head:6379)
 #   RAY_NODE_IP=127.0.0.1            this node's address ("auto": the container's address)
 #   RAY_WAIT_S=120                   how long to wait for the head
+#   RAY_WORKER_ARGS                  more flags for `ray start`, word-split
 #   RAY_NUM_CPUS, RAY_METRICS_EXPORT_PORT, RAY_TEMP_DIR, RAY_AUTH_MODE, RAY_AUTH_TOKEN: see common.sh
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -26,11 +27,11 @@ until "$RAY_BIN" health-check --address "$RAY_HEAD_ADDRESS" >/dev/null 2>&1; do
 done
 
 log "joining $RAY_HEAD_ADDRESS as $RAY_NODE_IP"
-# shellcheck disable=SC2046
+# shellcheck disable=SC2046,SC2086
 exec "$RAY_BIN" start \
     --address="$RAY_HEAD_ADDRESS" \
     --node-ip-address="$RAY_NODE_IP" \
     --metrics-export-port="$RAY_METRICS_EXPORT_PORT" \
     --disable-usage-stats \
     --block \
-    $(num_cpus_flag)
+    $(num_cpus_flag) ${RAY_WORKER_ARGS:-}
