@@ -184,9 +184,15 @@ class QNetwork(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         if self.pixels:
             # uint8 stays uint8 on the wire and in replay; scale here (Mnih et al. 2015 scale to [0, 1]).
-            x = obs.float().mul_(1.0 / 255.0) if obs.dtype == torch.uint8 else obs.float() / 255.0
             if self.channels_last:
-                x = x.contiguous(memory_format=torch.channels_last)
+                # Reorder while still uint8 (a quarter of the bytes); .to() keeps the layout.
+                obs = obs.contiguous(memory_format=torch.channels_last)
+            dtype = torch.float32
+            if torch.is_autocast_enabled(obs.device.type):
+                # Under autocast the first conv would cast to the low dtype anyway: convert once.
+                dtype = torch.get_autocast_dtype(obs.device.type)
+            x = obs.to(dtype)
+            x = x.div_(255.0) if x is not obs else x / 255.0  # in place only on our own copy
             h = self.encoder(x)
         else:
             h = obs.float()
