@@ -339,6 +339,10 @@ def run_learner_benchmark(
         "ratio_real_over_bare_double_q": round(
             float(np.median(np.array(per_round["real"]) / np.array(per_round["bare_double_q"]))), 3
         ),
+        # The learner core alone (update() on a sampled batch) against the bare step: the library's own cost.
+        "ratio_update_only_over_bare": round(
+            (totals["bare"][1] / totals["bare"][0]) / (parts["update"] / real_steps), 3
+        ),
         "per_round_samples_per_s": {k: [round(x, 1) for x in v] for k, v in per_round.items()},
     }
     if prefetcher is not None:
@@ -404,7 +408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         print(
             f"  ratio real/bare {result['ratio_real_over_bare']:.3f}, "
-            f"real/bare_double_q {result['ratio_real_over_bare_double_q']:.3f}"
+            f"real/bare_double_q {result['ratio_real_over_bare_double_q']:.3f}, "
+            f"update-only/bare {result['ratio_update_only_over_bare']:.3f}"
             + (
                 f", real_prefetch/bare {result['ratio_real_prefetch_over_bare']:.3f}"
                 if "real_prefetch" in result
