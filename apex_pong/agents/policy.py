@@ -130,6 +130,23 @@ class Policy:
             self._torch_gen.manual_seed(int(seed))
         self._version = -1
 
+    @classmethod
+    def sharing(cls, net: QNetwork, seed: int | None = None) -> Policy:
+        """A policy that acts with `net` itself (no copy): the sequential trainer acts with the
+        learner's online network, as one process needs no weight transfers."""
+        policy = cls.__new__(cls)
+        policy.device = next(net.parameters()).device
+        policy.net = net
+        policy.num_actions = int(net.num_actions)
+        policy.noisy = bool(net.noisy)
+        policy._rng = np.random.default_rng(seed)
+        policy._torch_gen = None
+        if seed is not None:
+            policy._torch_gen = torch.Generator(device=policy.device)
+            policy._torch_gen.manual_seed(int(seed))
+        policy._version = -1
+        return policy
+
     @property
     def version(self) -> int:
         """Version of the weights last given to :meth:`set_weights` (-1: still the random init)."""

@@ -1,0 +1,211 @@
+"""`apex-pong`: train, eval, bench.
+
+Bad input (unknown values, negative counts, a missing or corrupt checkpoint, an unreachable Ray
+or Redis address) ends with one line on stderr and exit status 2; nothing on disk is touched.
+Every `train` flag is generated from `apex_pong.config.TrainConfig`, so the TOML keys and the
+flags are the same names (dashes for underscores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import fields
+from typing import Any
+
+from apex_pong.config import TrainConfig
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class CliError(Exception):
+    """An error reported as one line and exit status 2."""
+
+
+def _parse_hidden(text: str) -> list[int]:
+    try:
+        sizes = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"hidden={text!r} is invalid; allowed: comma-separated ints"
+        ) from None
+    return sizes
+
+
+def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    groups: dict[str, argparse._ArgumentGroup] = {}
+    for f in fields(TrainConfig):
+        group_name = f.metadata["group"]
+        group = groups.get(group_name) or groups.setdefault(group_name, parser.add_argument_group(group_name))
+        flag = "--" + f.name.replace("_", "-")
+        default = TrainConfig.__dataclass_fields__[f.name]
+        shown = (
+            default.default if default.default_factory is dataclass_missing() else default.default_factory()
+        )
+        help_text = f"{f.metadata['help']} (default: {shown})"
+        kw: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text}
+        if f.type == "bool":
+            group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
+        elif f.name == "hidden":
+            group.add_argument(flag, type=_parse_hidden, metavar="N,N", **kw)
+        elif f.type in ("int",):
+            group.add_argument(flag, type=int, metavar="N", **kw)
+        elif f.type in ("float", "float | None"):
+            group.add_argument(flag, type=float, metavar="X", **kw)
+        else:
+            group.add_argument(flag, type=str, metavar="S", **kw)
+
+
+def dataclass_missing() -> Any:
+    import dataclasses
+
+    return dataclasses.MISSING
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="apex-pong", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    train = sub.add_parser(
+        "train", help="train DQN or noisy-net, sequential (--num-actors 0) or Ape-X on Ray"
+    )
+    train.add_argument("--config", metavar="FILE.toml", help="settings file; CLI flags override it")
+    train.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
+    _add_config_flags(train)
+
+    ev = sub.add_parser("eval", help="greedy evaluation of a checkpoint")
+    ev.add_argument("--checkpoint", required=True, metavar="PATH", help="checkpoint.pt or a run directory")
+    ev.add_argument("--env-preset", default=None, help="evaluate on another preset (default: the run's)")
+    ev.add_argument("--refraction-speed", type=float, default=None, help="override the layer speed ratio")
+    ev.add_argument("--episodes", type=int, default=5, help="games to play (default 5)")
+    ev.add_argument("--seed", type=int, default=12345, help="seed of the evaluation games")
+    ev.add_argument("--device", default="auto", help="auto, cpu or cuda")
+    ev.add_argument("--json", action="store_true", help="print the result as JSON")
+    ev.add_argument("--video", metavar="FILE", help="also record one game as GIF or MP4 (by suffix)")
+
+    bench = sub.add_parser("bench", help="benchmarks (JSON figures, each with its same-run baseline)")
+    bench.add_argument("which", choices=["env", "learner", "replay", "actors"])
+    bench.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
+    return parser
+
+
+def _train(args: argparse.Namespace) -> int:
+    overrides = {k: v for k, v in vars(args).items() if k in TrainConfig.__dataclass_fields__}
+    try:
+        cfg, run, payload = _prepare_run(args, overrides)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    print(f"apex-pong: run directory {run.path}", file=sys.stderr)
+    if cfg.num_actors == 0:
+        from apex_pong.training.sequential import train_sequential
+
+        summary = train_sequential(cfg, run, resume=payload)
+    else:
+        from apex_pong.apex.runner import train_distributed
+
+        summary = train_distributed(cfg, run, resume=payload)
+    print(json.dumps(summary, sort_keys=True))
+    return 0
+
+
+def _prepare_run(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[TrainConfig, Any, Any]:
+    """Validated settings, the run directory and (on --resume) the checkpoint payload."""
+    from apex_pong.config import config_from_dict, resolve_config
+    from apex_pong.training.rundir import RunDir
+
+    if args.resume:
+        if args.config:
+            raise CliError("--resume and --config cannot be combined: a resumed run keeps its settings")
+        run, saved, payload = RunDir.open_for_resume(args.resume)
+        cfg = config_from_dict(overrides, config_from_dict(saved)).validate()
+        cfg.run_dir = str(run.path)
+        run.write_config(cfg)
+    else:
+        cfg = resolve_config(args.config, overrides)
+        payload = None
+        run = RunDir.create(cfg)
+    return cfg, run, payload
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from apex_pong.config import config_from_dict
+    from apex_pong.training.evaluate import evaluate, record_video
+    from apex_pong.training.rundir import load_checkpoint
+    from apex_pong.training.sequential import make_learner, resolve_device
+
+    if args.episodes < 1:
+        raise CliError(f"--episodes={args.episodes} is out of range; allowed: an integer >= 1")
+    overrides: dict[str, Any] = {"device": args.device}
+    if args.env_preset is not None:
+        overrides["env_preset"] = args.env_preset
+    if args.refraction_speed is not None:
+        overrides["refraction_speed"] = args.refraction_speed
+    try:
+        payload = load_checkpoint(args.checkpoint)
+        cfg = config_from_dict(overrides, config_from_dict(dict(payload["config"]))).validate()
+        device = resolve_device(cfg.device)
+        if args.video and not str(args.video).lower().endswith((".gif", ".mp4")):
+            raise ValueError(f"--video={args.video!r} has an unsupported suffix; allowed: .gif, .mp4")
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    from apex_pong.envs import RefractivePongEnv
+
+    probe = RefractivePongEnv(**cfg.env_kwargs())
+    learner = make_learner(cfg, tuple(probe.observation_space.shape), int(probe.action_space.n))
+    probe.close()
+    learner.load_state_dict(payload["learner"])
+    result = evaluate(learner.online, cfg.env_kwargs(), args.episodes, seed=args.seed, device=device)
+    result.update({"checkpoint": str(args.checkpoint), "env_preset": cfg.env_preset, "algo": cfg.algo})
+    if args.video:
+        result["video"] = record_video(
+            learner.online, cfg.env_kwargs(), args.video, seed=args.seed, device=device
+        )
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        print(
+            f"{cfg.algo} on {cfg.env_preset}: mean reward {result['mean_reward']:+.2f} over "
+            f"{result['episodes']} games {result['rewards']}"
+        )
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    rest = list(args.rest)
+    if args.which == "env":
+        from apex_pong.bench.env_bench import main as bench_main
+    elif args.which == "learner":
+        from apex_pong.bench.learner_bench import main as bench_main
+    elif args.which == "replay":
+        from apex_pong.bench.replay_bench import main as bench_main
+    else:
+        from apex_pong.bench.actors_bench import main as bench_main
+    return int(bench_main(rest) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "train":
+            return _train(args)
+        if args.command == "eval":
+            return _eval(args)
+        return _bench(args)
+    except CliError as exc:
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"apex-pong {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"apex-pong {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

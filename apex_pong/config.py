@@ -1,0 +1,285 @@
+"""Every training setting as one typed dataclass, read from TOML and overridden from the CLI.
+
+`TrainConfig` is the single source of the settings: `apex-pong train --help` is generated from
+the field docstrings below (the `help` metadata), a run directory's `config.toml` is its
+`to_dict()`, and `--config FILE.toml` plus CLI flags are merged by `resolve_config`. Unknown
+keys are errors. Values that do not come from the paper say where they come from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+ALGOS = ("dqn", "noisy")
+OBS_TYPES = ("state", "pixels")
+EPSILON_SCHEDULES = ("exp", "linear")
+DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("fp32", "bf16")
+
+
+def _f(default: Any, help: str, group: str, **kw: Any) -> Any:
+    """A dataclass field carrying its `--help` text and its group for the docs."""
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: list(default), metadata={"help": help, "group": group, **kw})
+    return field(default=default, metadata={"help": help, "group": group, **kw})
+
+
+@dataclass
+class TrainConfig:
+    """Settings of one training run (sequential with ``num_actors=0``, Ape-X otherwise).
+
+    Groups: algorithm, learning rule, exploration, replay, environment, distributed, run.
+    Units are in the help texts: "env steps" count agent steps summed over all games.
+    """
+
+    # --- algorithm
+    algo: str = _f("dqn", "dqn (epsilon-greedy) or noisy (noisy-net, greedy on the noisy net)", "algorithm")
+    dueling: bool = _f(True, "dueling Q head (Ape-X uses one)", "algorithm")
+    hidden: list = _f([256, 256], "MLP hidden sizes for state observations", "algorithm")
+    noisy_sigma0: float = _f(0.5, "NoisyLinear sigma_0 (Fortunato et al. 2017)", "algorithm")
+    # --- learning rule
+    n_step: int = _f(3, "n of n-step double Q-learning (Ape-X: 3)", "learning rule")
+    gamma: float = _f(0.99, "discount per env step", "learning rule")
+    lr: float = _f(5e-4, "Adam learning rate", "learning rule")
+    adam_eps: float = _f(1.5e-4, "Adam epsilon (Rainbow's value)", "learning rule")
+    batch_size: int = _f(64, "learner batch size (transitions)", "learning rule")
+    grad_clip: float = _f(10.0, "gradient-norm clip (Ape-X: 40; 10 here, smaller nets)", "learning rule")
+    target_update_interval: int = _f(1000, "learner updates between target-network copies", "learning rule")
+    train_freq: float = _f(
+        1.0, "env steps per learner update in the sequential trainer (SB3's train_freq)", "learning rule"
+    )
+    learning_starts: int = _f(2000, "transitions in replay before the first update", "learning rule")
+    # --- exploration (DQN only)
+    epsilon_schedule: str = _f(
+        "exp", "exp: the paper's eps0*exp(-t/k); linear: eps0 -> floor over k", "exploration"
+    )
+    epsilon0: float = _f(1.0, "initial epsilon (paper: 1.0)", "exploration")
+    epsilon_decay_steps: float = _f(
+        50_000.0,
+        "k of eps0*exp(-t/k), in env steps; the paper's 'k=1000k' is ambiguous, see docs",
+        "exploration",
+    )
+    epsilon_floor: float = _f(0.01, "lowest epsilon of the sequential schedule", "exploration")
+    apex_epsilon_base: float = _f(0.4, "Ape-X per-actor eps_i = base^(1 + alpha*i/(N-1))", "exploration")
+    apex_epsilon_alpha: float = _f(7.0, "alpha of the Ape-X per-actor epsilons", "exploration")
+    # --- replay
+    replay_capacity: int = _f(100_000, "replay capacity in transitions (paper: 100,000)", "replay")
+    prioritized: bool = _f(True, "prioritized replay (False: uniform)", "replay")
+    priority_alpha: float = _f(0.6, "priority exponent alpha (Ape-X: 0.6)", "replay")
+    priority_beta0: float = _f(
+        0.4, "initial importance-sampling exponent, annealed to 1 (Ape-X: 0.4)", "replay"
+    )
+    priority_eps: float = _f(1e-6, "added to |TD| before the exponent", "replay")
+    # --- environment
+    obs: str = _f("state", "observation type: state or pixels", "environment")
+    env_preset: str = _f("baseline", "baseline, half-speed, double-speed or changing", "environment")
+    refraction_speed: float | None = _f(None, "override the preset's layer speed ratio (> 0)", "environment")
+    envs: int = _f(8, "games per actor (vector env size K)", "environment")
+    frame_stack: int = _f(4, "frames per pixel observation", "environment")
+    points_to_win: int = _f(20, "an episode ends when either side reaches it (paper: 20)", "environment")
+    max_episode_steps: int = _f(20_000, "truncation, in env steps of one game", "environment")
+    # --- distributed (num_actors >= 1)
+    num_actors: int = _f(0, "0: sequential, no Ray; N >= 1: Ape-X with N Ray actors", "distributed")
+    replay_shards: int = _f(1, "replay actors (shards) beside the learner", "distributed")
+    samples_per_insert: float = _f(
+        8.0, "rate limiter: learner samples per inserted transition (0 turns it off)", "distributed"
+    )
+    samples_per_insert_tolerance: float = _f(
+        0.5, "rate limiter error buffer, as a fraction of samples_per_insert x min size", "distributed"
+    )
+    actor_batch: int = _f(
+        50, "n-step transitions an actor batches before one replay call (Ape-X: 50)", "distributed"
+    )
+    weight_sync_interval: int = _f(400, "actor env steps between weight pulls (Ape-X: 400)", "distributed")
+    ray_address: str | None = _f(
+        None, "join this Ray cluster instead of starting one on 127.0.0.1", "distributed"
+    )
+    actor_cpus: float = _f(
+        0.0,
+        "CPU resource each Ray actor reserves, may be fractional (0: min(1, free CPUs / num_actors))",
+        "distributed",
+    )
+    weights_publish_interval: int = _f(
+        20, "learner updates between weight publications (ray.put once per version)", "distributed"
+    )
+    # --- run
+    env_steps: int = _f(200_000, "training budget in env steps (all games, all actors)", "run")
+    seed: int = _f(0, "seed of envs, networks and replay", "run")
+    run_dir: str | None = _f(None, "run directory (default runs/<preset>__<algo>__<seed>__<time>)", "run")
+    device: str = _f("auto", "auto, cpu or cuda (learner)", "run")
+    precision: str = _f("fp32", "fp32 or bf16 (autocast; channels-last CNN)", "run")
+    torch_threads: int = _f(
+        0, "torch threads of the learner (0: auto, 1 for state observations, all cores for pixels)", "run"
+    )
+    eval_interval: int = _f(50_000, "env steps between greedy evaluations (0: only at the end)", "run")
+    eval_episodes: int = _f(5, "games per greedy evaluation", "run")
+    checkpoint_interval: int = _f(50_000, "env steps between checkpoints", "run")
+    metrics_port: int = _f(8000, "Prometheus exporter port (0: off)", "run")
+    metrics_host: str = _f("127.0.0.1", "Prometheus exporter address", "run")
+    progress: bool = _f(True, "progress bar on a terminal (a log line otherwise)", "run")
+
+    # ------------------------------------------------------------------ helpers
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (TOML- and msgpack-able); None values are left out."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+    def validate(self) -> TrainConfig:
+        """Raise ValueError naming the first bad value and its allowed range."""
+        _choice("algo", self.algo, ALGOS)
+        _choice("obs", self.obs, OBS_TYPES)
+        _choice("epsilon_schedule", self.epsilon_schedule, EPSILON_SCHEDULES)
+        _choice("device", self.device, DEVICES)
+        _choice("precision", self.precision, PRECISIONS)
+        from apex_pong.envs import ENV_PRESETS
+
+        _choice("env_preset", self.env_preset, tuple(ENV_PRESETS))
+        _int_at_least("n_step", self.n_step, 1)
+        _int_at_least("batch_size", self.batch_size, 1)
+        _int_at_least("target_update_interval", self.target_update_interval, 1)
+        _int_at_least("learning_starts", self.learning_starts, 0)
+        _int_at_least("replay_capacity", self.replay_capacity, 1)
+        _int_at_least("envs", self.envs, 1)
+        _int_at_least("frame_stack", self.frame_stack, 1)
+        _int_at_least("points_to_win", self.points_to_win, 1)
+        _int_at_least("max_episode_steps", self.max_episode_steps, 1)
+        _int_at_least("num_actors", self.num_actors, 0)
+        _int_at_least("replay_shards", self.replay_shards, 1)
+        _int_at_least("actor_batch", self.actor_batch, 1)
+        _int_at_least("weight_sync_interval", self.weight_sync_interval, 1)
+        _int_at_least("weights_publish_interval", self.weights_publish_interval, 1)
+        _int_at_least("env_steps", self.env_steps, 1)
+        _int_at_least("eval_interval", self.eval_interval, 0)
+        _int_at_least("eval_episodes", self.eval_episodes, 0)
+        _int_at_least("checkpoint_interval", self.checkpoint_interval, 1)
+        _int_at_least("torch_threads", self.torch_threads, 0)
+        _int_at_least("seed", self.seed, 0)
+        if not isinstance(self.metrics_port, int) or not 0 <= self.metrics_port <= 65535:
+            raise ValueError(f"metrics_port={self.metrics_port!r} is out of range; allowed: 0..65535")
+        if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
+            raise ValueError(f"hidden={self.hidden!r} is invalid; allowed: a non-empty list of ints >= 1")
+        _in_range("gamma", self.gamma, 0.0, 1.0)
+        _in_range("epsilon0", self.epsilon0, 0.0, 1.0)
+        _in_range("epsilon_floor", self.epsilon_floor, 0.0, 1.0)
+        _in_range("apex_epsilon_base", self.apex_epsilon_base, 0.0, 1.0)
+        _in_range("priority_beta0", self.priority_beta0, 0.0, 1.0)
+        _positive("lr", self.lr)
+        _positive("adam_eps", self.adam_eps)
+        _positive("grad_clip", self.grad_clip)
+        _positive("train_freq", self.train_freq)
+        _positive("epsilon_decay_steps", self.epsilon_decay_steps)
+        _positive("noisy_sigma0", self.noisy_sigma0)
+        _positive("priority_eps", self.priority_eps)
+        _at_least("priority_alpha", self.priority_alpha, 0.0)
+        _at_least("apex_epsilon_alpha", self.apex_epsilon_alpha, 0.0)
+        _at_least("samples_per_insert", self.samples_per_insert, 0.0)
+        _at_least("samples_per_insert_tolerance", self.samples_per_insert_tolerance, 0.0)
+        _at_least("actor_cpus", self.actor_cpus, 0.0)
+        if self.refraction_speed is not None:
+            _positive("refraction_speed", self.refraction_speed)
+        return self
+
+    def env_kwargs(self, preset: str | None = None) -> dict[str, Any]:
+        """Keyword arguments of `RefractivePongEnv` for this run (or for another preset)."""
+        from apex_pong.envs import make_env_kwargs
+
+        overrides: dict[str, Any] = {
+            "obs_type": self.obs,
+            "frame_stack": self.frame_stack,
+            "points_to_win": self.points_to_win,
+            "max_episode_steps": self.max_episode_steps,
+        }
+        if self.refraction_speed is not None and preset is None:
+            overrides["refraction_speed"] = self.refraction_speed
+        return make_env_kwargs(preset or self.env_preset, **overrides)
+
+
+def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r} is not allowed; allowed: {', '.join(allowed)}")
+
+
+def _int_at_least(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name}={value!r} is out of range; allowed: an integer >= {low}")
+
+
+def _in_range(name: str, value: Any, low: float, high: float) -> None:
+    if not isinstance(value, (int, float)) or not math.isfinite(value) or not low <= value <= high:
+        raise ValueError(f"{name}={value!r} is out of range; allowed: [{low}, {high}]")
+
+
+def _positive(name: str, value: Any) -> None:
+    if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name}={value!r} is out of range; allowed: a number > 0")
+
+
+def _at_least(name: str, value: Any, low: float) -> None:
+    if not isinstance(value, (int, float)) or not math.isfinite(value) or value < low:
+        raise ValueError(f"{name}={value!r} is out of range; allowed: a number >= {low}")
+
+
+FIELD_NAMES = tuple(f.name for f in fields(TrainConfig))
+
+
+def config_from_dict(values: dict[str, Any], base: TrainConfig | None = None) -> TrainConfig:
+    """Overlay `values` on `base` (defaults when None); unknown keys raise ValueError."""
+    unknown = sorted(set(values) - set(FIELD_NAMES))
+    if unknown:
+        raise ValueError(f"unknown setting(s) {', '.join(unknown)}; allowed: {', '.join(FIELD_NAMES)}")
+    cfg = dataclasses.replace(base or TrainConfig(), **_coerce(values))
+    return cfg
+
+
+def _coerce(values: dict[str, Any]) -> dict[str, Any]:
+    """Light type coercion for TOML values (ints where floats are expected)."""
+    out = dict(values)
+    types = {f.name: f.type for f in fields(TrainConfig)}
+    for key, value in values.items():
+        if types[key] in ("float", "float | None") and isinstance(value, int) and not isinstance(value, bool):
+            out[key] = float(value)
+    return out
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a settings file: flat keys, or keys under any [group] tables (merged)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            flat.update(value)
+        else:
+            flat[key] = value
+    return flat
+
+
+def resolve_config(file: str | Path | None, overrides: dict[str, Any]) -> TrainConfig:
+    """Defaults < settings file < CLI overrides; validated."""
+    cfg = TrainConfig()
+    if file is not None:
+        cfg = config_from_dict(load_toml(file), cfg)
+    cfg = config_from_dict(overrides, cfg)
+    return cfg.validate()
+
+
+def dump_toml(cfg: TrainConfig) -> str:
+    """The resolved settings as TOML text, grouped as in the dataclass."""
+    import tomli_w
+
+    groups: dict[str, dict[str, Any]] = {}
+    values = cfg.to_dict()
+    for f in fields(TrainConfig):
+        if f.name in values:
+            groups.setdefault(f.metadata["group"].replace(" ", "_"), {})[f.name] = values[f.name]
+    return tomli_w.dumps(groups)

@@ -1,0 +1,277 @@
+"""The sequential trainer (`apex-pong train --num-actors 0`): the paper's "DQN" and "Noisy".
+
+One process, no Ray: a vector env of `envs` games, the n-step adder, a (prioritized) replay and
+the learner core, the very objects the Ape-X actors and learner wrap. Every `train_freq` env steps
+(counted over all games) the learner takes one update; priorities go back to the replay; the
+target network is copied every `target_update_interval` updates; a greedy evaluation runs every
+`eval_interval` env steps and at the end.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from apex_pong.agents import DQNLearnerCore, Policy, exp_epsilon, linear_epsilon, resolve_device
+from apex_pong.config import TrainConfig
+from apex_pong.envs.vector import RefractivePongVectorEnv
+from apex_pong.replay import NStepAdder, make_replay
+from apex_pong.telemetry.metrics import Metrics
+from apex_pong.telemetry.progress import Progress
+from apex_pong.training.evaluate import evaluate
+from apex_pong.training.rundir import RunDir, save_checkpoint
+
+
+def learner_threads(cfg: TrainConfig) -> int:
+    """Torch threads for the learner. The MLP's matrices are too small to gain from a second
+    thread, and two threads on two busy cores were seen to slow a step 30x here."""
+    if cfg.torch_threads:
+        return cfg.torch_threads
+    return 1 if cfg.obs == "state" else max(1, torch.get_num_threads())
+
+
+def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int) -> DQNLearnerCore:
+    return DQNLearnerCore(
+        obs_shape=obs_shape,
+        num_actions=num_actions,
+        noisy=cfg.algo == "noisy",
+        dueling=cfg.dueling,
+        hidden=tuple(cfg.hidden),
+        sigma_0=cfg.noisy_sigma0,
+        lr=cfg.lr,
+        adam_eps=cfg.adam_eps,
+        grad_clip=cfg.grad_clip,
+        target_update_interval=cfg.target_update_interval,
+        device=str(resolve_device(cfg.device)),
+        precision=cfg.precision,
+        seed=cfg.seed,
+    )
+
+
+def open_metrics(cfg: TrainConfig, run_name: str, actors: list[int]) -> Metrics:
+    """The run's exporter; a busy port is a warning (the run goes on without an exporter)."""
+    try:
+        return Metrics(
+            run=run_name, algo=cfg.algo, port=cfg.metrics_port, host=cfg.metrics_host, actors=actors
+        )
+    except OSError as exc:
+        print(
+            f"apex-pong: warning: no metrics exporter on {cfg.metrics_host}:{cfg.metrics_port} ({exc})",
+            file=sys.stderr,
+        )
+        return Metrics(run=run_name, algo=cfg.algo, port=0, actors=actors)
+
+
+def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int | None = None, seed: int = 0):
+    return make_replay(
+        obs_type=cfg.obs,
+        capacity=capacity or cfg.replay_capacity,
+        obs_shape=obs_shape,
+        prioritized=cfg.prioritized,
+        alpha=cfg.priority_alpha,
+        beta0=cfg.priority_beta0,
+        eps=cfg.priority_eps,
+        seed=seed,
+        frame_stack=cfg.frame_stack,
+    )
+
+
+def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
+    if cfg.algo == "noisy":
+        return 0.0
+    if cfg.epsilon_schedule == "exp":
+        return exp_epsilon(env_steps, cfg.epsilon0, cfg.epsilon_decay_steps, cfg.epsilon_floor)
+    return linear_epsilon(env_steps, cfg.epsilon0, cfg.epsilon_floor, cfg.epsilon_decay_steps)
+
+
+class _StopFlag:
+    """Ctrl-C ends the run cleanly (checkpoint and summary written); a second one aborts."""
+
+    def __init__(self) -> None:
+        self.stop = False
+        self._old: Any = None
+
+    def __enter__(self) -> _StopFlag:
+        def handler(signum, frame):
+            if self.stop:
+                raise KeyboardInterrupt
+            self.stop = True
+
+        try:
+            self._old = signal.signal(signal.SIGINT, handler)
+        except ValueError:  # not the main thread
+            self._old = None
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train until `cfg.env_steps`; returns the summary also written to summary.json."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(learner_threads(cfg))
+    env_kwargs = cfg.env_kwargs()
+    venv = RefractivePongVectorEnv(cfg.envs, **env_kwargs)
+    obs_shape = tuple(venv.single_observation_space.shape)
+    num_actions = int(venv.single_action_space.n)
+    learner = make_learner(cfg, obs_shape, num_actions)
+    # One process: act with the learner's own online network (no weight copies).
+    policy = Policy.sharing(learner.online, seed=cfg.seed + 1)
+    replay = make_run_replay(cfg, obs_shape, seed=cfg.seed)
+    beta_horizon = max(1, cfg.env_steps)
+    adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
+
+    env_steps = 0
+    wall_offset = 0.0
+    seed_offset = 0
+    if resume is not None:
+        learner.load_state_dict(resume["learner"])
+        env_steps = int(resume["counters"]["env_steps"])
+        wall_offset = float(resume["counters"]["wall_time_s"])
+        seed_offset = int(resume["counters"].get("resumes", 0)) + 1
+    counters = {"resumes": seed_offset}
+
+    metrics = open_metrics(cfg, run.path.name, actors=[0])
+    progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=env_steps)
+    obs, info = venv.reset(seed=cfg.seed + 1000 * seed_offset)
+    adder.reset(obs)
+    ep_reward = np.zeros(cfg.envs, dtype=np.float64)
+    ep_length = np.zeros(cfg.envs, dtype=np.int64)
+    update_credit = 0.0
+    last_eval: dict[str, Any] | None = None
+    next_eval = env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
+    next_ckpt = env_steps + cfg.checkpoint_interval
+    stats: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    inserted_total = 0
+
+    def wall() -> float:
+        return wall_offset + time.perf_counter() - t0
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            run.checkpoint_path,
+            {
+                "config": cfg.to_dict(),
+                "learner": learner.state_dict(),
+                "counters": {
+                    "env_steps": env_steps,
+                    "learner_updates": learner.num_updates,
+                    "wall_time_s": wall(),
+                    "episodes": run.num_episodes,
+                    **counters,
+                },
+            },
+        )
+
+    with _StopFlag() as flag:
+        while env_steps < cfg.env_steps and not flag.stop:
+            epsilon = epsilon_at(cfg, env_steps)
+            actions = policy.act(obs, epsilon)
+            obs, reward, terminated, truncated, info = venv.step(actions)
+            env_steps += cfg.envs
+            ep_reward += reward
+            ep_length += 1
+            done = terminated | truncated
+            final_obs = info.get("final_obs") if done.any() else None
+            batch = adder.add(actions, reward, terminated, truncated, obs, final_obs)
+            if batch is not None:
+                inserted_total += replay.add(batch)
+            metrics.actor_steps(0, cfg.envs)
+            if done.any():
+                speeds = np.asarray(info["medium_speed"], dtype=np.float64)
+                for i in np.flatnonzero(done):
+                    run.log_episode(
+                        0, ep_reward[i], ep_length[i], env_steps, learner.num_updates, speeds[i], wall()
+                    )
+                    metrics.episode(0, float(ep_reward[i]), int(ep_length[i]))
+                    progress.episode(float(ep_reward[i]))
+                ep_reward[done] = 0.0
+                ep_length[done] = 0
+                metrics.medium_speed(float(speeds.mean()))
+            if len(replay) >= max(cfg.learning_starts, cfg.batch_size):
+                update_credit += cfg.envs / cfg.train_freq
+                replay.set_beta_progress(env_steps / beta_horizon)
+                while update_credit >= 1.0:
+                    update_credit -= 1.0
+                    t_s = time.perf_counter()
+                    sample = replay.sample(cfg.batch_size)
+                    t_u = time.perf_counter()
+                    stats = learner.update(sample)
+                    replay.update_priorities(sample["indices"], stats["priorities"])
+                    t_e = time.perf_counter()
+                    metrics.learner_update(stats["loss"], stats["q_mean"], t_e - t_u, stats["grad_norm"])
+                    metrics.replay_sample_seconds(t_u - t_s)
+            if env_steps % 1000 < cfg.envs:
+                metrics.actor_epsilon(0, epsilon)
+                metrics.replay(len(replay), replay.inserts, replay.samples)
+                metrics.weights(learner.weights_version)
+                if cfg.algo == "noisy":
+                    metrics.noisy_sigma(learner.noisy_sigma_mean())
+                progress.update(env_steps, learner.num_updates, run.avg_reward_10)
+            if env_steps >= next_eval:
+                next_eval += cfg.eval_interval
+                last_eval = evaluate(
+                    learner.online,
+                    env_kwargs,
+                    cfg.eval_episodes,
+                    seed=cfg.seed + 10_000,
+                    device=learner.device,
+                )
+                last_eval["env_steps"] = env_steps
+                progress.write(f"eval at {env_steps} env steps: mean reward {last_eval['mean_reward']:+.2f}")
+            if env_steps >= next_ckpt:
+                next_ckpt += cfg.checkpoint_interval
+                run.flush()
+                checkpoint()
+
+    progress.close()
+    interrupted = env_steps < cfg.env_steps
+    if cfg.eval_episodes and (last_eval is None or last_eval.get("env_steps") != env_steps):
+        last_eval = evaluate(
+            learner.online, env_kwargs, cfg.eval_episodes, seed=cfg.seed + 10_000, device=learner.device
+        )
+    run.flush()
+    checkpoint()
+    summary = {
+        "algo": cfg.algo,
+        "num_actors": 0,
+        "env_preset": cfg.env_preset,
+        "obs": cfg.obs,
+        "env_steps": env_steps,
+        "learner_updates": learner.num_updates,
+        "weights_version": learner.num_updates,
+        "episodes": run.num_episodes,
+        "wall_time_s": wall(),
+        "env_steps_per_s": (env_steps - (int(resume["counters"]["env_steps"]) if resume else 0))
+        / max(1e-9, time.perf_counter() - t0),
+        "final_avg_reward_10": run.avg_reward_10,
+        "eval": {"mean_reward": last_eval["mean_reward"], "episodes": last_eval["episodes"]}
+        if last_eval
+        else None,
+        "interrupted": interrupted,
+        "replay_inserts": inserted_total,
+        "last_loss": stats.get("loss"),
+    }
+    run.write_summary(summary)
+    run.close()
+    metrics.close()
+    venv.close()
+    return summary
+
+
+def resumed_config(saved: dict[str, Any], overrides: dict[str, Any]) -> TrainConfig:
+    """The saved settings of a run with CLI overrides (a larger --env-steps to extend it)."""
+    from apex_pong.config import config_from_dict
+
+    cfg = config_from_dict(saved)
+    return replace(config_from_dict(overrides, cfg)).validate()

@@ -1,0 +1,75 @@
+"""Settings: TOML + CLI precedence, unknown keys, validation messages."""
+
+from __future__ import annotations
+
+import pytest
+
+from apex_pong.config import TrainConfig, config_from_dict, dump_toml, load_toml, resolve_config
+
+
+def test_defaults_validate():
+    cfg = TrainConfig().validate()
+    assert cfg.algo == "dqn" and cfg.num_actors == 0
+
+
+def test_toml_then_cli_precedence(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('algo = "noisy"\n[replay]\nreplay_capacity = 5000\nbatch_size = 32\n')
+    cfg = resolve_config(path, {"batch_size": 16})
+    assert cfg.algo == "noisy"
+    assert cfg.replay_capacity == 5000
+    assert cfg.batch_size == 16  # the flag wins over the file
+
+
+def test_dump_roundtrip(tmp_path):
+    cfg = TrainConfig(algo="noisy", hidden=[64, 32], refraction_speed=0.5, env_preset="half-speed")
+    path = tmp_path / "config.toml"
+    path.write_text(dump_toml(cfg))
+    again = config_from_dict(load_toml(path))
+    assert again == cfg
+
+
+def test_unknown_key_is_an_error(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("learning_rate = 0.1\n")
+    with pytest.raises(ValueError, match=r"unknown setting.*learning_rate"):
+        resolve_config(path, {})
+
+
+def test_missing_and_broken_files(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        resolve_config(tmp_path / "nope.toml", {})
+    bad = tmp_path / "bad.toml"
+    bad.write_text("algo = \n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        resolve_config(bad, {})
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("algo", "ppo", r"algo='ppo' is not allowed; allowed: dqn, noisy"),
+        ("obs", "ram", r"obs='ram'"),
+        ("env_preset", "deep-sea", r"env_preset='deep-sea'"),
+        ("num_actors", -1, r"num_actors=-1 .*>= 0"),
+        ("envs", 0, r"envs=0 .*>= 1"),
+        ("gamma", 1.5, r"gamma=1.5 .*\[0.0, 1.0\]"),
+        ("lr", 0.0, r"lr=0.0 .*> 0"),
+        ("refraction_speed", -1.0, r"refraction_speed=-1.0 .*> 0"),
+        ("metrics_port", 70000, r"metrics_port=70000 .*0..65535"),
+        ("hidden", [], r"hidden=\[\]"),
+        ("device", "tpu", r"device='tpu'"),
+        ("precision", "fp8", r"precision='fp8'"),
+    ],
+)
+def test_bad_values_name_value_and_range(key, value, message):
+    with pytest.raises(ValueError, match=message):
+        config_from_dict({key: value}).validate()
+
+
+def test_env_kwargs_follow_preset_and_override():
+    kwargs = TrainConfig(env_preset="half-speed").env_kwargs()
+    assert kwargs["refraction_speed"] == pytest.approx(0.5)
+    kwargs = TrainConfig(env_preset="baseline", refraction_speed=1.7).env_kwargs()
+    assert kwargs["refraction_speed"] == pytest.approx(1.7)
+    assert TrainConfig(env_preset="changing").env_kwargs()["medium"] == "random_walk"
