@@ -121,7 +121,7 @@ def render_rgb(g: Geometry, paddle_height: float, bx: float, by: float, left_y: 
     s = width  # pixels per field unit on both axes
     c0, c1 = int(g.x0 * s), int(g.x1 * s)
     # Slower layers darker, faster brighter: blue intensity grows with the speed ratio.
-    shade = float(np.clip(60 + 60 * np.log2(max(medium_speed, 1e-6)) + 40, 20, 200))
+    shade = float(np.clip(110 + 50 * np.log2(max(medium_speed, 1e-6)), 50, 220))
     img[:, c0:c1] = (20, int(shade * 0.6), int(shade))
     img[:, width // 2] = (60, 60, 80)  # centre line
 
