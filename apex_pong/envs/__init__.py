@@ -4,6 +4,11 @@
 single env, ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` the numpy
 vector env). ``ENV_PRESETS`` holds the paper's four media; ``make_env_kwargs`` merges and
 validates.
+
+The env truncates by itself (``max_episode_steps``, default 20,000), so the registration sets no
+``TimeLimit``. Note that ``gymnasium.make(ENV_ID, max_episode_steps=N)`` is taken by gymnasium
+(it adds a ``TimeLimit(N)`` wrapper over the env's own limit); ``make_vec`` passes it to the
+vector env.
 """
 
 from __future__ import annotations
