@@ -1,0 +1,403 @@
+"""The Ape-X actor: K games, a policy copy, n-step transitions with initial priorities, weight pulls.
+
+This module owns three layers, thinnest last:
+
+- :class:`ActorCore` (no Ray): the actor's body. ``run_chunk(steps, transport)`` plays ``steps``
+  env steps (summed over its K games) with the vector env, the :class:`~apex_pong.agents.Policy`
+  and the :class:`~apex_pong.replay.NStepAdder` the sequential trainer also uses; it batches the
+  n-step transitions (``actor_batch`` at least), stamps them with initial priorities from its own
+  network (Ape-X) and hands them to the transport; every ``weight_sync_interval`` env steps it
+  asks the transport for newer weights. It returns the chunk's finished episodes and counters.
+- :class:`RayActorTransport`: the actor's side of the wire. ``send`` submits ``add`` to its replay
+  shard with ``.remote()`` and keeps at most ``max_in_flight`` adds outstanding; a refused add
+  (the rate limiter: actors too far ahead) is resent after a growing pause, and the actor steps no
+  env meanwhile (that is the throttle). Weight pulls are asynchronous: the request names the
+  version the actor holds and the learner answers None when it has nothing newer (no transfer),
+  else the ObjectRef of weights it ``ray.put`` once for that version. Every Ray call is timed
+  (``ray_seconds``) so the benchmark can report the share of an actor's time spent in Ray.
+- :class:`ApexActor`: the Ray actor shell (``torch.set_num_threads(1)``; built by
+  :func:`apex_actor_class` with fractional CPUs and ``max_restarts``).
+
+Exploration: DQN actor i of N uses Ape-X's fixed eps_i = base^(1 + alpha i / (N - 1)); noisy-net
+actors act greedily on their own noise (the policy's seed differs per actor and per restart).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import os
+import time
+from collections import deque
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from apex_pong.agents import Policy, apex_epsilons
+from apex_pong.config import TrainConfig, config_from_dict
+from apex_pong.replay import NStepAdder, batch_size, concat_batches
+
+__all__ = [
+    "ActorCore",
+    "ActorTransport",
+    "ApexActor",
+    "RayActorTransport",
+    "actor_epsilon",
+    "apex_actor_class",
+]
+
+
+def actor_epsilon(cfg: TrainConfig, actor_id: int, num_actors: int) -> float:
+    """Ape-X's per-actor epsilon for DQN; 0 for noisy-net (greedy on its own noise)."""
+    if cfg.algo == "noisy":
+        return 0.0
+    return float(apex_epsilons(num_actors, cfg.apex_epsilon_base, cfg.apex_epsilon_alpha)[actor_id])
+
+
+def actor_seed(cfg: TrainConfig, actor_id: int, incarnation: int = 0) -> int:
+    """Seed of actor ``actor_id``'s games, epsilon draws and noise (another one after a restart)."""
+    return (cfg.seed * 1_000_003 + 7919 * (actor_id + 1) + 104_729 * incarnation) % (2**31 - 1)
+
+
+def _as_config(cfg: TrainConfig | Mapping[str, Any]) -> TrainConfig:
+    return cfg if isinstance(cfg, TrainConfig) else config_from_dict(dict(cfg))
+
+
+class ActorTransport(Protocol):
+    """What :class:`ActorCore` needs from the wire (Ray, or a replay shard in the same process)."""
+
+    def send(self, batch: dict[str, np.ndarray]) -> None:
+        """Hand a batch to replay; may block while the replay asks the actor to back off."""
+
+    def request_weights(self, version: int) -> None:
+        """Ask for weights newer than ``version`` (no-op while a request is outstanding)."""
+
+    def poll_weights(self) -> tuple[Mapping[str, np.ndarray], int, int] | None:
+        """``(weights, version, newest_version)`` if a request came back with newer weights."""
+
+    def fetch_weights(self, version: int) -> tuple[Mapping[str, np.ndarray], int, int] | None:
+        """Blocking pull: newer weights than ``version`` or None."""
+
+    def flush(self) -> None:
+        """Wait until every batch sent so far is stored."""
+
+    def counters(self) -> dict[str, float]:
+        """Cumulative ``ray_seconds``, ``throttled_seconds``, ``refused``, ``weight_pulls``."""
+
+    def drain_pull_seconds(self) -> list[float]:
+        """Durations (request to weights in hand) of the pulls since the last call."""
+
+
+class ActorCore:
+    """The body of one Ape-X actor (see the module docstring).
+
+    Args:
+        cfg: the run's settings (``envs``, ``n_step``, ``gamma``, ``actor_batch``,
+            ``weight_sync_interval``, network and exploration fields).
+        actor_id: 0..N-1.
+        num_actors: N (for the Ape-X epsilons).
+        incarnation: 0 at first start, another number after a restart (fresh seeds).
+    """
+
+    def __init__(
+        self, cfg: TrainConfig | Mapping[str, Any], actor_id: int, num_actors: int, incarnation: int = 0
+    ) -> None:
+        from apex_pong.envs.vector import RefractivePongVectorEnv
+
+        cfg = _as_config(cfg)
+        if not 0 <= actor_id < num_actors:
+            raise ValueError(f"actor_id={actor_id!r} is out of range; allowed: 0..{num_actors - 1}")
+        self.cfg = cfg
+        self.actor_id = int(actor_id)
+        self.num_actors = int(num_actors)
+        self.seed = actor_seed(cfg, actor_id, incarnation)
+        self.venv = RefractivePongVectorEnv(cfg.envs, **cfg.env_kwargs())
+        self.num_envs = int(cfg.envs)
+        obs_shape = tuple(self.venv.single_observation_space.shape)
+        self.policy = Policy(
+            obs_shape,
+            int(self.venv.single_action_space.n),
+            noisy=cfg.algo == "noisy",
+            dueling=cfg.dueling,
+            hidden=tuple(cfg.hidden),
+            sigma_0=cfg.noisy_sigma0,
+            seed=self.seed,
+        )
+        self.adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
+        self.epsilon = actor_epsilon(cfg, actor_id, num_actors)
+        self.obs, _ = self.venv.reset(seed=self.seed)
+        self.adder.reset(self.obs)
+        self.ep_reward = np.zeros(self.num_envs, dtype=np.float64)
+        self.ep_length = np.zeros(self.num_envs, dtype=np.int64)
+        self._pending: list[dict[str, np.ndarray]] = []
+        self._pending_n = 0
+        self.env_steps = 0
+        self.episodes = 0
+        self.transitions_sent = 0
+        self.batches_sent = 0
+        self._next_sync = 0
+        self._newest_seen = -1
+
+    # ------------------------------------------------------------------ weights
+    def _apply(self, pulled: tuple[Mapping[str, np.ndarray], int, int] | None) -> int:
+        """Load pulled weights; returns the lag (newest - held) seen at the pull, in updates."""
+        if pulled is None:
+            return 0
+        weights, version, newest = pulled
+        lag = max(0, int(newest) - self.policy.version) if self.policy.version >= 0 else 0
+        self.policy.set_weights(weights, version)
+        self._newest_seen = max(self._newest_seen, int(newest))
+        return lag
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, transport: ActorTransport) -> None:
+        batch = self._pending[0] if len(self._pending) == 1 else concat_batches(self._pending)
+        self._pending = []
+        self._pending_n = 0
+        batch["priority"] = self.policy.initial_priorities(batch)
+        transport.send(batch)
+        self.transitions_sent += batch_size(batch)
+        self.batches_sent += 1
+
+    def flush(self, transport: ActorTransport) -> None:
+        """Send what is batched, however little, and wait for every add."""
+        if self._pending_n:
+            self._send(transport)
+        transport.flush()
+
+    # ------------------------------------------------------------------ the chunk
+    def run_chunk(self, steps: int, transport: ActorTransport) -> dict[str, Any]:
+        """Play at least ``steps`` env steps (whole vector steps); returns episodes and counters.
+
+        The result: ``actor``, ``steps`` (this chunk), ``env_steps`` (since the actor started),
+        ``episodes`` (``[reward, length, medium_speed]`` per finished game), ``epsilon``,
+        ``weights_version``, ``max_weights_lag`` (largest newest-minus-held version seen at a
+        pull), ``wall_seconds``, ``ray_seconds``, ``throttled_seconds`` (this chunk's), the
+        cumulative ``transitions_sent`` and ``weight_pulls``.
+        """
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise ValueError(f"steps={steps!r} is out of range; allowed: an integer >= 1")
+        t0 = time.perf_counter()
+        before = transport.counters()
+        if self.policy.version < 0:  # first chunk: act with the learner's weights, not a random init
+            self._apply(transport.fetch_weights(self.policy.version))
+            self._next_sync = self.env_steps + self.cfg.weight_sync_interval
+        start = self.env_steps
+        target = start + int(steps)
+        episodes: list[list[float]] = []
+        max_lag = 0
+        cfg = self.cfg
+        k = self.num_envs
+        while self.env_steps < target:
+            if self.env_steps >= self._next_sync:
+                transport.request_weights(self.policy.version)
+                self._next_sync = self.env_steps + cfg.weight_sync_interval
+            pulled = transport.poll_weights()
+            if pulled is not None:
+                max_lag = max(max_lag, self._apply(pulled))
+            actions = self.policy.act(self.obs, self.epsilon)
+            self.obs, reward, terminated, truncated, info = self.venv.step(actions)
+            self.env_steps += k
+            self.ep_reward += reward
+            self.ep_length += 1
+            done = terminated | truncated
+            any_done = bool(done.any())
+            batch = self.adder.add(
+                actions, reward, terminated, truncated, self.obs, info.get("final_obs") if any_done else None
+            )
+            if batch is not None:
+                self._pending.append(batch)
+                self._pending_n += batch_size(batch)
+                if self._pending_n >= cfg.actor_batch:
+                    self._send(transport)
+            if any_done:
+                speeds = np.broadcast_to(np.asarray(info.get("medium_speed", 1.0), dtype=np.float64), (k,))
+                for i in np.flatnonzero(done):
+                    episodes.append([float(self.ep_reward[i]), int(self.ep_length[i]), float(speeds[i])])
+                self.ep_reward[done] = 0.0
+                self.ep_length[done] = 0
+                self.episodes += int(done.sum())
+        after = transport.counters()
+        return {
+            "actor": self.actor_id,
+            "steps": int(self.env_steps - start),
+            "env_steps": int(self.env_steps),
+            "episodes": episodes,
+            "epsilon": self.epsilon,
+            "weights_version": int(self.policy.version),
+            "newest_version_seen": int(self._newest_seen),
+            "max_weights_lag": int(max_lag),
+            "wall_seconds": time.perf_counter() - t0,
+            "ray_seconds": after["ray_seconds"] - before["ray_seconds"],
+            "throttled_seconds": after["throttled_seconds"] - before["throttled_seconds"],
+            "refused": int(after["refused"] - before["refused"]),
+            "weight_pull_seconds": transport.drain_pull_seconds(),
+            "transitions_sent": int(self.transitions_sent),
+            "weight_pulls": int(after["weight_pulls"]),
+        }
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+class RayActorTransport:
+    """The actor's side of the wire over Ray (see the module docstring).
+
+    Args:
+        replay: the actor's replay shard (an actor handle).
+        learner: the learner actor's handle (``get_weights(version)``).
+        max_in_flight: adds outstanding at most (1 or 2: the actor never floods the shard).
+        backoff_s: first and largest pause before resending a refused batch.
+    """
+
+    def __init__(
+        self,
+        replay: Any,
+        learner: Any,
+        max_in_flight: int = 2,
+        backoff_s: tuple[float, float] = (0.002, 0.05),
+    ) -> None:
+        if max_in_flight < 1:
+            raise ValueError(f"max_in_flight={max_in_flight!r} is out of range; allowed: an integer >= 1")
+        self.replay = replay
+        self.learner = learner
+        self.max_in_flight = int(max_in_flight)
+        self.backoff_s = backoff_s
+        self._inflight: deque[tuple[concurrent.futures.Future, dict[str, np.ndarray]]] = deque()
+        self._weights_request: concurrent.futures.Future | None = None
+        self._request_t = 0.0
+        self.ray_seconds = 0.0
+        self.throttled_seconds = 0.0
+        self.refused = 0
+        self.weight_pulls = 0
+        self._pull_seconds: deque[float] = deque(maxlen=64)
+
+    # ------------------------------------------------------------------ adds
+    def _submit(self, batch: dict[str, np.ndarray]) -> concurrent.futures.Future:
+        t = time.perf_counter()
+        fut = self.replay.add.remote(batch).future()
+        self.ray_seconds += time.perf_counter() - t
+        return fut
+
+    def _settle(self, fut: concurrent.futures.Future, batch: dict[str, np.ndarray]) -> None:
+        """Wait for one add; resend it after a pause until the shard takes it."""
+        t = time.perf_counter()
+        accepted = fut.result()
+        self.ray_seconds += time.perf_counter() - t
+        delay = self.backoff_s[0]
+        while not accepted:
+            self.refused += 1
+            time.sleep(delay)
+            self.throttled_seconds += delay
+            delay = min(2 * delay, self.backoff_s[1])
+            fut = self._submit(batch)
+            t = time.perf_counter()
+            accepted = fut.result()
+            self.ray_seconds += time.perf_counter() - t
+
+    def send(self, batch: dict[str, np.ndarray]) -> None:
+        while self._inflight and self._inflight[0][0].done():
+            self._settle(*self._inflight.popleft())
+        while len(self._inflight) >= self.max_in_flight:
+            self._settle(*self._inflight.popleft())
+        self._inflight.append((self._submit(batch), batch))
+
+    def flush(self) -> None:
+        while self._inflight:
+            self._settle(*self._inflight.popleft())
+
+    # ------------------------------------------------------------------ weights
+    def request_weights(self, version: int) -> None:
+        if self._weights_request is not None:
+            return
+        t = time.perf_counter()
+        self._request_t = t
+        self._weights_request = self.learner.get_weights.remote(int(version)).future()
+        self.ray_seconds += time.perf_counter() - t
+
+    def _resolve(self, reply: Any) -> tuple[Mapping[str, np.ndarray], int, int] | None:
+        import ray
+
+        if reply is None:
+            return None
+        version, ref, newest = reply
+        t = time.perf_counter()
+        weights = ray.get(ref)
+        self.ray_seconds += time.perf_counter() - t
+        self.weight_pulls += 1
+        self._pull_seconds.append(time.perf_counter() - self._request_t)
+        return weights, int(version), int(newest)
+
+    def poll_weights(self) -> tuple[Mapping[str, np.ndarray], int, int] | None:
+        fut = self._weights_request
+        if fut is None or not fut.done():
+            return None
+        self._weights_request = None
+        t = time.perf_counter()
+        reply = fut.result()
+        self.ray_seconds += time.perf_counter() - t
+        return self._resolve(reply)
+
+    def fetch_weights(self, version: int) -> tuple[Mapping[str, np.ndarray], int, int] | None:
+        self.request_weights(version)
+        fut = self._weights_request
+        self._weights_request = None
+        t = time.perf_counter()
+        reply = fut.result()
+        self.ray_seconds += time.perf_counter() - t
+        return self._resolve(reply)
+
+    def counters(self) -> dict[str, float]:
+        return {
+            "ray_seconds": self.ray_seconds,
+            "throttled_seconds": self.throttled_seconds,
+            "refused": self.refused,
+            "weight_pulls": self.weight_pulls,
+        }
+
+    def drain_pull_seconds(self) -> list[float]:
+        recent = list(self._pull_seconds)
+        self._pull_seconds.clear()
+        return recent
+
+
+class ApexActor:
+    """Ray actor shell around :class:`ActorCore` and :class:`RayActorTransport`."""
+
+    def __init__(
+        self, cfg: Mapping[str, Any], actor_id: int, num_actors: int, replay: Any, learner: Any
+    ) -> None:
+        import ray
+
+        torch.set_num_threads(1)  # many actors share the cores; batch-K inference is small
+        ctx = ray.get_runtime_context()
+        # A restarted actor plays new games rather than replaying its first life's seeds.
+        incarnation = (
+            int.from_bytes(os.urandom(2), "little") + 1 if ctx.was_current_actor_reconstructed else 0
+        )
+        self.core = ActorCore(cfg, actor_id, num_actors, incarnation=incarnation)
+        self.transport = RayActorTransport(replay, learner)
+        self.incarnation = incarnation
+
+    def run_chunk(self, steps: int) -> dict[str, Any]:
+        result = self.core.run_chunk(steps, self.transport)
+        result["incarnation"] = self.incarnation
+        result["pid"] = os.getpid()
+        return result
+
+    def flush(self) -> int:
+        self.core.flush(self.transport)
+        return self.core.transitions_sent
+
+    def ping(self) -> int:
+        return os.getpid()
+
+
+def apex_actor_class(num_cpus: float, max_restarts: int = -1) -> Any:
+    """The Ray actor class of :class:`ApexActor` with ``num_cpus`` (may be fractional)."""
+    import ray
+
+    return ray.remote(ApexActor).options(
+        num_cpus=float(num_cpus), max_restarts=max_restarts, max_task_retries=0
+    )

@@ -1,0 +1,330 @@
+"""The Ape-X learner: DQNLearnerCore fed from the replay shards with requests kept in flight.
+
+This module owns:
+
+- :class:`LearnerLoop` (no Ray): the learner thread's body. It keeps ``prefetch`` (>= 2) sample
+  requests outstanding across the shards (round robin), so a batch is already on its way while
+  the optimizer runs; it applies :meth:`DQNLearnerCore.update` to each batch that arrives, sends
+  the new priorities back to that batch's shard without waiting, and every
+  ``weights_publish_interval`` updates publishes the online weights. A shard that answers None
+  (below its minimum size, or the learner too far ahead of the ratio) is asked again after a
+  short, growing pause. Everything it touches on the core happens under one lock, so
+  ``state_dict`` and ``stats`` may be called from other threads.
+- :class:`RayLearnerTransport`: sample requests as ``shard.sample.remote(...)`` futures,
+  fire-and-forget priority updates (a bounded number outstanding), and the weights put into
+  the object store once per published version (``ray.put``).
+- :class:`ApexLearner`: the Ray actor shell (a threaded actor: the loop runs in its own thread
+  while ``get_weights``, ``stats``, ``state_dict`` and ``set_progress`` are served beside it).
+
+Weights versions are the core's update count at publication time, so an actor's lag
+(``apex_actor_weights_lag``) is in learner updates, as in the sequential trainer's summary.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import threading
+import time
+import traceback
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from apex_pong.agents import DQNLearnerCore
+from apex_pong.config import TrainConfig, config_from_dict
+
+__all__ = ["ApexLearner", "LearnerLoop", "LearnerTransport", "RayLearnerTransport", "apex_learner_class"]
+
+
+class LearnerTransport(Protocol):
+    """What :class:`LearnerLoop` needs from the wire."""
+
+    num_shards: int
+
+    def sample(self, shard: int, batch_size: int, beta_progress: float | None) -> concurrent.futures.Future:
+        """A future of a sampled batch (or None when the shard refuses)."""
+
+    def update_priorities(self, shard: int, indices: np.ndarray, priorities: np.ndarray) -> None:
+        """Send new priorities; must not wait for the shard."""
+
+    def publish(self, version: int, weights: Mapping[str, np.ndarray]) -> None:
+        """Make ``weights`` the newest ones actors can pull."""
+
+
+class LearnerLoop:
+    """The learner thread's body (see the module docstring).
+
+    Args:
+        core: the learner core (networks, optimizer, target sync).
+        transport: shards and weight publication.
+        batch_size: transitions per update.
+        prefetch: sample requests kept in flight (>= 1; 2 or more hides the round trip).
+        publish_interval: updates between weight publications (>= 1).
+        idle_s: first and largest pause before asking a refusing shard again.
+    """
+
+    def __init__(
+        self,
+        core: DQNLearnerCore,
+        transport: LearnerTransport,
+        batch_size: int,
+        prefetch: int = 2,
+        publish_interval: int = 20,
+        idle_s: tuple[float, float] = (0.001, 0.02),
+    ) -> None:
+        for name, value in (
+            ("batch_size", batch_size),
+            ("prefetch", prefetch),
+            ("publish_interval", publish_interval),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}={value!r} is out of range; allowed: an integer >= 1")
+        self.core = core
+        self.transport = transport
+        self.batch_size = batch_size
+        self.prefetch = prefetch
+        self.publish_interval = publish_interval
+        self.idle_s = idle_s
+        self.lock = threading.Lock()
+        self.stop_event = threading.Event()
+        self.beta_progress: float | None = None
+        self.published_version = -1
+        self.error: str | None = None
+        self.refused_samples = 0
+        self._next_shard = 0
+        self._refusals_in_a_row = 0
+        self._last: dict[str, float] = {}
+        # Accumulated between stats() calls.
+        self._step_seconds = 0.0
+        self._wait_seconds = 0.0
+        self._updates_since = 0
+        self._t_start = time.perf_counter()
+        self._busy_seconds = 0.0
+
+    # ------------------------------------------------------------------ weights
+    def publish(self) -> int:
+        """Publish the online weights now; returns their version."""
+        with self.lock:
+            weights = self.core.get_weights()
+            version = self.core.weights_version
+        self.transport.publish(version, weights)
+        self.published_version = version
+        return version
+
+    # ------------------------------------------------------------------ the loop
+    def _request(self, inflight: list[tuple[int, concurrent.futures.Future]]) -> None:
+        shard = self._next_shard
+        self._next_shard = (shard + 1) % self.transport.num_shards
+        inflight.append((shard, self.transport.sample(shard, self.batch_size, self.beta_progress)))
+
+    def run(self, max_updates: int | None = None, timeout_s: float | None = None) -> None:
+        """Learn until :attr:`stop_event` is set (or ``max_updates`` updates or ``timeout_s`` seconds)."""
+        inflight: list[tuple[int, concurrent.futures.Future]] = []
+        start_updates = self.core.num_updates
+        deadline = None if timeout_s is None else time.perf_counter() + timeout_s
+        while not self.stop_event.is_set():
+            if max_updates is not None and self.core.num_updates - start_updates >= max_updates:
+                break
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+            while len(inflight) < self.prefetch:
+                self._request(inflight)
+            t_wait = time.perf_counter()
+            done, _ = concurrent.futures.wait(
+                [f for _, f in inflight], timeout=0.5, return_when=concurrent.futures.FIRST_COMPLETED
+            )
+            self._wait_seconds += time.perf_counter() - t_wait
+            if not done:
+                continue
+            # Oldest first among the finished ones: shards are served in turn.
+            idx = next(i for i, (_, f) in enumerate(inflight) if f in done)
+            shard, fut = inflight.pop(idx)
+            batch = fut.result()
+            if batch is None:
+                self.refused_samples += 1
+                self._refusals_in_a_row += 1
+                if self._refusals_in_a_row >= self.prefetch:
+                    pause = min(
+                        self.idle_s[1], self.idle_s[0] * 2 ** (self._refusals_in_a_row - self.prefetch)
+                    )
+                    self.stop_event.wait(pause)
+                continue
+            self._refusals_in_a_row = 0
+            self._learn(shard, batch)
+
+    def _learn(self, shard: int, batch: Mapping[str, np.ndarray]) -> None:
+        t0 = time.perf_counter()
+        with self.lock:
+            stats = self.core.update(batch)
+        t1 = time.perf_counter()
+        self.transport.update_priorities(shard, batch["indices"], stats["priorities"])
+        self._step_seconds += t1 - t0
+        self._busy_seconds += t1 - t0
+        self._updates_since += 1
+        self._last = {"loss": stats["loss"], "q_mean": stats["q_mean"], "grad_norm": stats["grad_norm"]}
+        if self.core.num_updates - max(self.published_version, 0) >= self.publish_interval:
+            self.publish()
+
+    def run_safely(self) -> None:
+        """:meth:`run` that records an exception in :attr:`error` instead of losing it in a thread."""
+        try:
+            self.run()
+        except BaseException as exc:  # the runner reads it from stats() and ends the run
+            self.error = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            self.traceback = traceback.format_exc()
+        finally:
+            self.stop_event.set()
+
+    # ------------------------------------------------------------------ reading
+    def stats(self) -> dict[str, Any]:
+        """Counters since the previous call plus the latest update's figures."""
+        with self.lock:
+            sigma = self.core.noisy_sigma_mean()
+            updates = self.core.num_updates
+        n = self._updates_since
+        out = {
+            "num_updates": updates,
+            "weights_version": self.published_version,
+            "updates": n,
+            "step_seconds_mean": self._step_seconds / n if n else None,
+            "wait_seconds": self._wait_seconds,
+            "refused_samples": self.refused_samples,
+            "noisy_sigma": sigma,
+            "busy_fraction": self._busy_seconds / max(1e-9, time.perf_counter() - self._t_start),
+            "error": self.error,
+            "running": not self.stop_event.is_set(),
+            **self._last,
+        }
+        self._step_seconds = 0.0
+        self._wait_seconds = 0.0
+        self._updates_since = 0
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        with self.lock:
+            return self.core.state_dict()
+
+
+class RayLearnerTransport:
+    """Sample requests, priority updates and weight publication over Ray.
+
+    Args:
+        shards: replay shard actor handles.
+        max_updates_in_flight: priority updates outstanding before the oldest is waited for.
+    """
+
+    def __init__(self, shards: Sequence[Any], max_updates_in_flight: int = 32) -> None:
+        if not shards:
+            raise ValueError("shards is empty; allowed: at least one replay shard")
+        self.shards = list(shards)
+        self.num_shards = len(self.shards)
+        self.max_updates_in_flight = max_updates_in_flight
+        self._updates: collections.deque[concurrent.futures.Future] = collections.deque()
+        self.published: tuple[int, Any] | None = None
+
+    def sample(self, shard: int, batch_size: int, beta_progress: float | None) -> concurrent.futures.Future:
+        return self.shards[shard].sample.remote(batch_size, beta_progress).future()
+
+    def update_priorities(self, shard: int, indices: np.ndarray, priorities: np.ndarray) -> None:
+        while self._updates and self._updates[0].done():
+            self._updates.popleft().result()  # raises if the shard died
+        if len(self._updates) >= self.max_updates_in_flight:
+            self._updates.popleft().result()
+        self._updates.append(self.shards[shard].update_priorities.remote(indices, priorities).future())
+
+    def publish(self, version: int, weights: Mapping[str, np.ndarray]) -> None:
+        import ray
+
+        ref = ray.put(dict(weights))
+        self.published = (int(version), ref)  # one tuple assignment: readers see old or new, whole
+
+
+class ApexLearner:
+    """Ray actor shell: the learner core, its loop in a thread, weights served beside it.
+
+    Args:
+        cfg: the run's settings as a dict.
+        obs_shape, num_actions: the env's.
+        shards: replay shard handles.
+        state: a learner ``state_dict`` to resume from (or None).
+        torch_threads: intra-op threads of the learner's torch.
+    """
+
+    def __init__(
+        self,
+        cfg: Mapping[str, Any],
+        obs_shape: Sequence[int],
+        num_actions: int,
+        shards: Sequence[Any],
+        state: Mapping[str, Any] | None = None,
+        torch_threads: int = 1,
+    ) -> None:
+        from apex_pong.training.sequential import make_learner
+
+        torch.set_num_threads(max(1, int(torch_threads)))
+        self.cfg: TrainConfig = config_from_dict(dict(cfg))
+        self.core = make_learner(self.cfg, tuple(obs_shape), int(num_actions))
+        if state is not None:
+            self.core.load_state_dict(state)
+        self.transport = RayLearnerTransport(shards)
+        self.loop = LearnerLoop(
+            self.core,
+            self.transport,
+            batch_size=self.cfg.batch_size,
+            prefetch=max(2, self.cfg.replay_shards),
+            publish_interval=self.cfg.weights_publish_interval,
+        )
+        self.loop.publish()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> bool:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self.loop.run_safely, name="apex-learner", daemon=True)
+            self._thread.start()
+        return True
+
+    def stop(self, timeout_s: float = 30.0) -> int:
+        """Stop the loop (after its current update); returns the update count."""
+        self.loop.stop_event.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        return self.core.num_updates
+
+    def get_weights(self, version: int) -> tuple[int, Any, int] | None:
+        """None when ``version`` is the newest published, else ``(version, ObjectRef, version)``."""
+        published = self.transport.published
+        if published is None or published[0] == version:
+            return None
+        return published[0], published[1], published[0]
+
+    def set_progress(self, fraction: float) -> None:
+        """Where the run is (env steps / budget): anneals the replay's IS exponent beta."""
+        self.loop.beta_progress = min(1.0, max(0.0, float(fraction)))
+
+    def stats(self) -> dict[str, Any]:
+        return self.loop.stats()
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.loop.state_dict()
+
+    def ping(self) -> bool:
+        return True
+
+
+def apex_learner_class(num_cpus: float, node_id: str | None = None, max_concurrency: int = 8) -> Any:
+    """The Ray actor class of :class:`ApexLearner` (threaded, pinned to ``node_id`` if given)."""
+    import ray
+
+    options: dict[str, Any] = {
+        "num_cpus": float(num_cpus),
+        "max_restarts": 0,
+        "max_concurrency": max_concurrency,
+    }
+    if node_id is not None:
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        options["scheduling_strategy"] = NodeAffinitySchedulingStrategy(node_id=node_id, soft=False)
+    return ray.remote(ApexLearner).options(**options)

@@ -1,0 +1,137 @@
+"""A replay shard: one prioritized FIFO buffer behind a samples-per-insert rate limiter.
+
+This module owns :class:`ReplayShard`, the body of the Ape-X replay actor, and
+:func:`replay_shard_actor`, its Ray shell (``num_cpus=0``, placed on the learner's node). The
+buffer itself is :func:`apex_pong.replay.make_replay` (the sequential trainer's, unchanged); the
+shard only adds the rate limiter, beta annealing driven by the learner, and counters.
+
+Calls (all return at once; nothing here blocks):
+
+- ``add(batch) -> bool``: a wire-format batch from an actor (with the actor's initial
+  priorities); False means "refused, back off and send it again" (the limiter says the
+  actors are too far ahead of the learner).
+- ``sample(batch_size, beta_progress) -> dict | None``: a sampled batch, or None while the
+  replay is below its minimum size or the learner is too far ahead (the learner asks again).
+- ``update_priorities(indices, priorities) -> int``: new |TD| of sampled transitions; updates
+  for transitions evicted since they were sampled are dropped by the buffer (insert ids).
+- ``stats() -> dict``: the buffer's counters plus the limiter's refusals.
+
+A sample's arrays are the buffer's preallocated ones (overwritten by the next sample); Ray
+serialises a method's return value before it runs the next call of this (single-threaded)
+actor, so no copy is made here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from apex_pong.apex.rate_limiter import SampleToInsertRatio, error_buffer_for
+from apex_pong.config import TrainConfig
+from apex_pong.replay import make_replay
+
+__all__ = ["ReplayShard", "make_shard_limiter", "replay_shard_actor", "shard_capacity", "shard_min_size"]
+
+
+def shard_capacity(cfg: TrainConfig) -> int:
+    """Each shard's capacity: the run's replay capacity split evenly."""
+    return max(1, math.ceil(cfg.replay_capacity / cfg.replay_shards))
+
+
+def shard_min_size(cfg: TrainConfig) -> int:
+    """Transitions a shard holds before its first sample (``learning_starts`` split evenly)."""
+    return max(1, math.ceil(max(cfg.learning_starts, cfg.batch_size) / cfg.replay_shards))
+
+
+def make_shard_limiter(cfg: TrainConfig) -> SampleToInsertRatio:
+    """The rate limiter of one shard from the run's settings."""
+    min_size = shard_min_size(cfg)
+    buffer = error_buffer_for(cfg.samples_per_insert, min_size, cfg.samples_per_insert_tolerance)
+    return SampleToInsertRatio(cfg.samples_per_insert, min_size, buffer, min_buffer=cfg.batch_size)
+
+
+class ReplayShard:
+    """One shard of the distributed replay (no Ray here; :func:`replay_shard_actor` wraps it).
+
+    Args:
+        cfg: the run's settings (replay group, ``batch_size``, ``learning_starts``, limiter).
+        obs_shape: the env's single observation shape.
+        shard_id: this shard's number (seeds its sampling).
+    """
+
+    def __init__(
+        self, cfg: TrainConfig | Mapping[str, Any], obs_shape: tuple[int, ...], shard_id: int = 0
+    ) -> None:
+        if not isinstance(cfg, TrainConfig):
+            from apex_pong.config import config_from_dict
+
+            cfg = config_from_dict(dict(cfg))
+        self.shard_id = int(shard_id)
+        self.replay = make_replay(
+            obs_type=cfg.obs,
+            capacity=shard_capacity(cfg),
+            obs_shape=tuple(obs_shape),
+            prioritized=cfg.prioritized,
+            alpha=cfg.priority_alpha,
+            beta0=cfg.priority_beta0,
+            eps=cfg.priority_eps,
+            seed=cfg.seed * 1000 + 17 + self.shard_id,
+            frame_stack=cfg.frame_stack,
+        )
+        self.limiter = make_shard_limiter(cfg)
+        self.refused_inserts = 0
+        self.refused_samples = 0
+
+    def add(self, batch: Mapping[str, np.ndarray]) -> bool:
+        """Insert an actor's batch; False (nothing stored) when the limiter refuses it."""
+        if not self.limiter.can_insert(self.replay.inserts, self.replay.samples):
+            self.refused_inserts += 1
+            return False
+        self.replay.add(batch)
+        return True
+
+    def sample(self, batch_size: int, beta_progress: float | None = None) -> dict[str, np.ndarray] | None:
+        """A sampled batch, or None when the minimum size or the ratio does not allow it yet."""
+        if len(self.replay) == 0 or not self.limiter.can_sample(
+            self.replay.inserts, self.replay.samples, batch_size
+        ):
+            self.refused_samples += 1
+            return None
+        if beta_progress is not None:
+            self.replay.set_beta_progress(beta_progress)
+        return self.replay.sample(batch_size)
+
+    def update_priorities(self, indices: np.ndarray, priorities: np.ndarray) -> int:
+        """Apply new priorities; returns how many were fresh (stale ones are dropped)."""
+        return self.replay.update_priorities(indices, priorities)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters: the buffer's ``state()`` plus ``refused_inserts``, ``refused_samples``."""
+        st = self.replay.state()
+        st.update(
+            shard=self.shard_id,
+            refused_inserts=self.refused_inserts,
+            refused_samples=self.refused_samples,
+            samples_per_insert_target=self.limiter.samples_per_insert,
+            min_size=self.limiter.min_size,
+            error_buffer=self.limiter.error_buffer,
+        )
+        return st
+
+    def ping(self) -> bool:
+        return True
+
+
+def replay_shard_actor(node_id: str | None = None) -> Any:
+    """The Ray actor class of a shard: no CPU reserved, pinned to ``node_id`` (the learner's node)."""
+    import ray
+
+    options: dict[str, Any] = {"num_cpus": 0, "max_restarts": 0}
+    if node_id is not None:
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        options["scheduling_strategy"] = NodeAffinitySchedulingStrategy(node_id=node_id, soft=False)
+    return ray.remote(ReplayShard).options(**options)

@@ -1,0 +1,605 @@
+"""The Ape-X runner (`apex-pong train --num-actors N`): wires actors, replay shards and the learner on Ray.
+
+This module owns :func:`train_distributed` (the distributed counterpart of
+``training.sequential.train_sequential``: same run directory, same checkpoint payload, same
+summary plus ``weights_version``, ``num_actors`` and ``actor_restarts``), :func:`check_ray_address`
+(an unreachable ``--ray-address`` is a ValueError before anything is written) and
+:func:`start_ray` (a local Ray whose every port is on 127.0.0.1).
+
+Topology (RLlib's Ape-X, Acme's "the distributed agent is the single-process agent placed
+differently"): ``replay_shards`` replay actors (``num_cpus=0``) and the learner actor on the
+driver's node; N actors anywhere, each with a fractional CPU. Actor i pushes to shard
+``i % replay_shards``; the learner pulls from all shards; actors pull weights from the learner.
+The runner (this process) drives each actor in chunks of env steps (``run_chunk``), so it gets
+the finished episodes with every chunk, notices a dead actor from the chunk's RayActorError (Ray
+restarts it: ``max_restarts=-1``), and keeps the env-step budget exact. It polls the learner and
+the shards about twice a second for the metrics, the progress bar and beta annealing.
+
+Loopback: ``ray.init(_node_ip_address="127.0.0.1")`` alone is not enough in Ray 2.60: it maps
+127.0.0.1 to the host's routable address and the GCS, raylet, workers and agents listen there
+(or on all addresses). With ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` in the environment of the
+driver and of the processes it starts, Ray resolves the node to the loopback address and binds
+every server to 127.0.0.1 (verified with ``ss -ltn`` in tests/integration/test_apex.py).
+
+Learner threads: ``torch_threads`` when set, else the CPUs not taken by actors (at least 1).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from apex_pong.config import TrainConfig
+from apex_pong.training.rundir import RunDir, save_checkpoint
+
+__all__ = ["check_ray_address", "start_ray", "train_distributed"]
+
+LOOPBACK = "127.0.0.1"
+LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+CHUNK_STEPS = 2000  # env steps per run_chunk call: ~0.1-1 s of an actor's time
+POLL_S = 0.5
+MAX_FAILURES_IN_A_ROW = 20  # an actor that never finishes a chunk again is given up on
+
+
+class RunFailed(Exception):
+    """A replay shard or the learner failed: the run ends (checkpoint and summary still written)."""
+
+
+# ---------------------------------------------------------------------- Ray setup
+def _split_address(address: str) -> tuple[str, int]:
+    text = address.split("://", 1)[-1]
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(
+            f"ray_address={address!r} is invalid; "
+            "allowed: HOST:PORT of a Ray head (e.g. 127.0.0.1:6379) or 'auto'"
+        )
+    return host.strip("[]"), int(port)
+
+
+def check_ray_address(cfg: TrainConfig, timeout_s: float = 3.0) -> None:
+    """Raise ValueError naming ``cfg.ray_address`` when no Ray head answers there (no-op when unset)."""
+    address = cfg.ray_address
+    if not address:
+        return
+    if address == "auto":
+        try:
+            from ray._private.services import canonicalize_bootstrap_address_or_die
+
+            address = canonicalize_bootstrap_address_or_die("auto")
+        except Exception as exc:  # Ray raises ConnectionError and others when no cluster runs here
+            raise ValueError(
+                f"ray_address='auto' found no running Ray cluster on this machine ({exc}".splitlines()[0]
+                + "); allowed: HOST:PORT of a running Ray head, or leave it unset"
+            ) from None
+    host, port = _split_address(address)
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ValueError(
+            f"ray_address={cfg.ray_address!r} is unreachable ({reason}); "
+            "allowed: HOST:PORT of a running Ray head, or leave it unset to start Ray on 127.0.0.1"
+        ) from None
+
+
+def _loopback_environment() -> None:
+    """Make this process and every Ray process it starts resolve the node to 127.0.0.1."""
+    os.environ.update(LOOPBACK_ENV)
+    constants = sys.modules.get("ray._private.ray_constants")
+    if constants is not None:  # ray already imported: its import-time reading of the variable
+        constants.ENABLE_RAY_CLUSTER = False
+
+
+def ray_temp_dir() -> str:
+    """A short temp dir for Ray's sockets (Unix socket paths are limited to ~107 bytes)."""
+    return f"/tmp/apex-ray-{os.getuid()}"
+
+
+def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
+    """Start a local Ray on 127.0.0.1 (or join ``address``); returns True if this call connected.
+
+    Already connected (a test fixture, a notebook): nothing is done and False is returned, so the
+    caller leaves the runtime to whoever started it.
+    """
+    import logging
+
+    if address is None:
+        _loopback_environment()
+    import ray
+
+    if ray.is_initialized():
+        return False
+    common: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING}
+    if address is not None:
+        try:
+            ray.init(address=address, **common)
+        except Exception as exc:  # version or token mismatch, a head that is not Ray, ...
+            raise ValueError(
+                f"ray_address={address!r} could not be joined: {str(exc).splitlines()[0]}"
+            ) from None
+        return True
+    ray.init(
+        num_cpus=num_cpus or os.cpu_count() or 1,
+        include_dashboard=False,
+        dashboard_host=LOOPBACK,
+        _node_ip_address=LOOPBACK,
+        _temp_dir=ray_temp_dir(),
+        object_store_memory=1 << 30,
+        **common,
+    )
+    return True
+
+
+# ---------------------------------------------------------------------- the run
+@dataclass
+class _ActorSlot:
+    actor_id: int
+    handle: Any
+    ref: Any = None
+    steps: int = 0
+    alive: bool = True
+    restarting: bool = False
+    failures_in_a_row: int = 0
+    retry_at: float = 0.0
+    env_steps: int = 0
+    episodes: int = 0
+    epsilon: float = 0.0
+    weights_version: int = -1
+    max_weights_lag: int = 0
+    weight_pulls: int = 0
+    transitions_sent: int = 0
+    wall_seconds: float = 0.0
+    ray_seconds: float = 0.0
+    throttled_seconds: float = 0.0
+    refused: int = 0
+    restarts: int = 0
+    pulls_before: int = 0
+    sent_before: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def report(self) -> dict[str, Any]:
+        return {
+            "env_steps": self.env_steps,
+            "episodes": self.episodes,
+            "epsilon": self.epsilon,
+            "weights_version": self.weights_version,
+            "max_weights_lag": self.max_weights_lag,
+            "weight_pulls": self.weight_pulls + self.pulls_before,
+            "transitions_sent": self.transitions_sent + self.sent_before,
+            "ray_call_share": self.ray_seconds / self.wall_seconds if self.wall_seconds else None,
+            "throttled_share": self.throttled_seconds / self.wall_seconds if self.wall_seconds else None,
+            "refused_adds": self.refused,
+            "restarts": self.restarts,
+            "alive": self.alive,
+        }
+
+
+class _Runner:
+    def __init__(self, cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None) -> None:
+        self.cfg = cfg
+        self.run_dir = run
+        self.resume = resume
+        self.cfg_dict = cfg.to_dict()
+        self.error: str | None = None
+        self.env_steps = 0
+        self.wall_offset = 0.0
+        self.resumes = 0
+        self.actor_restarts = 0
+        if resume is not None:
+            counters = resume["counters"]
+            self.env_steps = int(counters["env_steps"])
+            self.wall_offset = float(counters["wall_time_s"])
+            self.resumes = int(counters.get("resumes", 0)) + 1
+            self.actor_restarts = int(counters.get("actor_restarts", 0))
+        self.start_env_steps = self.env_steps
+        self.learner_updates = int(resume["learner"]["num_updates"]) if resume else 0
+        self.weights_version = self.learner_updates
+        self.last_loss: float | None = None
+        self.replay_totals = {"size": 0, "inserts": 0, "samples": 0}
+        self.learner_state: dict[str, Any] | None = resume["learner"] if resume else None
+        self.t0 = time.perf_counter()
+
+    def wall(self) -> float:
+        return self.wall_offset + time.perf_counter() - self.t0
+
+    # ------------------------------------------------------------------ setup
+    def _build(self) -> None:
+        import ray
+
+        from apex_pong.apex.actor import apex_actor_class
+        from apex_pong.apex.learner import apex_learner_class
+        from apex_pong.apex.replay_actor import replay_shard_actor
+        from apex_pong.envs import RefractivePongEnv
+
+        cfg = self.cfg
+        probe = RefractivePongEnv(**cfg.env_kwargs())
+        self.obs_shape = tuple(int(d) for d in probe.observation_space.shape)
+        self.num_actions = int(probe.action_space.n)
+        probe.close()
+        node_id = ray.get_runtime_context().get_node_id()
+        total_cpus = float(ray.cluster_resources().get("CPU", 1.0))
+        n = cfg.num_actors
+        self.shards = [
+            replay_shard_actor(node_id).remote(self.cfg_dict, self.obs_shape, s)
+            for s in range(cfg.replay_shards)
+        ]
+        learner_cpus = min(1.0, total_cpus)
+        threads = cfg.torch_threads or max(1, int(os.cpu_count() or 1) - n)
+        self.learner = apex_learner_class(learner_cpus, node_id).remote(
+            self.cfg_dict, self.obs_shape, self.num_actions, self.shards, self.learner_state, threads
+        )
+        free = max(0.0, total_cpus - learner_cpus)
+        actor_cpus = cfg.actor_cpus or max(0.01, math.floor(min(1.0, free / n) * 1e4) / 1e4)
+        self.actor_cpus = actor_cpus
+        actor_cls = apex_actor_class(actor_cpus)
+        self.slots = [
+            _ActorSlot(
+                i, actor_cls.remote(self.cfg_dict, i, n, self.shards[i % len(self.shards)], self.learner)
+            )
+            for i in range(n)
+        ]
+        try:
+            ray.get([s.ping.remote() for s in self.shards] + [self.learner.ping.remote()], timeout=300)
+        except Exception as exc:
+            raise RunFailed(
+                f"the learner or a replay shard did not start: {str(exc).splitlines()[0]}"
+            ) from None
+
+    # ------------------------------------------------------------------ checkpoints
+    def _fetch_learner_state(self, timeout_s: float = 60.0) -> bool:
+        import ray
+
+        try:
+            self.learner_state = ray.get(self.learner.state_dict.remote(), timeout=timeout_s)
+            self.learner_updates = int(self.learner_state["num_updates"])
+            return True
+        except Exception:
+            return False
+
+    def _checkpoint(self) -> None:
+        if self.learner_state is None:
+            return
+        save_checkpoint(
+            self.run_dir.checkpoint_path,
+            {
+                "config": self.cfg_dict,
+                "learner": self.learner_state,
+                "counters": {
+                    "env_steps": self.env_steps,
+                    "learner_updates": int(self.learner_state["num_updates"]),
+                    "wall_time_s": self.wall(),
+                    "episodes": self.run_dir.num_episodes,
+                    "resumes": self.resumes,
+                    "actor_restarts": self.actor_restarts,
+                },
+            },
+        )
+
+    def _evaluate(self) -> dict[str, Any] | None:
+        """Greedy games with the learner's newest weights, played in this process."""
+        import ray
+
+        from apex_pong.agents import Policy
+        from apex_pong.training.evaluate import evaluate
+
+        if not self.cfg.eval_episodes:
+            return None
+        reply = ray.get(self.learner.get_weights.remote(-2), timeout=60)
+        policy = Policy(
+            self.obs_shape,
+            self.num_actions,
+            noisy=self.cfg.algo == "noisy",
+            dueling=self.cfg.dueling,
+            hidden=tuple(self.cfg.hidden),
+            sigma_0=self.cfg.noisy_sigma0,
+        )
+        policy.set_weights(ray.get(reply[1]), reply[0])
+        result = evaluate(
+            policy.net, self.cfg.env_kwargs(), self.cfg.eval_episodes, seed=self.cfg.seed + 10_000
+        )
+        result["env_steps"] = self.env_steps
+        result["weights_version"] = int(reply[0])
+        return result
+
+    # ------------------------------------------------------------------ chunks
+    def _issue(self, slot: _ActorSlot, steps: int) -> None:
+        k = self.cfg.envs
+        slot.steps = max(k, math.ceil(steps / k) * k)
+        slot.ref = slot.handle.run_chunk.remote(slot.steps)
+
+    def _on_chunk(self, slot: _ActorSlot) -> int:
+        """Handle a finished chunk; returns the env steps it counted (0 if the actor died)."""
+        import ray
+
+        ref, slot.ref = slot.ref, None
+        try:
+            res = ray.get(ref)
+        except ray.exceptions.RayTaskError as exc:  # raised inside the actor: it is alive
+            self._check_infrastructure()
+            raise RunFailed(f"actor {slot.actor_id} failed: {_first_line(exc)}") from None
+        except ray.exceptions.RayActorError as exc:
+            self._on_actor_death(slot, exc)
+            return 0
+        if slot.restarting:
+            slot.pulls_before += slot.weight_pulls
+            slot.sent_before += slot.transitions_sent
+        slot.restarting = False
+        slot.failures_in_a_row = 0
+        self._record(slot, res)
+        return int(res["steps"])
+
+    def _on_actor_death(self, slot: _ActorSlot, exc: Exception) -> None:
+        slot.failures_in_a_row += 1
+        slot.retry_at = time.perf_counter() + min(5.0, 0.2 * slot.failures_in_a_row)
+        if not slot.restarting:
+            slot.restarting = True
+            slot.restarts += 1
+            self.actor_restarts += 1
+            self.metrics.actor_restart(slot.actor_id)
+            self.progress.write(
+                f"apex-pong: actor {slot.actor_id} died ({_first_line(exc)}); Ray restarts it"
+            )
+        if slot.failures_in_a_row >= MAX_FAILURES_IN_A_ROW:
+            slot.alive = False
+            self.progress.write(
+                f"apex-pong: warning: actor {slot.actor_id} keeps failing; going on without it"
+            )
+            if not any(s.alive for s in self.slots):
+                raise RunFailed("every actor keeps dying")
+
+    def _record(self, slot: _ActorSlot, res: dict[str, Any]) -> None:
+        i = slot.actor_id
+        steps = int(res["steps"])
+        self.env_steps += steps
+        slot.env_steps += steps
+        slot.epsilon = float(res["epsilon"])
+        slot.weights_version = int(res["weights_version"])
+        slot.max_weights_lag = max(slot.max_weights_lag, int(res["max_weights_lag"]))
+        slot.weight_pulls = int(res["weight_pulls"])
+        slot.transitions_sent = int(res["transitions_sent"])
+        slot.wall_seconds += float(res["wall_seconds"])
+        slot.ray_seconds += float(res["ray_seconds"])
+        slot.throttled_seconds += float(res["throttled_seconds"])
+        slot.refused += int(res["refused"])
+        m = self.metrics
+        m.actor_steps(i, steps)
+        m.actor_epsilon(i, slot.epsilon)
+        m.actor_weights_lag(i, max(0, self.weights_version - slot.weights_version))
+        for seconds in res["weight_pull_seconds"]:
+            m.weight_pull(i, seconds)
+        speeds = []
+        for reward, length, speed in res["episodes"]:
+            slot.episodes += 1
+            self.run_dir.log_episode(
+                i, reward, int(length), self.env_steps, self.learner_updates, speed, self.wall()
+            )
+            m.episode(i, float(reward), int(length))
+            self.progress.episode(float(reward))
+            speeds.append(speed)
+        if speeds:
+            m.medium_speed(float(np.mean(speeds)))
+
+    # ------------------------------------------------------------------ polling
+    def _check_infrastructure(self) -> None:
+        """Raise RunFailed naming the learner or a shard that no longer answers."""
+        import ray
+
+        for name, handle in [("learner", self.learner)] + [
+            (f"replay shard {s}", h) for s, h in enumerate(self.shards)
+        ]:
+            try:
+                ray.get(handle.ping.remote(), timeout=30)
+            except Exception as exc:
+                raise RunFailed(f"{name} died: {_first_line(exc)}") from None
+
+    def _poll(self, force: bool = False) -> None:
+        import ray
+
+        now = time.perf_counter()
+        if self._stats_refs is None and (force or now >= self._next_poll):
+            self._next_poll = now + POLL_S
+            self.learner.set_progress.remote(self.env_steps / max(1, self.cfg.env_steps))
+            self._stats_refs = [self.learner.stats.remote()] + [s.stats.remote() for s in self.shards]
+        if self._stats_refs is None:
+            return
+        ready, _ = ray.wait(self._stats_refs, num_returns=len(self._stats_refs), timeout=10.0 if force else 0)
+        if len(ready) < len(self._stats_refs) and not force:
+            return
+        refs, self._stats_refs = self._stats_refs, None
+        try:
+            learner_stats = ray.get(refs[0], timeout=10)
+        except Exception as exc:
+            raise RunFailed(f"learner died: {_first_line(exc)}") from None
+        shard_stats = []
+        for s, ref in enumerate(refs[1:]):
+            try:
+                shard_stats.append(ray.get(ref, timeout=10))
+            except Exception as exc:
+                raise RunFailed(f"replay shard {s} died: {_first_line(exc)}") from None
+        if learner_stats.get("error"):
+            raise RunFailed(f"learner failed: {learner_stats['error']}")
+        m = self.metrics
+        self.learner_updates = int(learner_stats["num_updates"])
+        self.weights_version = int(learner_stats["weights_version"])
+        if learner_stats["updates"]:
+            self.last_loss = learner_stats.get("loss")
+            m.learner_update(
+                learner_stats["loss"],
+                learner_stats["q_mean"],
+                learner_stats["step_seconds_mean"],
+                learner_stats.get("grad_norm"),
+                updates=learner_stats["updates"],
+            )
+        m.weights(self.weights_version)
+        if learner_stats.get("noisy_sigma") is not None:
+            m.noisy_sigma(learner_stats["noisy_sigma"])
+        self.learner_stats = learner_stats
+        self.shard_stats = shard_stats
+        self.replay_totals = {
+            key: sum(int(st[key]) for st in shard_stats) for key in ("size", "inserts", "samples")
+        }
+        m.replay(self.replay_totals["size"], self.replay_totals["inserts"], self.replay_totals["samples"])
+        self.progress.update(self.env_steps, self.learner_updates, self.run_dir.avg_reward_10)
+
+    # ------------------------------------------------------------------ main loop
+    def _drive(self, flag: Any) -> bool:
+        """Hand out chunks until the budget is played (or Ctrl-C); returns True if interrupted."""
+        import ray
+
+        cfg = self.cfg
+        next_eval = self.env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
+        next_ckpt = self.env_steps + cfg.checkpoint_interval
+        issued = self.env_steps
+        while True:
+            now = time.perf_counter()
+            for slot in self.slots:
+                idle = slot.alive and slot.ref is None and now >= slot.retry_at
+                if idle and not flag.stop and issued < cfg.env_steps:
+                    self._issue(slot, min(CHUNK_STEPS, cfg.env_steps - issued))
+                    issued += slot.steps
+            busy = [s for s in self.slots if s.ref is not None]
+            if not busy:
+                if flag.stop or issued >= cfg.env_steps:
+                    break
+                time.sleep(0.05)  # every live actor waits to be retried after a death
+                continue
+            ready, _ = ray.wait([s.ref for s in busy], num_returns=1, timeout=0.2)
+            if ready:
+                ready, _ = ray.wait([s.ref for s in busy], num_returns=len(busy), timeout=0)
+                ready_set = set(ready)
+                for slot in busy:
+                    if slot.ref in ready_set:
+                        planned = slot.steps
+                        issued += self._on_chunk(slot) - planned  # a lost chunk is played again
+            self._poll()
+            if self.env_steps >= next_ckpt:
+                next_ckpt += cfg.checkpoint_interval
+                self.run_dir.flush()
+                if self._fetch_learner_state():
+                    self._checkpoint()
+            if self.env_steps >= next_eval:
+                next_eval += cfg.eval_interval
+                self.last_eval = self._evaluate()
+                if self.last_eval is not None:
+                    reward = self.last_eval["mean_reward"]
+                    self.progress.write(f"eval at {self.env_steps} env steps: mean reward {reward:+.2f}")
+        return flag.stop or self.env_steps < cfg.env_steps
+
+    def run(self) -> dict[str, Any]:
+        import ray
+
+        from apex_pong.telemetry.progress import Progress
+        from apex_pong.training.sequential import _StopFlag, open_metrics
+
+        cfg = self.cfg
+        self.metrics = open_metrics(cfg, self.run_dir.path.name, actors=list(range(cfg.num_actors)))
+        self.progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=self.env_steps)
+        self._stats_refs: list[Any] | None = None
+        self._next_poll = 0.0
+        self.learner_stats: dict[str, Any] = {}
+        self.shard_stats: list[dict[str, Any]] = []
+        self.slots: list[_ActorSlot] = []
+        self.last_eval: dict[str, Any] | None = None
+        interrupted = False
+        try:
+            self._build()
+            if self.resume is None:
+                self._fetch_learner_state()
+                self._checkpoint()  # a usable checkpoint exists from the start
+            ray.get(self.learner.start.remote())
+            with _StopFlag() as flag:
+                interrupted = self._drive(flag)
+            self._poll(force=True)
+            ray.get(self.learner.stop.remote(), timeout=120)
+            self._poll(force=True)
+            if not self._fetch_learner_state():
+                raise RunFailed("the learner did not hand over its final state")
+            last = self.last_eval
+            if cfg.eval_episodes and (last is None or last.get("env_steps") != self.env_steps):
+                self.last_eval = self._evaluate()
+        except RunFailed as exc:
+            self.error = str(exc)
+            interrupted = True
+            self.progress.write(f"apex-pong: error: {self.error}")
+            if not self._fetch_learner_state(timeout_s=20):
+                self.progress.write("apex-pong: the checkpoint on disk is the last periodic one")
+        finally:
+            self.progress.close()
+        self.run_dir.flush()
+        self._checkpoint()
+        summary = self._summary(self.last_eval, interrupted)
+        self.run_dir.write_summary(summary)
+        self.run_dir.close()
+        self.metrics.close()
+        return summary
+
+    def _summary(self, last_eval: dict[str, Any] | None, interrupted: bool) -> dict[str, Any]:
+        cfg = self.cfg
+        elapsed = time.perf_counter() - self.t0
+        return {
+            "algo": cfg.algo,
+            "num_actors": cfg.num_actors,
+            "replay_shards": cfg.replay_shards,
+            "env_preset": cfg.env_preset,
+            "obs": cfg.obs,
+            "env_steps": self.env_steps,
+            "learner_updates": self.learner_updates,
+            "weights_version": self.weights_version,
+            "episodes": self.run_dir.num_episodes,
+            "wall_time_s": self.wall(),
+            "env_steps_per_s": (self.env_steps - self.start_env_steps) / max(1e-9, elapsed),
+            "final_avg_reward_10": self.run_dir.avg_reward_10,
+            "eval": {"mean_reward": last_eval["mean_reward"], "episodes": last_eval["episodes"]}
+            if last_eval
+            else None,
+            "interrupted": interrupted,
+            "replay_inserts": self.replay_totals["inserts"],
+            "replay_samples": self.replay_totals["samples"],
+            "last_loss": self.last_loss,
+            "actor_restarts": self.actor_restarts,
+            "actor_cpus": getattr(self, "actor_cpus", None),
+            "actors": {str(s.actor_id): s.report() for s in self.slots},
+            "learner": {
+                k: self.learner_stats.get(k) for k in ("busy_fraction", "refused_samples", "noisy_sigma")
+            },
+            "replay_refused_inserts": sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
+            "error": self.error,
+        }
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    # A RayTaskError's text starts with a header; the cause's own line is the informative one.
+    for line in reversed(lines):
+        if not line.startswith(("File ", "Traceback", "^", "~")):
+            return line[:300]
+    return type(exc).__name__
+
+
+def train_distributed(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train with ``cfg.num_actors`` Ray actors until ``cfg.env_steps``; returns the summary.
+
+    The summary is also written to ``summary.json``; ``error`` is None unless a replay shard or
+    the learner failed (the run then ends early with its last usable checkpoint on disk).
+    """
+    if cfg.num_actors < 1:
+        raise ValueError(f"num_actors={cfg.num_actors!r} is out of range; allowed: an integer >= 1 on Ray")
+    check_ray_address(cfg)
+    started = start_ray(address=cfg.ray_address)
+    try:
+        return _Runner(cfg, run, resume).run()
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()

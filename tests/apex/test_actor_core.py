@@ -1,0 +1,113 @@
+"""ActorCore driven in process: chunks, batching, initial priorities, weight pulls, epsilons."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from apex_pong.agents import apex_epsilons
+from apex_pong.apex.actor import ActorCore, actor_epsilon
+from apex_pong.apex.replay_actor import ReplayShard
+from tests.apex.conftest import LocalShardTransport, WeightServer
+
+
+def _setup(cfg, actor_id=0, num_actors=2):
+    core = ActorCore(cfg, actor_id, num_actors)
+    shard = ReplayShard(cfg, (6,))
+    server = WeightServer(core.policy.get_weights(), version=0)
+    return core, shard, server, LocalShardTransport(shard, server)
+
+
+def test_chunk_plays_whole_vector_steps_and_batches(small_cfg):
+    core, shard, _, transport = _setup(small_cfg)
+    res = core.run_chunk(402, transport)  # 4 games: 101 vector steps
+    assert res["steps"] == 404 and res["env_steps"] == 404
+    assert core.policy.version == 0  # the first chunk starts with the learner's weights
+    sizes = [len(b["action"]) for b in transport.sent]
+    assert sizes and all(s >= small_cfg.actor_batch for s in sizes)
+    assert sum(sizes) == shard.replay.inserts == res["transitions_sent"]
+    for batch in transport.sent:
+        assert batch["priority"].dtype == np.float32 and batch["priority"].shape == batch["action"].shape
+        assert np.all(np.isfinite(batch["priority"])) and np.all(batch["priority"] >= 0)
+    # Nothing lost: every step started one transition; the rest is still being batched or
+    # waits for its n-step future.
+    assert sum(sizes) + core._pending_n + small_cfg.n_step * small_cfg.envs >= 404
+
+
+def test_initial_priorities_are_the_policys_td(small_cfg):
+    core, _, _, transport = _setup(small_cfg)
+    core.run_chunk(200, transport)
+    batch = transport.sent[0]
+    again = core.policy.initial_priorities({k: v for k, v in batch.items() if k != "priority"})
+    np.testing.assert_allclose(batch["priority"], again, rtol=1e-5)
+
+
+def test_weight_pulls_follow_the_interval_and_cost_nothing_when_unchanged(small_cfg):
+    core, _, server, transport = _setup(small_cfg)
+    core.run_chunk(1000, transport)
+    # One blocking pull at step 0, then a request at steps 100, 200, ..., 900.
+    assert server.requests == 1000 // small_cfg.weight_sync_interval
+    assert transport.weight_pulls == 1  # the version never changed: no weights moved
+    newer = {k: v + 0.01 for k, v in core.policy.get_weights().items()}
+    server.publish(7, newer)
+    res = core.run_chunk(200, transport)
+    assert res["weights_version"] == 7 and core.policy.version == 7
+    assert res["max_weights_lag"] == 7
+    held = core.policy.get_weights()
+    for key, value in newer.items():
+        np.testing.assert_allclose(held[key], value)
+
+
+def test_episodes_are_reported_with_their_length(small_cfg):
+    core, _, _, transport = _setup(small_cfg)
+    episodes = []
+    for _ in range(10):
+        episodes += core.run_chunk(1000, transport)["episodes"]
+        if episodes:
+            break
+    assert episodes, "no game of 3 points finished in 10,000 steps"
+    reward, length, speed = episodes[0]
+    assert -3 <= reward <= 3 and abs(reward) >= 1 and length > 0 and speed == pytest.approx(1.0)
+
+
+def test_per_actor_epsilons(small_cfg):
+    n = 4
+    eps = [actor_epsilon(small_cfg, i, n) for i in range(n)]
+    np.testing.assert_allclose(eps, apex_epsilons(n, 0.4, 7.0))
+    assert len(set(eps)) == n
+    noisy = dataclasses.replace(small_cfg, algo="noisy")
+    assert {actor_epsilon(noisy, i, n) for i in range(n)} == {0.0}
+
+
+def test_noisy_actors_use_their_own_noise(small_cfg):
+    cfg = dataclasses.replace(small_cfg, algo="noisy")
+    a, b = ActorCore(cfg, 0, 2), ActorCore(cfg, 1, 2)
+    b.policy.set_weights(a.policy.get_weights(), 0)
+    obs = np.random.default_rng(0).standard_normal((64, 6)).astype(np.float32)
+    assert not np.allclose(a.policy.greedy_q(obs), b.policy.greedy_q(obs))
+
+
+def test_refused_adds_are_resent(small_cfg):
+    cfg = dataclasses.replace(small_cfg, samples_per_insert=4.0, samples_per_insert_tolerance=0.0)
+    core, shard, _, transport = _setup(cfg)
+    core.run_chunk(2000, transport)
+    assert transport.refused > 0
+    assert shard.refused_inserts == transport.refused
+    # Every batch was stored in the end, and the inserts never ran far ahead of the samples.
+    assert shard.replay.inserts == sum(len(b["action"]) for b in transport.sent)
+    lim = shard.limiter
+    assert lim.diff(shard.replay.inserts, shard.replay.samples) <= (
+        lim.min_size * lim.samples_per_insert
+        + lim.error_buffer
+        + 2 * cfg.actor_batch * lim.samples_per_insert
+    )
+
+
+def test_bad_chunk_size(small_cfg):
+    core, _, _, transport = _setup(small_cfg)
+    with pytest.raises(ValueError, match="steps=0"):
+        core.run_chunk(0, transport)
+    with pytest.raises(ValueError, match="actor_id=2"):
+        ActorCore(small_cfg, 2, 2)

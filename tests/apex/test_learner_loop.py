@@ -1,0 +1,121 @@
+"""LearnerLoop driven in process: prefetch across shards, priority updates, publication, refusals."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+
+import numpy as np
+import pytest
+
+from apex_pong.apex.learner import LearnerLoop
+from apex_pong.apex.replay_actor import ReplayShard
+from apex_pong.training.sequential import make_learner
+from tests.apex.conftest import LocalLearnerTransport, WeightServer
+
+
+def _filled_shard(cfg, n, shard_id=0, seed=0):
+    shard = ReplayShard(cfg, (6,), shard_id)
+    rng = np.random.default_rng(seed)
+    shard.add(
+        {
+            "obs": rng.standard_normal((n, 6)).astype(np.float32),
+            "next_obs": rng.standard_normal((n, 6)).astype(np.float32),
+            "action": rng.integers(0, 3, n),
+            "reward": rng.standard_normal(n).astype(np.float32),
+            "discount": np.full(n, 0.97, np.float32),
+            "priority": np.ones(n, np.float32),
+        }
+    )
+    return shard
+
+
+def test_updates_send_priorities_and_publish(small_cfg):
+    shards = [_filled_shard(small_cfg, 500, s, seed=s) for s in range(2)]
+    server = WeightServer({}, version=-1)
+    transport = LocalLearnerTransport(shards, server)
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), transport, 32, prefetch=2, publish_interval=5)
+    loop.publish()
+    loop.run(max_updates=40)
+    assert loop.core.num_updates == 40
+    assert transport.priority_updates == 40
+    assert set(transport.requests) == {0, 1}  # round robin over both shards
+    assert transport.published == [0, 5, 10, 15, 20, 25, 30, 35, 40]
+    assert server.version == 40 and set(server.weights) == set(loop.core.get_weights())
+    # Priorities really changed on the shards (all started at 1.0).
+    for shard in shards:
+        assert shard.replay.samples > 0
+        assert shard.replay.tree.total != pytest.approx(500 * (1.0 + small_cfg.priority_eps) ** 0.6)
+    stats = loop.stats()
+    assert stats["num_updates"] == 40 and stats["updates"] == 40 and stats["weights_version"] == 40
+    assert stats["step_seconds_mean"] > 0 and stats["error"] is None
+    assert loop.stats()["updates"] == 0  # counters restart at every stats()
+
+
+def test_prioritized_sampling_concentrates_on_high_td(small_cfg):
+    """After updates, the items with large |TD| are sampled far more often than uniform."""
+    cfg = dataclasses.replace(small_cfg, priority_alpha=1.0)
+    shard = _filled_shard(cfg, 1000)
+    # 10 "surprising" transitions with a huge priority among 990 with a small one.
+    ids = np.arange(1000)
+    prios = np.full(1000, 0.01)
+    prios[:10] = 10.0
+    shard.update_priorities(ids, prios)
+    hits = np.concatenate([shard.sample(64)["indices"] for _ in range(50)])
+    share = np.mean(hits < 10)
+    assert share > 0.8  # uniform would give 0.01
+
+
+def test_refusing_shard_is_retried_without_spinning(small_cfg):
+    empty = ReplayShard(small_cfg, (6,))
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([empty]), 32, prefetch=2)
+    loop.run(timeout_s=0.3)
+    assert loop.core.num_updates == 0
+    # Paused between refusals (1 ms growing to 20 ms): tens of requests, not thousands.
+    assert 2 <= loop.refused_samples < 200
+
+
+def test_beta_progress_reaches_the_shard(small_cfg):
+    shard = _filled_shard(small_cfg, 300)
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([shard]), 32)
+    loop.beta_progress = 0.5
+    loop.run(max_updates=2)
+    assert shard.replay.beta == pytest.approx(small_cfg.priority_beta0 + 0.5 * (1 - small_cfg.priority_beta0))
+
+
+def test_error_in_thread_is_reported(small_cfg):
+    class Broken(LocalLearnerTransport):
+        def update_priorities(self, shard, indices, priorities):
+            raise RuntimeError("shard went away")
+
+    shard = _filled_shard(small_cfg, 300)
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), Broken([shard]), 32)
+    thread = threading.Thread(target=loop.run_safely)
+    thread.start()
+    thread.join(10)
+    assert not thread.is_alive()
+    stats = loop.stats()
+    assert stats["error"] == "RuntimeError: shard went away" and not stats["running"]
+
+
+def test_state_dict_is_consistent_while_running(small_cfg):
+    shard = _filled_shard(small_cfg, 500)
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([shard]), 32)
+    thread = threading.Thread(target=loop.run_safely)
+    thread.start()
+    try:
+        for _ in range(5):
+            state = loop.state_dict()
+            assert state["num_updates"] >= 0 and "online" in state
+    finally:
+        loop.stop_event.set()
+        thread.join(10)
+
+
+@pytest.mark.parametrize(
+    ("name", "kwargs"), [("prefetch", {"prefetch": 0}), ("batch_size", {"batch_size": 0})]
+)
+def test_bad_settings(small_cfg, name, kwargs):
+    args = {"batch_size": 32, **kwargs}
+    with pytest.raises(ValueError, match=f"{name}=0"):
+        LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([]), **args)
