@@ -12,13 +12,9 @@ A missing binary skips with the reason; under APEX_PONG_STRICT=1 (CI) a skip is 
 
 from __future__ import annotations
 
-import math
-import os
-import random
 import shutil
 import socket
 import subprocess
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -232,90 +228,47 @@ class MetricsSource:
         return int(self.target.rsplit(":", 1)[1])
 
 
-def feed_like_a_run(metrics, stop: threading.Event, num_actors: int = 2, tick_s: float = 0.05) -> None:
-    """Report what a small Ape-X DQN run reports, at a made-up but plausible pace.
-
-    Cumulative counts go through the absolute-total setters, as the runner's do.
-    """
-    rng = random.Random(0)
-    steps = [0] * num_actors
-    episodes = [0] * num_actors
-    episode_len = [0] * num_actors
-    updates = inserts = samples = 0
-    version, speed, t = 0, 1.0, 0
-    capacity, batch = 100_000, 32
-    metrics.register_actors(range(num_actors))
-    while not stop.is_set():
-        t += 1
-        for a in range(num_actors):
-            n = 8 * rng.randint(3, 5)  # K=8 envs, a few vector steps per tick
-            steps[a] += n
-            episode_len[a] += n
-            inserts += n
-            metrics.actor_steps_total(a, steps[a])
-            eps = 0.4 ** (1 + 7 * a / max(num_actors - 1, 1))
-            metrics.actor_epsilon(a, eps)
-            if episode_len[a] >= rng.randint(400, 1200):
-                skill = min(t / 2000.0, 1.0)
-                reward = max(-20.0, min(20.0, rng.gauss(-15 + 20 * skill, 3)))
-                metrics.episode(a, round(reward), episode_len[a])
-                episodes[a] += 1
-                episode_len[a] = 0
-            if t % 4 == a % 4:
-                metrics.weight_pull(a, rng.uniform(0.002, 0.006))
-            metrics.actor_weights_lag(a, rng.randint(0, 3))
-            if t == 50 and a == num_actors - 1:
-                metrics.actor_restart(a)
-        new_updates = rng.randint(1, 3)
-        for _ in range(new_updates):
-            updates += 1
-            samples += batch
-            metrics.replay_sample_seconds(rng.uniform(0.0004, 0.0015))
-        loss = 0.5 * math.exp(-updates / 3000) + 0.05 * rng.random()
-        metrics.learner_update(
-            loss, 0.1 + updates / 2000, step_seconds=rng.uniform(0.015, 0.03),
-            grad_norm=rng.uniform(1, 5), updates=new_updates,
-        )
-        if updates // 10 > version:
-            version = updates // 10
-            metrics.weights(version)
-        metrics.replay(min(inserts, capacity), inserts, samples)
-        speed = min(2.0, max(0.5, speed + rng.gauss(0, 0.01)))
-        metrics.medium_speed(speed)
-        stop.wait(tick_s)
-
-
 @pytest.fixture(scope="module")
-def metrics_source() -> Iterator[MetricsSource]:
-    """The run Prometheus scrapes; today a stand-in.
+def metrics_source(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MetricsSource]:
+    """A real training run (`apex-pong train`) with its exporter on an ephemeral loopback port.
 
-    To use a real short training run instead, replace this body with, for example::
-
-        port = free_port()
-        proc = subprocess.Popen(["apex-pong", "train", "--num-actors", "0", "--obs", "state",
-                                 "--env-steps", "200000", "--metrics-port", str(port),
-                                 "--run-dir", str(tmp_path / "run")])
-        wait_until(lambda: urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics").status == 200,
-                   60, "the trainer's exporter")
-        yield MetricsSource(f"127.0.0.1:{port}", run="run", algo="dqn", pid=proc.pid,
-                            not_applicable=frozenset({"apex_noisy_sigma_mean",
-                                                      "apex_actor_weight_pull_seconds"}))
-        proc.terminate(); proc.wait(30)
-
-    (a budget long enough to outlast the test; the run label is the run directory's name).
+    Noisy-net, so that sigma is reported; its budget outlasts the tests, which end it with
+    SIGINT (the clean stop that writes the checkpoint and summary) at teardown.
     """
-    from apex_pong.telemetry.metrics import Metrics
+    import signal
+    import sys
 
-    metrics = Metrics("itest", "dqn", port=-1, host=LOOPBACK)
-    stop = threading.Event()
-    feeder = threading.Thread(target=feed_like_a_run, args=(metrics, stop), daemon=True)
-    feeder.start()
+    run_dir = tmp_path_factory.mktemp("metrics-run") / "itest"
+    port = free_port()
+    cmd = [
+        sys.executable, "-m", "apex_pong.cli", "train", "--algo", "noisy", "--obs", "state",
+        "--num-actors", "0", "--envs", "8", "--env-steps", "50000000", "--learning-starts", "500",
+        "--points-to-win", "3", "--eval-episodes", "1", "--metrics-port", str(port),
+        "--run-dir", str(run_dir), "--no-progress",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def serving() -> bool:
+        if proc.poll() is not None:
+            raise AssertionError(f"the training run ended early: {proc.stderr.read()}")
+        try:
+            with urllib.request.urlopen(f"http://{LOOPBACK}:{port}/metrics", timeout=2) as resp:
+                return resp.status == 200
+        except (urllib.error.URLError, ConnectionError):
+            return False
+
     try:
+        wait_until(serving, 60, "the training run's exporter")
         yield MetricsSource(
-            f"{LOOPBACK}:{metrics.port}", run="itest", algo="dqn", pid=os.getpid(),
-            not_applicable=frozenset({"apex_noisy_sigma_mean"}),
+            f"{LOOPBACK}:{port}", run=run_dir.name, algo="noisy", pid=proc.pid,
+            # A sequential run pulls no weights and has no lag; noisy-net actors have epsilon 0.
+            not_applicable=frozenset({"apex_actor_weight_pull_seconds", "apex_actor_weights_lag"}),
         )
     finally:
-        stop.set()
-        feeder.join(timeout=5)
-        metrics.close()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
