@@ -398,6 +398,4 @@ def apex_actor_class(num_cpus: float, max_restarts: int = -1) -> Any:
     """The Ray actor class of :class:`ApexActor` with ``num_cpus`` (may be fractional)."""
     import ray
 
-    return ray.remote(ApexActor).options(
-        num_cpus=float(num_cpus), max_restarts=max_restarts, max_task_retries=0
-    )
+    return ray.remote(num_cpus=float(num_cpus), max_restarts=max_restarts, max_task_retries=0)(ApexActor)

@@ -39,7 +39,7 @@ import numpy as np
 from apex_pong.config import TrainConfig
 from apex_pong.training.rundir import RunDir, save_checkpoint
 
-__all__ = ["check_ray_address", "start_ray", "train_distributed"]
+__all__ = ["actor_name", "check_ray_address", "start_ray", "train_distributed"]
 
 LOOPBACK = "127.0.0.1"
 LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
@@ -140,6 +140,11 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
 
 
 # ---------------------------------------------------------------------- the run
+def actor_name(run_name: str, actor_id: int) -> str:
+    """The Ray name of a run's actor i (``ray.get_actor`` finds it; ``ray list actors`` shows it)."""
+    return f"apex-pong/{run_name}/actor-{actor_id}"
+
+
 @dataclass
 class _ActorSlot:
     actor_id: int
@@ -241,9 +246,13 @@ class _Runner:
         actor_cpus = cfg.actor_cpus or max(0.01, math.floor(min(1.0, free / n) * 1e4) / 1e4)
         self.actor_cpus = actor_cpus
         actor_cls = apex_actor_class(actor_cpus)
+        run_name = self.run_dir.path.name
         self.slots = [
             _ActorSlot(
-                i, actor_cls.remote(self.cfg_dict, i, n, self.shards[i % len(self.shards)], self.learner)
+                i,
+                actor_cls.options(name=actor_name(run_name, i)).remote(
+                    self.cfg_dict, i, n, self.shards[i % len(self.shards)], self.learner
+                ),
             )
             for i in range(n)
         ]

@@ -1,0 +1,395 @@
+"""Ape-X on a real Ray runtime: two actors, replay, learner, faults, loopback, the CLI.
+
+One local Ray (``num_cpus=2``, no dashboard, every port on 127.0.0.1) is shared by the module's
+tests (ray.init costs seconds); ``train_distributed`` joins it instead of starting its own. The
+learning test (``slow``) checks that distributed noisy-net beats the scripted opponent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from apex_pong.apex.runner import actor_name, start_ray, train_distributed  # noqa: E402
+from apex_pong.config import TrainConfig  # noqa: E402
+from apex_pong.training.rundir import RunDir, load_checkpoint, read_episodes  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def ray_runtime():
+    """A local Ray for this module's tests, on loopback (see apex_pong.apex.runner)."""
+    if ray.is_initialized():
+        ray.shutdown()
+    start_ray(num_cpus=2)
+    yield ray
+    ray.shutdown()
+
+
+def _cfg(tmp_path: Path, **kw) -> TrainConfig:
+    """Two DQN actors on state observations with short games, small replay and no exporter."""
+    base = {
+        "algo": "dqn",
+        "obs": "state",
+        "num_actors": 2,
+        "envs": 4,
+        "hidden": [64, 64],
+        "points_to_win": 3,
+        "env_steps": 24_000,
+        "learning_starts": 1000,
+        "replay_capacity": 20_000,
+        "batch_size": 32,
+        "samples_per_insert": 4.0,
+        "weight_sync_interval": 200,
+        "weights_publish_interval": 5,
+        "target_update_interval": 100,
+        "eval_interval": 0,
+        "eval_episodes": 2,
+        "checkpoint_interval": 10_000,
+        "metrics_port": 0,
+        "progress": False,
+        "run_dir": str(tmp_path / "run"),
+        "seed": 1,
+    }
+    base.update(kw)
+    return TrainConfig(**base).validate()
+
+
+@pytest.fixture(scope="module")
+def two_actor_run(ray_runtime, tmp_path_factory):
+    """One short distributed run shared by the checks below: (cfg, run dir, summary)."""
+    tmp = tmp_path_factory.mktemp("apex2")
+    cfg = _cfg(tmp)
+    run = RunDir.create(cfg)
+    summary = train_distributed(cfg, run)
+    return cfg, Path(cfg.run_dir), summary
+
+
+def test_both_actors_episodes_arrive(two_actor_run):
+    cfg, path, summary = two_actor_run
+    assert summary["error"] is None and not summary["interrupted"]
+    assert summary["env_steps"] == cfg.env_steps
+    rows = read_episodes(path)
+    assert {row["actor"] for row in rows} == {0, 1}
+    assert len(rows) == summary["episodes"]
+    assert all(abs(row["reward"]) <= cfg.points_to_win for row in rows)
+    steps = [row["env_steps"] for row in rows]
+    assert steps == sorted(steps) and steps[-1] <= cfg.env_steps
+    assert sum(a["env_steps"] for a in summary["actors"].values()) == cfg.env_steps
+
+
+def test_learner_updates_and_replay_ratio(two_actor_run):
+    cfg, _, summary = two_actor_run
+    assert summary["learner_updates"] > 50
+    assert summary["last_loss"] is not None and np.isfinite(summary["last_loss"])
+    # The limiter holds samples per insert near the target (4) once learning has started.
+    inserts, samples = summary["replay_inserts"], summary["replay_samples"]
+    assert inserts >= cfg.env_steps - 2 * cfg.actor_batch * cfg.num_actors - cfg.n_step * cfg.envs * 2
+    assert (
+        samples <= (inserts - cfg.learning_starts) * cfg.samples_per_insert + 0.5 * 4 * 1000 + cfg.batch_size
+    )
+    assert samples >= 0.5 * (inserts - cfg.learning_starts) * cfg.samples_per_insert
+
+
+def test_weights_reach_actors_with_bounded_lag(two_actor_run):
+    cfg, _, summary = two_actor_run
+    final = summary["weights_version"]
+    assert final > 0
+    for actor in summary["actors"].values():
+        assert actor["weight_pulls"] >= 2
+        # Each actor ends within a few publications of the learner's last version...
+        assert final - actor["weights_version"] <= max(0.5 * final, 20 * cfg.weights_publish_interval)
+        # ...and never acted with weights more stale than that at a pull.
+        assert actor["max_weights_lag"] <= max(0.5 * final, 50 * cfg.weights_publish_interval)
+
+
+def test_actors_epsilons_differ(two_actor_run):
+    _, _, summary = two_actor_run
+    eps = [summary["actors"][str(i)]["epsilon"] for i in range(2)]
+    assert eps == pytest.approx([0.4, 0.4**8])
+
+
+def test_checkpoint_has_the_sequential_shape(two_actor_run):
+    cfg, path, summary = two_actor_run
+    payload = load_checkpoint(path)
+    assert set(payload) >= {"config", "learner", "counters"}
+    assert payload["counters"]["env_steps"] == cfg.env_steps
+    assert payload["learner"]["num_updates"] == summary["learner_updates"]
+    written = json.loads((path / "summary.json").read_text())
+    assert written["num_actors"] == 2 and written["actor_restarts"] == 0 and "weights_version" in written
+    # apex-pong eval reads it like a sequential checkpoint.
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "apex_pong.cli",
+            "eval",
+            "--checkpoint",
+            str(path),
+            "--episodes",
+            "1",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+    )
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1])["episodes"] == 1
+
+
+def test_priorities_change_sampling(ray_runtime):
+    """After learner updates, the shard samples the high-|TD| transitions far above uniform."""
+    from apex_pong.apex.learner import apex_learner_class
+    from apex_pong.apex.replay_actor import replay_shard_actor
+
+    cfg = TrainConfig(
+        obs="state", hidden=[32, 32], batch_size=64, learning_starts=256, samples_per_insert=0.0
+    )
+    cfg = cfg.validate()
+    shard = replay_shard_actor().remote(cfg.to_dict(), (6,), 0)
+    rng = np.random.default_rng(0)
+    n, special = 2000, 40
+    reward = np.zeros(n, np.float32)
+    reward[:special] = 10.0  # surprising transitions: |TD| about 10 where the rest are about 0
+    ray.get(
+        shard.add.remote(
+            {
+                "obs": rng.standard_normal((n, 6)).astype(np.float32) * 0.1,
+                "next_obs": rng.standard_normal((n, 6)).astype(np.float32) * 0.1,
+                "action": rng.integers(0, 3, n),
+                "reward": reward,
+                "discount": np.zeros(n, np.float32),
+                "priority": np.ones(n, np.float32),  # all equal at first
+            }
+        )
+    )
+    before = np.concatenate([ray.get(shard.sample.remote(64))["indices"] for _ in range(20)])
+    learner = apex_learner_class(0, max_concurrency=4).remote(cfg.to_dict(), (6,), 3, [shard])
+    ray.get(learner.start.remote())
+    deadline = time.time() + 60
+    while ray.get(learner.stats.remote())["num_updates"] < 60 and time.time() < deadline:
+        time.sleep(0.1)
+    ray.get(learner.stop.remote())
+    after = np.concatenate([ray.get(shard.sample.remote(64))["indices"] for _ in range(20)])
+    share_before, share_after = np.mean(before < special), np.mean(after < special)
+    assert share_before < 0.05  # uniform: 2%
+    assert share_after > 5 * share_before and share_after > 0.1
+    ray.kill(learner)
+    ray.kill(shard)
+
+
+def test_killed_actor_is_restarted_and_the_run_finishes(ray_runtime, tmp_path):
+    cfg = _cfg(tmp_path, env_steps=40_000, samples_per_insert=0.0)
+    run = RunDir.create(cfg)
+    result: dict = {}
+    thread = threading.Thread(target=lambda: result.update(train_distributed(cfg, run)), daemon=True)
+    thread.start()
+    name = actor_name(run.path.name, 1)
+    deadline = time.time() + 120
+    handle = None
+    while time.time() < deadline and handle is None:
+        try:
+            handle = ray.get_actor(name)
+        except ValueError:
+            time.sleep(0.2)
+    assert handle is not None, "actor 1 never appeared"
+    # Kill it once it is playing (its episodes reach the run directory).
+    while time.time() < deadline and not any(r["actor"] == 1 for r in _episodes(run.path)):
+        time.sleep(0.2)
+    ray.kill(handle, no_restart=False)
+    thread.join(300)
+    assert not thread.is_alive()
+    assert result["error"] is None and not result["interrupted"]
+    assert result["actor_restarts"] == 1
+    assert result["actors"]["1"]["restarts"] == 1
+    assert result["env_steps"] == cfg.env_steps
+    assert json.loads((run.path / "summary.json").read_text())["actor_restarts"] == 1
+
+
+def _episodes(path: Path) -> list[dict]:
+    try:
+        return read_episodes(path)
+    except (FileNotFoundError, ValueError, KeyError):
+        return []
+
+
+def _descendants(root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        pid, ppid = int(text.split()[0]), int(text.rsplit(")", 1)[1].split()[1])
+        children.setdefault(ppid, []).append(pid)
+    out, todo = {root}, [root]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in out:
+                out.add(child)
+                todo.append(child)
+    return out
+
+
+def test_ray_listens_only_on_loopback(ray_runtime):
+    if shutil.which("ss") is None:
+        pytest.skip("ss (iproute2) is not installed")
+
+    @ray.remote(num_cpus=0)
+    class Probe:
+        def pid(self) -> int:
+            return os.getpid()
+
+    probe = Probe.remote()
+    ray.get(probe.pid.remote())  # at least one worker is up
+    gcs_host = ray.get_runtime_context().gcs_address.rsplit(":", 1)[0]
+    assert gcs_host == "127.0.0.1"
+    ours = _descendants(os.getpid())
+    listing = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True, check=True).stdout
+    ray_sockets = []
+    for line in listing.splitlines():
+        pids = {int(p) for p in re.findall(r"pid=(\d+)", line)}
+        if pids & ours:
+            local = line.split()[3]
+            ray_sockets.append(local)
+    assert len(ray_sockets) >= 4, listing  # GCS, raylet, driver and worker at least
+    bad = [s for s in ray_sockets if not re.match(r"^(127\.0\.0\.1|\[::ffff:127\.0\.0\.1\]):\d+$", s)]
+    assert not bad, f"Ray listens on non-loopback addresses: {bad}"
+    ray.kill(probe)
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_ray_address_exits_2_with_one_line(tmp_path):
+    address = f"127.0.0.1:{_closed_port()}"
+    run_dir = tmp_path / "never"
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "apex_pong.cli",
+            "train",
+            "--num-actors",
+            "2",
+            "--ray-address",
+            address,
+            "--run-dir",
+            str(run_dir),
+            "--metrics-port",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and address in lines[0] and "unreachable" in lines[0]
+    assert not run_dir.exists()
+
+
+@pytest.mark.slow
+def test_sigint_stops_cleanly_with_checkpoint_and_summary(tmp_path):
+    """Ctrl-C on a terminal hits the whole process group: the run still writes its files."""
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "apex_pong.cli",
+        "train",
+        "--num-actors",
+        "2",
+        "--envs",
+        "4",
+        "--obs",
+        "state",
+        "--hidden",
+        "64,64",
+        "--points-to-win",
+        "3",
+        "--env-steps",
+        "2000000",
+        "--learning-starts",
+        "1000",
+        "--metrics-port",
+        "0",
+        "--no-progress",
+        "--eval-episodes",
+        "1",
+        "--run-dir",
+        str(run_dir),
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and len(_episodes(run_dir)) < 4:
+            time.sleep(0.5)
+        assert len(_episodes(run_dir)) >= 4, "no episodes before the deadline"
+        os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stderr[-2000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["interrupted"] and summary["error"] is None
+    payload = load_checkpoint(run_dir)
+    assert payload["counters"]["env_steps"] == summary["env_steps"] > 0
+    assert payload["learner"]["num_updates"] == summary["learner_updates"]
+
+
+@pytest.mark.slow
+def test_distributed_noisy_net_beats_the_scripted_opponent(ray_runtime, tmp_path):
+    """Distributed noisy-net, state observations: greedy mean reward > 0 within the env-step budget."""
+    cfg = dataclasses.replace(
+        _cfg(tmp_path),
+        **LEARNING_SETTINGS,
+    ).validate()
+    run = RunDir.create(cfg)
+    summary = train_distributed(cfg, run)
+    assert summary["error"] is None and summary["env_steps"] == cfg.env_steps
+    assert summary["eval"]["mean_reward"] > 0, summary
+
+
+# Tuned on the 2-core CPU machine (see benchmarks/README.md, "Actors (Ape-X on Ray)").
+LEARNING_SETTINGS = {
+    "algo": "noisy",
+    "num_actors": 2,
+    "envs": 8,
+    "hidden": [256, 256],
+    "points_to_win": 20,
+    "env_steps": 300_000,
+    "learning_starts": 2000,
+    "replay_capacity": 100_000,
+    "batch_size": 64,
+    "samples_per_insert": 8.0,
+    "target_update_interval": 1000,
+    "eval_episodes": 5,
+}
