@@ -1,0 +1,114 @@
+"""Smoke runs of every command with tiny budgets, resume, and bad input (exit 2, one line)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from apex_pong.cli import main
+from apex_pong.training.rundir import load_checkpoint, read_episodes
+
+TINY = [
+    "--env-steps", "400", "--envs", "4", "--points-to-win", "2", "--learning-starts", "64",
+    "--batch-size", "16", "--replay-capacity", "2000", "--eval-episodes", "1", "--metrics-port", "0",
+    "--checkpoint-interval", "200", "--no-progress", "--train-freq", "4", "--hidden", "32,32",
+]  # fmt: skip
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "apex_pong.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+@pytest.mark.parametrize(
+    ("algo", "obs"),
+    [("dqn", "state"), ("noisy", "state"), ("dqn", "pixels"), ("noisy", "pixels")],
+)
+def test_train_tiny_writes_the_run_directory(tmp_path, capsys, algo, obs):
+    run_dir = tmp_path / "run"
+    extra = ["--max-episode-steps", "150"] if obs == "pixels" else []
+    assert main(["train", "--algo", algo, "--obs", obs, "--run-dir", str(run_dir), *TINY, *extra]) == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary == json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["env_steps"] >= 400 and summary["learner_updates"] > 0
+    assert summary["eval"]["episodes"] == 1
+    for key in ("env_steps", "learner_updates", "wall_time_s", "final_avg_reward_10", "eval"):
+        assert key in summary
+    assert (run_dir / "config.toml").exists()
+    payload = load_checkpoint(run_dir / "checkpoint.pt")
+    assert payload["counters"]["env_steps"] == summary["env_steps"]
+    assert payload["config"]["algo"] == algo
+
+
+def test_resume_extends_a_run(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run_dir), *TINY]) == 0
+    first = json.loads((run_dir / "summary.json").read_text())
+    episodes_before = len(read_episodes(run_dir))
+    assert main(["train", "--resume", str(run_dir), "--env-steps", "800"]) == 0
+    second = json.loads((run_dir / "summary.json").read_text())
+    assert second["env_steps"] >= 800
+    assert second["learner_updates"] > first["learner_updates"]
+    assert len(read_episodes(run_dir)) >= episodes_before
+    assert "env_steps = 800" in (run_dir / "config.toml").read_text()
+
+
+def test_config_file_with_overrides(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('algo = "noisy"\n[replay]\nreplay_capacity = 1500\n')
+    run_dir = tmp_path / "run"
+    assert main(["train", "--config", str(cfg), "--run-dir", str(run_dir), *TINY]) == 0
+    text = (run_dir / "config.toml").read_text()
+    assert 'algo = "noisy"' in text and "replay_capacity = 2000" in text  # the flag wins
+
+
+def test_eval_json_and_video(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run_dir), *TINY]) == 0
+    capsys.readouterr()
+    video = tmp_path / "game.gif"
+    assert (
+        main(["eval", "--checkpoint", str(run_dir), "--episodes", "2", "--json", "--video", str(video)]) == 0
+    )
+    result = json.loads(capsys.readouterr().out)
+    assert result["episodes"] == 2 and len(result["rewards"]) == 2
+    assert video.stat().st_size > 1000
+    assert main(["eval", "--checkpoint", str(run_dir / "checkpoint.pt"), "--env-preset", "half-speed"]) == 0
+    assert "half-speed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--algo", "ppo"], "algo='ppo'"),
+        (["train", "--env-steps", "-5"], "env_steps=-5"),
+        (["train", "--refraction-speed", "0"], "refraction_speed=0.0"),
+        (["train", "--envs", "zero"], "invalid int value"),
+        (["train", "--config", "/nonexistent/c.toml"], "does not exist"),
+        (["eval", "--checkpoint", "/nonexistent/checkpoint.pt"], "does not exist"),
+        (["eval", "--checkpoint", "x", "--episodes", "0"], "episodes=0"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, message):
+    proc = run_cli(*args)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+
+
+def test_corrupt_checkpoint_and_existing_run_dir(tmp_path):
+    bad = tmp_path / "checkpoint.pt"
+    bad.write_bytes(b"\x00garbage")
+    proc = run_cli("eval", "--checkpoint", str(bad))
+    assert proc.returncode == 2 and "corrupt" in proc.stderr
+    run_dir = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run_dir), *TINY]) == 0
+    before = {p.name: p.read_bytes() for p in run_dir.iterdir()}
+    proc = run_cli("train", "--run-dir", str(run_dir), *TINY)
+    assert proc.returncode == 2 and "already holds a run" in proc.stderr
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before

@@ -1,0 +1,51 @@
+"""Learning tests: a fixed env-step budget and seed must beat the scripted opponent.
+
+Both the paper's sequential baselines ("DQN" and "Noisy") train on state observations of the
+baseline medium; the greedy evaluation after the budget must win on average (mean reward > 0)
+and lie far above a random policy evaluated on the same games.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from apex_pong.cli import main
+from apex_pong.config import TrainConfig
+from apex_pong.envs.vector import RefractivePongVectorEnv
+
+EVAL_EPISODES = 5
+EVAL_SEED = 10_000  # the trainer evaluates on seed + 10_000 with seed 0
+
+
+def random_policy_mean(episodes: int, seed: int) -> float:
+    venv = RefractivePongVectorEnv(episodes, **TrainConfig().env_kwargs())
+    rng = np.random.default_rng(seed)
+    venv.reset(seed=seed)
+    total = np.zeros(episodes)
+    done = np.zeros(episodes, dtype=bool)
+    while not done.all():
+        _, reward, terminated, truncated, _ = venv.step(rng.integers(0, 3, size=episodes))
+        total[~done] += reward[~done]
+        done |= terminated | truncated
+    return float(total.mean())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("algo", "budget"), [("dqn", 60_000), ("noisy", 60_000)])
+def test_sequential_agent_beats_the_opponent(tmp_path, capsys, algo, budget):
+    run_dir = tmp_path / algo
+    args = [
+        "train", "--algo", algo, "--num-actors", "0", "--obs", "state", "--env-preset", "baseline",
+        "--env-steps", str(budget), "--seed", "0", "--run-dir", str(run_dir), "--metrics-port", "0",
+        "--eval-interval", "0", "--eval-episodes", str(EVAL_EPISODES), "--no-progress",
+    ]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["env_steps"] >= budget
+    random_mean = random_policy_mean(EVAL_EPISODES, EVAL_SEED)
+    assert random_mean < -10, random_mean
+    assert summary["eval"]["mean_reward"] > 0, summary
+    assert summary["eval"]["mean_reward"] > random_mean + 15, (summary, random_mean)
