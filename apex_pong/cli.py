@@ -111,7 +111,7 @@ def _train(args: argparse.Namespace) -> int:
 
         summary = train_distributed(cfg, run, resume=payload)
     print(json.dumps(summary, sort_keys=True))
-    return 0
+    return 1 if summary.get("error") else 0
 
 
 def _prepare_run(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[TrainConfig, Any, Any]:
@@ -124,13 +124,23 @@ def _prepare_run(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[T
             raise CliError("--resume and --config cannot be combined: a resumed run keeps its settings")
         run, saved, payload = RunDir.open_for_resume(args.resume)
         cfg = config_from_dict(overrides, config_from_dict(saved)).validate()
+        _check_ray_address(cfg)
         cfg.run_dir = str(run.path)
         run.write_config(cfg)
     else:
         cfg = resolve_config(args.config, overrides)
         payload = None
+        _check_ray_address(cfg)
         run = RunDir.create(cfg)
     return cfg, run, payload
+
+
+def _check_ray_address(cfg: TrainConfig) -> None:
+    """An unreachable --ray-address is bad input: ValueError before anything is written."""
+    if cfg.num_actors >= 1 and cfg.ray_address:
+        from apex_pong.apex.runner import check_ray_address
+
+        check_ray_address(cfg)
 
 
 def _eval(args: argparse.Namespace) -> int:

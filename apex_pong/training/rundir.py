@@ -177,6 +177,8 @@ class RunDir:
                 f"{wall_time_s:.3f}",
             )
         )
+        # Episodes are rare (thousands of steps each): flush each, so `tail -f` and plots see it.
+        self._episodes_fh.flush()
 
     def flush(self) -> None:
         if self._episodes_fh is not None:
