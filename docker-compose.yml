@@ -44,7 +44,6 @@ services:
       APEX_NUM_ACTORS: ${APEX_NUM_ACTORS:-4}
       APEX_ALGO: ${APEX_ALGO:-dqn}
       APEX_ENV_STEPS: ${APEX_ENV_STEPS:-1000000}
-      APEX_REDIS_URL: redis://redis:6379
       APEX_METRICS_PORT: "8000"
       APEX_METRICS_HOST: 0.0.0.0
       APEX_TRAIN_ARGS: ${APEX_TRAIN_ARGS:---obs state --env-preset baseline}

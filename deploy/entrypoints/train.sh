@@ -7,7 +7,6 @@
 #   APEX_NUM_ACTORS=2         Ape-X actors (0: sequential, no Ray)
 #   APEX_ALGO=dqn             dqn or noisy
 #   APEX_ENV_STEPS=1000000    budget in env steps
-#   APEX_REDIS_URL            e.g. redis://redis:6379 (unset: the run directory keeps the records)
 #   APEX_METRICS_PORT=8000    the exporter Prometheus scrapes
 #   APEX_METRICS_HOST=127.0.0.1  its bind address (compose: 0.0.0.0 inside the container network)
 #   APEX_RUN_DIR              run directory (unset: runs/<preset>__<algo>__<seed>__<time>)
@@ -29,9 +28,6 @@ args=(train
     --metrics-host "${APEX_METRICS_HOST:-127.0.0.1}")
 if [ "$num_actors" != "0" ]; then
     args+=(--ray-address "${RAY_ADDRESS:-auto}")
-fi
-if [ -n "${APEX_REDIS_URL:-}" ]; then
-    args+=(--redis-url "$APEX_REDIS_URL")
 fi
 if [ -n "${APEX_RUN_DIR:-}" ]; then
     args+=(--run-dir "$APEX_RUN_DIR")
