@@ -90,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--video", metavar="FILE", help="also record one game as GIF or MP4 (by suffix)")
 
     bench = sub.add_parser("bench", help="benchmarks (JSON figures, each with its same-run baseline)")
-    bench.add_argument("which", choices=["env", "learner", "replay", "actors"])
+    bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer"])
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
     return parser
 
@@ -194,6 +194,8 @@ def _bench(args: argparse.Namespace) -> int:
         from apex_pong.bench.learner_bench import main as bench_main
     elif args.which == "replay":
         from apex_pong.bench.replay_bench import main as bench_main
+    elif args.which == "trainer":
+        from apex_pong.bench.trainer_bench import main as bench_main
     else:
         from apex_pong.bench.actors_bench import main as bench_main
     return int(bench_main(rest) or 0)

@@ -49,9 +49,11 @@ def _double_q_target(
     discount: torch.Tensor,
 ) -> torch.Tensor:
     """y = R + d * Q_target(s', argmax_a Q_online(s', a)), float32, no gradient."""
-    a_star = online(next_obs).argmax(dim=1, keepdim=True)
-    q_next = target(next_obs).float().gather(1, a_star).squeeze(1)
-    return reward.float() + discount.float() * q_next
+    # The target is a constant of the loss: build no autograd graph for its two forwards.
+    with torch.no_grad():
+        a_star = online(next_obs).argmax(dim=1, keepdim=True)
+        q_next = target(next_obs).float().gather(1, a_star).squeeze(1)
+        return reward.float() + discount.float() * q_next
 
 
 def double_q_td(

@@ -1,0 +1,139 @@
+"""Sequential trainer throughput beside Stable-Baselines3 DQN, measured in the same run.
+
+Both train a DQN on state observations of the baseline medium with the same batch size, train
+frequency (env steps per gradient step), replay size, learning start and MLP (256, 256), for the
+same number of env steps, and report env steps per second including learning. SB3 is what a
+user would pick instead (ANCHORS.md: `DQN(policy, env, buffer_size=50000, learning_starts=1000,
+train_freq=4, batch_size=32)`); it needs the optional `bench` extra (`pip install
+stable-baselines3`), and without it only apex-pong's figure is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from typing import Any
+
+
+def run_apex_pong(env_steps: int, batch_size: int, train_freq: int, envs: int, seed: int) -> dict[str, Any]:
+    import torch
+
+    from apex_pong.config import TrainConfig
+    from apex_pong.training.rundir import RunDir
+    from apex_pong.training.sequential import train_sequential
+
+    threads = torch.get_num_threads()
+    with tempfile.TemporaryDirectory(prefix="apex-bench-") as tmp:
+        cfg = TrainConfig(
+            algo="dqn",
+            obs="state",
+            envs=envs,
+            env_steps=env_steps,
+            batch_size=batch_size,
+            train_freq=float(train_freq),
+            replay_capacity=50_000,
+            learning_starts=1000,
+            seed=seed,
+            run_dir=f"{tmp}/run",
+            metrics_port=0,
+            eval_episodes=0,
+            eval_interval=0,
+            checkpoint_interval=10**9,
+            progress=False,
+        ).validate()
+        run = RunDir.create(cfg)
+        t0 = time.perf_counter()
+        summary = train_sequential(cfg, run)
+        seconds = time.perf_counter() - t0
+    torch.set_num_threads(threads)
+    return {
+        "env_steps": summary["env_steps"],
+        "learner_updates": summary["learner_updates"],
+        "seconds": seconds,
+        "env_steps_per_s": summary["env_steps"] / seconds,
+        "envs": envs,
+    }
+
+
+def run_sb3(env_steps: int, batch_size: int, train_freq: int, seed: int) -> dict[str, Any] | None:
+    try:
+        from stable_baselines3 import DQN
+    except ImportError:
+        return None
+    import torch
+
+    from apex_pong.envs import RefractivePongEnv
+
+    # SB3's own default is all cores; the same single thread as our state learner, for fairness.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    env = RefractivePongEnv(obs_type="state")
+    model = DQN(
+        "MlpPolicy",
+        env,
+        buffer_size=50_000,
+        learning_starts=1000,
+        train_freq=train_freq,
+        batch_size=batch_size,
+        policy_kwargs={"net_arch": [256, 256]},
+        device="cpu",
+        seed=seed,
+        verbose=0,
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=env_steps)
+    seconds = time.perf_counter() - t0
+    torch.set_num_threads(threads)
+    return {"env_steps": env_steps, "seconds": seconds, "env_steps_per_s": env_steps / seconds}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``apex-pong bench trainer``: env steps/s of both trainers, with the ratio."""
+    parser = argparse.ArgumentParser(prog="apex-pong bench trainer", description=__doc__.splitlines()[0])
+    parser.add_argument("--env-steps", type=int, default=30_000, help="env steps each trainer runs")
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--train-freq", type=int, default=4, help="env steps per gradient step")
+    parser.add_argument("--envs", type=int, default=8, help="games in apex-pong's vector env")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    for name in ("env_steps", "batch_size", "train_freq", "envs"):
+        if getattr(args, name) < 1:
+            print(
+                f"apex-pong bench trainer: error: {name}={getattr(args, name)} is out of range; "
+                "allowed: >= 1",
+                file=sys.stderr,
+            )
+            return 2
+    ours = run_apex_pong(args.env_steps, args.batch_size, args.train_freq, args.envs, args.seed)
+    sb3 = None if args.no_sb3 else run_sb3(args.env_steps, args.batch_size, args.train_freq, args.seed)
+    result: dict[str, Any] = {
+        "benchmark": "trainer",
+        "settings": {
+            "batch_size": args.batch_size,
+            "train_freq": args.train_freq,
+            "env_steps": args.env_steps,
+        },
+        "apex_pong": ours,
+        "sb3": sb3,
+    }
+    if sb3:
+        result["ratio_env_steps_per_s"] = ours["env_steps_per_s"] / sb3["env_steps_per_s"]
+    if args.json:
+        print(json.dumps(result))
+    else:
+        line = f"apex-pong {ours['env_steps_per_s']:,.0f} env steps/s"
+        if sb3:
+            ratio = result["ratio_env_steps_per_s"]
+            line += f", SB3 {sb3['env_steps_per_s']:,.0f} env steps/s, ratio {ratio:.2f}x"
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
