@@ -230,6 +230,7 @@ class ActorCore:
             "max_weights_lag": int(max_lag),
             "wall_seconds": time.perf_counter() - t0,
             "ray_seconds": after["ray_seconds"] - before["ray_seconds"],
+            "submit_seconds": after.get("submit_seconds", 0.0) - before.get("submit_seconds", 0.0),
             "throttled_seconds": after["throttled_seconds"] - before["throttled_seconds"],
             "refused": int(after["refused"] - before["refused"]),
             "weight_pull_seconds": transport.drain_pull_seconds(),
@@ -248,7 +249,8 @@ class RayActorTransport:
         replay: the actor's replay shard (an actor handle).
         learner: the learner actor's handle (``get_weights(version)``).
         max_in_flight: adds outstanding at most (1 or 2: the actor never floods the shard).
-        backoff_s: first and largest pause before resending a refused batch.
+        backoff_s: shortest and longest pause before resending a refused batch (doubled after each
+            refusal, halved after each batch taken at once).
     """
 
     def __init__(
@@ -264,10 +266,12 @@ class RayActorTransport:
         self.learner = learner
         self.max_in_flight = int(max_in_flight)
         self.backoff_s = backoff_s
+        self._delay = backoff_s[0]
         self._inflight: deque[tuple[concurrent.futures.Future, dict[str, np.ndarray]]] = deque()
         self._weights_request: concurrent.futures.Future | None = None
         self._request_t = 0.0
         self.ray_seconds = 0.0
+        self.submit_seconds = 0.0  # the part of ray_seconds spent submitting adds
         self.throttled_seconds = 0.0
         self.refused = 0
         self.weight_pulls = 0
@@ -277,7 +281,9 @@ class RayActorTransport:
     def _submit(self, batch: dict[str, np.ndarray]) -> concurrent.futures.Future:
         t = time.perf_counter()
         fut = self.replay.add.remote(batch).future()
-        self.ray_seconds += time.perf_counter() - t
+        dt = time.perf_counter() - t
+        self.ray_seconds += dt
+        self.submit_seconds += dt
         return fut
 
     def _settle(self, fut: concurrent.futures.Future, batch: dict[str, np.ndarray]) -> None:
@@ -285,16 +291,22 @@ class RayActorTransport:
         t = time.perf_counter()
         accepted = fut.result()
         self.ray_seconds += time.perf_counter() - t
-        delay = self.backoff_s[0]
+        if accepted:
+            # Taken at once: the pause that worked last time may be too long now.
+            self._delay = max(self.backoff_s[0], self._delay / 2)
+            return
         while not accepted:
+            # The pause is kept between batches, so it settles near the learner's pace
+            # instead of hammering the shard with resends from the shortest pause each time.
             self.refused += 1
-            time.sleep(delay)
-            self.throttled_seconds += delay
-            delay = min(2 * delay, self.backoff_s[1])
+            time.sleep(self._delay)
+            self.throttled_seconds += self._delay
             fut = self._submit(batch)
             t = time.perf_counter()
             accepted = fut.result()
             self.ray_seconds += time.perf_counter() - t
+            if not accepted:
+                self._delay = min(2 * self._delay, self.backoff_s[1])
 
     def send(self, batch: dict[str, np.ndarray]) -> None:
         while self._inflight and self._inflight[0][0].done():
@@ -351,6 +363,7 @@ class RayActorTransport:
     def counters(self) -> dict[str, float]:
         return {
             "ray_seconds": self.ray_seconds,
+            "submit_seconds": self.submit_seconds,
             "throttled_seconds": self.throttled_seconds,
             "refused": self.refused,
             "weight_pulls": self.weight_pulls,
@@ -363,7 +376,12 @@ class RayActorTransport:
 
 
 class ApexActor:
-    """Ray actor shell around :class:`ActorCore` and :class:`RayActorTransport`."""
+    """Ray actor shell around :class:`ActorCore` and :class:`RayActorTransport`.
+
+    ``replay`` and ``learner`` are actor handles or, better, the names of those actors: a name
+    is a plain string in the constructor's arguments, so a restart never depends on handles
+    kept alive elsewhere (Ray warns about handles in the arguments of a restartable actor).
+    """
 
     def __init__(
         self, cfg: Mapping[str, Any], actor_id: int, num_actors: int, replay: Any, learner: Any
@@ -371,6 +389,8 @@ class ApexActor:
         import ray
 
         torch.set_num_threads(1)  # many actors share the cores; batch-K inference is small
+        replay = ray.get_actor(replay) if isinstance(replay, str) else replay
+        learner = ray.get_actor(learner) if isinstance(learner, str) else learner
         ctx = ray.get_runtime_context()
         # A restarted actor plays new games rather than replaying its first life's seeds.
         incarnation = (

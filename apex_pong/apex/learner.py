@@ -5,7 +5,8 @@ This module owns:
 - :class:`LearnerLoop` (no Ray): the learner thread's body. It keeps ``prefetch`` (>= 2) sample
   requests outstanding across the shards (round robin), so a batch is already on its way while
   the optimizer runs; it applies :meth:`DQNLearnerCore.update` to each batch that arrives, sends
-  the new priorities back to that batch's shard without waiting, and every
+  the new priorities back to that batch's shard without waiting (they ride with the next sample
+  request to that shard: one Ray call per update instead of two), and every
   ``weights_publish_interval`` updates publishes the online weights. A shard that answers None
   (below its minimum size, or the learner too far ahead of the ratio) is asked again after a
   short, growing pause. Everything it touches on the core happens under one lock, so
@@ -44,11 +45,18 @@ class LearnerTransport(Protocol):
 
     num_shards: int
 
-    def sample(self, shard: int, batch_size: int, beta_progress: float | None) -> concurrent.futures.Future:
-        """A future of a sampled batch (or None when the shard refuses)."""
+    def sample(
+        self,
+        shard: int,
+        batch_size: int,
+        beta_progress: float | None,
+        priorities: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> concurrent.futures.Future:
+        """A future of a sampled batch (or None when the shard refuses); ``priorities``
+        (indices, |TD|) of an earlier batch ride along and are applied first."""
 
     def update_priorities(self, shard: int, indices: np.ndarray, priorities: np.ndarray) -> None:
-        """Send new priorities; must not wait for the shard."""
+        """Send new priorities on their own; must not wait for the shard."""
 
     def publish(self, version: int, weights: Mapping[str, np.ndarray]) -> None:
         """Make ``weights`` the newest ones actors can pull."""
@@ -95,6 +103,8 @@ class LearnerLoop:
         self.error: str | None = None
         self.refused_samples = 0
         self._next_shard = 0
+        # Priorities computed but not sent yet, by shard: they go with the next request there.
+        self._due: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._refusals_in_a_row = 0
         self._last: dict[str, float] = {}
         # Accumulated between stats() calls.
@@ -116,9 +126,19 @@ class LearnerLoop:
 
     # ------------------------------------------------------------------ the loop
     def _request(self, inflight: list[tuple[int, concurrent.futures.Future]]) -> None:
-        shard = self._next_shard
-        self._next_shard = (shard + 1) % self.transport.num_shards
-        inflight.append((shard, self.transport.sample(shard, self.batch_size, self.beta_progress)))
+        """One more sample request: to a shard whose priorities are due (they ride along), else the
+        next shard in turn."""
+        if self._due:
+            shard, prios = self._due.popitem()
+        else:
+            shard, prios = self._next_shard, None
+            self._next_shard = (shard + 1) % self.transport.num_shards
+        inflight.append((shard, self.transport.sample(shard, self.batch_size, self.beta_progress, prios)))
+
+    def _flush_priorities(self) -> None:
+        while self._due:
+            shard, (indices, prios) = self._due.popitem()
+            self.transport.update_priorities(shard, indices, prios)
 
     def run(self, max_updates: int | None = None, timeout_s: float | None = None) -> None:
         """Learn until :attr:`stop_event` is set (or ``max_updates`` updates or ``timeout_s`` seconds)."""
@@ -154,13 +174,16 @@ class LearnerLoop:
                 continue
             self._refusals_in_a_row = 0
             self._learn(shard, batch)
+        self._flush_priorities()
 
     def _learn(self, shard: int, batch: Mapping[str, np.ndarray]) -> None:
         t0 = time.perf_counter()
         with self.lock:
             stats = self.core.update(batch)
         t1 = time.perf_counter()
-        self.transport.update_priorities(shard, batch["indices"], stats["priorities"])
+        if shard in self._due:  # two batches of one shard in a row: send the older ones now
+            self.transport.update_priorities(shard, *self._due.pop(shard))
+        self._due[shard] = (batch["indices"], stats["priorities"])
         self._step_seconds += t1 - t0
         self._busy_seconds += t1 - t0
         self._updates_since += 1
@@ -225,8 +248,15 @@ class RayLearnerTransport:
         self._updates: collections.deque[concurrent.futures.Future] = collections.deque()
         self.published: tuple[int, Any] | None = None
 
-    def sample(self, shard: int, batch_size: int, beta_progress: float | None) -> concurrent.futures.Future:
-        return self.shards[shard].sample.remote(batch_size, beta_progress).future()
+    def sample(
+        self,
+        shard: int,
+        batch_size: int,
+        beta_progress: float | None,
+        priorities: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> concurrent.futures.Future:
+        indices, prios = priorities if priorities is not None else (None, None)
+        return self.shards[shard].sample.remote(batch_size, beta_progress, indices, prios).future()
 
     def update_priorities(self, shard: int, indices: np.ndarray, priorities: np.ndarray) -> None:
         while self._updates and self._updates[0].done():
@@ -327,4 +357,4 @@ def apex_learner_class(num_cpus: float, node_id: str | None = None, max_concurre
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         options["scheduling_strategy"] = NodeAffinitySchedulingStrategy(node_id=node_id, soft=False)
-    return ray.remote(ApexLearner).options(**options)
+    return ray.remote(**options)(ApexLearner)

@@ -10,8 +10,9 @@ Calls (all return at once; nothing here blocks):
 - ``add(batch) -> bool``: a wire-format batch from an actor (with the actor's initial
   priorities); False means "refused, back off and send it again" (the limiter says the
   actors are too far ahead of the learner).
-- ``sample(batch_size, beta_progress) -> dict | None``: a sampled batch, or None while the
-  replay is below its minimum size or the learner is too far ahead (the learner asks again).
+- ``sample(batch_size, beta_progress, indices, priorities) -> dict | None``: a sampled batch,
+  or None while the replay is below its minimum size or the learner is too far ahead (the
+  learner asks again); the learner's previous priorities for this shard ride along.
 - ``update_priorities(indices, priorities) -> int``: new |TD| of sampled transitions; updates
   for transitions evicted since they were sampled are dropped by the buffer (insert ids).
 - ``stats() -> dict``: the buffer's counters plus the limiter's refusals.
@@ -93,8 +94,20 @@ class ReplayShard:
         self.replay.add(batch)
         return True
 
-    def sample(self, batch_size: int, beta_progress: float | None = None) -> dict[str, np.ndarray] | None:
-        """A sampled batch, or None when the minimum size or the ratio does not allow it yet."""
+    def sample(
+        self,
+        batch_size: int,
+        beta_progress: float | None = None,
+        indices: np.ndarray | None = None,
+        priorities: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray] | None:
+        """A sampled batch, or None when the minimum size or the ratio does not allow it yet.
+
+        ``indices`` and ``priorities`` (from the learner's previous batch of this shard) are
+        applied first, whatever the answer: one call instead of two per learner update.
+        """
+        if indices is not None and priorities is not None:
+            self.update_priorities(indices, priorities)
         if len(self.replay) == 0 or not self.limiter.can_sample(
             self.replay.inserts, self.replay.samples, batch_size
         ):
@@ -134,4 +147,4 @@ def replay_shard_actor(node_id: str | None = None) -> Any:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         options["scheduling_strategy"] = NodeAffinitySchedulingStrategy(node_id=node_id, soft=False)
-    return ray.remote(ReplayShard).options(**options)
+    return ray.remote(**options)(ReplayShard)

@@ -233,25 +233,29 @@ class _Runner:
         node_id = ray.get_runtime_context().get_node_id()
         total_cpus = float(ray.cluster_resources().get("CPU", 1.0))
         n = cfg.num_actors
+        run_name = self.run_dir.path.name
+        self.shard_names = [f"apex-pong/{run_name}/replay-{s}" for s in range(cfg.replay_shards)]
+        self.learner_name = f"apex-pong/{run_name}/learner"
         self.shards = [
-            replay_shard_actor(node_id).remote(self.cfg_dict, self.obs_shape, s)
-            for s in range(cfg.replay_shards)
+            replay_shard_actor(node_id).options(name=name).remote(self.cfg_dict, self.obs_shape, s)
+            for s, name in enumerate(self.shard_names)
         ]
         learner_cpus = min(1.0, total_cpus)
         threads = cfg.torch_threads or max(1, int(os.cpu_count() or 1) - n)
-        self.learner = apex_learner_class(learner_cpus, node_id).remote(
-            self.cfg_dict, self.obs_shape, self.num_actions, self.shards, self.learner_state, threads
+        self.learner = (
+            apex_learner_class(learner_cpus, node_id)
+            .options(name=self.learner_name)
+            .remote(self.cfg_dict, self.obs_shape, self.num_actions, self.shards, self.learner_state, threads)
         )
         free = max(0.0, total_cpus - learner_cpus)
         actor_cpus = cfg.actor_cpus or max(0.01, math.floor(min(1.0, free / n) * 1e4) / 1e4)
         self.actor_cpus = actor_cpus
         actor_cls = apex_actor_class(actor_cpus)
-        run_name = self.run_dir.path.name
         self.slots = [
             _ActorSlot(
                 i,
                 actor_cls.options(name=actor_name(run_name, i)).remote(
-                    self.cfg_dict, i, n, self.shards[i % len(self.shards)], self.learner
+                    self.cfg_dict, i, n, self.shard_names[i % len(self.shards)], self.learner_name
                 ),
             )
             for i in range(n)

@@ -100,9 +100,11 @@ class LocalLearnerTransport:
         self.priority_updates = 0
         self.published: list[int] = []
 
-    def sample(self, shard, batch_size, beta_progress):
+    def sample(self, shard, batch_size, beta_progress, priorities=None):
         self.requests.append(shard)
-        batch = self.shards[shard].sample(batch_size, beta_progress)
+        if priorities is not None:
+            self.priority_updates += 1
+        batch = self.shards[shard].sample(batch_size, beta_progress, *(priorities or (None, None)))
         # Copy: the buffer reuses its output arrays, and Ray would have serialised them by now.
         return _done(None if batch is None else {k: np.array(v) for k, v in batch.items()})
 

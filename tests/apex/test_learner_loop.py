@@ -85,12 +85,14 @@ def test_beta_progress_reaches_the_shard(small_cfg):
 
 def test_error_in_thread_is_reported(small_cfg):
     class Broken(LocalLearnerTransport):
-        def update_priorities(self, shard, indices, priorities):
-            raise RuntimeError("shard went away")
+        def sample(self, shard, batch_size, beta_progress, priorities=None):
+            if priorities is not None:
+                raise RuntimeError("shard went away")
+            return super().sample(shard, batch_size, beta_progress)
 
     shard = _filled_shard(small_cfg, 300)
     loop = LearnerLoop(make_learner(small_cfg, (6,), 3), Broken([shard]), 32)
-    thread = threading.Thread(target=loop.run_safely)
+    thread = threading.Thread(target=loop.run_safely, daemon=True)
     thread.start()
     thread.join(10)
     assert not thread.is_alive()
@@ -98,10 +100,21 @@ def test_error_in_thread_is_reported(small_cfg):
     assert stats["error"] == "RuntimeError: shard went away" and not stats["running"]
 
 
+def test_priorities_ride_with_the_next_request_and_are_flushed_at_stop(small_cfg):
+    shard = _filled_shard(small_cfg, 300)
+    transport = LocalLearnerTransport([shard])
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), transport, 32, prefetch=2)
+    loop.run(max_updates=10)
+    # One sample call per update (plus the prefetched ones), each carrying the previous priorities.
+    assert len(transport.requests) <= 10 + 2
+    assert transport.priority_updates == 10  # nine rode along, the last one was flushed at the end
+    assert not loop._due
+
+
 def test_state_dict_is_consistent_while_running(small_cfg):
     shard = _filled_shard(small_cfg, 500)
     loop = LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([shard]), 32)
-    thread = threading.Thread(target=loop.run_safely)
+    thread = threading.Thread(target=loop.run_safely, daemon=True)
     thread.start()
     try:
         for _ in range(5):

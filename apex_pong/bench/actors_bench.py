@@ -1,0 +1,281 @@
+"""Actors benchmark (`apex-pong bench actors`): Ape-X throughput on Ray for N = 1, 2, 4, ... actors.
+
+This module owns ``run_actors_benchmark`` and ``main``. In one local Ray session (loopback, as the
+runner starts it) it measures, for each N:
+
+- ``env_steps_per_s``: env steps per second of all actors together (chunks finished in the window);
+- ``inserts_per_s``: transitions per second that reached the replay shard (the shard's counter);
+- ``learner_updates_per_s``: the learner's updates per second while the actors run (batch
+  ``--batch-size``, 256 by default), sampling from the same shard;
+- ``ray_call_share``: per actor, the time spent in Ray calls (``.remote()`` submissions,
+  ``future.result()``/``ray.get`` waits for adds and weight pulls) over its wall time, as
+  :class:`~apex_pong.apex.actor.RayActorTransport` times it; mean and max over the actors;
+
+and, in the same session before and after the actor runs, the learner alone
+(``solo_updates_per_s``) on a prefilled shard. ``--no-learner`` measures the actors without a
+learner beside them (actor scaling on its own; the default keeps the learner running, as a run
+does). The rate limiter is off (``samples_per_insert 0``): this measures capacity, not a ratio.
+
+Machines are shared and noisy: compare the ratios of one run (``scaling``, ``learner_kept``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from apex_pong.config import TrainConfig
+
+__all__ = ["main", "run_actors_benchmark"]
+
+
+def _parse_counts(text: str) -> list[int]:
+    try:
+        counts = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--num-actors={text!r} is invalid; allowed: e.g. 1,2,4") from None
+    if not counts or any(c < 1 for c in counts):
+        raise argparse.ArgumentTypeError(f"--num-actors={text!r} is invalid; allowed: integers >= 1")
+    return counts
+
+
+def _random_batch(n: int, dim: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    return {
+        "obs": rng.standard_normal((n, dim)).astype(np.float32),
+        "next_obs": rng.standard_normal((n, dim)).astype(np.float32),
+        "action": rng.integers(0, 3, n),
+        "reward": rng.standard_normal(n).astype(np.float32),
+        "discount": np.full(n, 0.97, np.float32),
+        "priority": np.ones(n, np.float32),
+    }
+
+
+class _Bench:
+    def __init__(self, cfg: TrainConfig, learner_threads: int) -> None:
+        from apex_pong.envs import RefractivePongEnv
+
+        self.cfg = cfg
+        self.cfg_dict = cfg.to_dict()
+        probe = RefractivePongEnv(**cfg.env_kwargs())
+        self.obs_shape = tuple(int(d) for d in probe.observation_space.shape)
+        probe.close()
+        self.learner_threads = learner_threads
+
+    def _shard_and_learner(self, with_learner: bool = True) -> tuple[Any, Any]:
+        import ray
+
+        from apex_pong.apex.learner import apex_learner_class
+        from apex_pong.apex.replay_actor import replay_shard_actor
+
+        shard = replay_shard_actor().remote(self.cfg_dict, self.obs_shape, 0)
+        rng = np.random.default_rng(0)
+        for _ in range(max(1, self.cfg.learning_starts // 1000)):
+            ray.get(shard.add.remote(_random_batch(1000, self.obs_shape[0], rng)))
+        learner = None
+        if with_learner:
+            learner = apex_learner_class(1.0).remote(
+                self.cfg_dict, self.obs_shape, 3, [shard], None, self.learner_threads
+            )
+            ray.get(learner.ping.remote())
+        return shard, learner
+
+    def solo(self, seconds: float, warmup: float) -> float:
+        """The learner's updates/s with no actors (a prefilled shard, the same batch size)."""
+        import ray
+
+        shard, learner = self._shard_and_learner()
+        ray.get(learner.start.remote())
+        time.sleep(warmup)
+        u0, t0 = ray.get(learner.stats.remote())["num_updates"], time.perf_counter()
+        time.sleep(seconds)
+        u1, t1 = ray.get(learner.stats.remote())["num_updates"], time.perf_counter()
+        ray.get(learner.stop.remote())
+        ray.kill(learner)
+        ray.kill(shard)
+        return (u1 - u0) / (t1 - t0)
+
+    def with_actors(self, n: int, seconds: float, warmup: float, with_learner: bool) -> dict[str, Any]:
+        import ray
+
+        from apex_pong.apex.actor import apex_actor_class
+
+        shard, learner = self._shard_and_learner(with_learner)
+        weights_source = learner
+        if learner is None:  # actors still pull weights: from an idle learner that never starts
+            from apex_pong.apex.learner import apex_learner_class
+
+            weights_source = apex_learner_class(0.0).remote(
+                self.cfg_dict, self.obs_shape, 3, [shard], None, 1
+            )
+        cpus = float(ray.cluster_resources().get("CPU", 1.0))
+        actor_cpus = max(0.01, min(1.0, (cpus - (1.0 if with_learner else 0.0)) / n))
+        cls = apex_actor_class(actor_cpus)
+        actors = [cls.remote(self.cfg_dict, i, n, shard, weights_source) for i in range(n)]
+        ray.get([a.ping.remote() for a in actors])
+        if learner is not None:
+            ray.get(learner.start.remote())
+        chunk = 2000
+        refs = {a.run_chunk.remote(chunk): i for i, a in enumerate(actors)}
+        t_start = time.perf_counter()
+        window: tuple[float, float] | None = None
+        steps = 0
+        ray_s = np.zeros(n)
+        wall_s = np.zeros(n)
+        marks: dict[str, Any] = {}
+        while True:
+            now = time.perf_counter()
+            if window is None and now - t_start >= warmup:
+                window = (now, now + seconds)
+                marks["inserts"] = ray.get(shard.stats.remote())["inserts"]
+                if learner is not None:
+                    marks["updates"] = ray.get(learner.stats.remote())["num_updates"]
+            if window is not None and now >= window[1]:
+                break
+            ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.1)
+            for ref in ready:
+                i = refs.pop(ref)
+                res = ray.get(ref)
+                if window is not None:
+                    steps += res["steps"]
+                    ray_s[i] += res["ray_seconds"]
+                    wall_s[i] += res["wall_seconds"]
+                refs[actors[i].run_chunk.remote(chunk)] = i
+        t_end = time.perf_counter()
+        inserts = ray.get(shard.stats.remote())["inserts"] - marks["inserts"]
+        updates = None
+        if learner is not None:
+            updates = ray.get(learner.stats.remote())["num_updates"] - marks["updates"]
+        elapsed = t_end - window[0]
+        share = ray_s / np.maximum(wall_s, 1e-9)
+        for a in actors:
+            ray.kill(a)
+        for h in (learner, weights_source, shard):
+            if h is not None:
+                ray.kill(h)
+        return {
+            "num_actors": n,
+            "actor_cpus": actor_cpus,
+            "env_steps_per_s": steps / elapsed,
+            "inserts_per_s": inserts / elapsed,
+            "learner_updates_per_s": None if updates is None else updates / elapsed,
+            "ray_call_share_mean": float(share.mean()),
+            "ray_call_share_max": float(share.max()),
+            "window_s": elapsed,
+        }
+
+
+def run_actors_benchmark(
+    counts: Sequence[int] = (1, 2, 4),
+    envs: int = 8,
+    seconds: float = 15.0,
+    warmup: float = 5.0,
+    batch_size: int = 256,
+    actor_batch: int = 50,
+    learner_threads: int = 1,
+    with_learner: bool = True,
+    obs: str = "state",
+) -> dict[str, Any]:
+    """Run the benchmark in a local Ray session (started and shut down here); returns the figures."""
+    import ray
+
+    from apex_pong.apex.runner import start_ray
+
+    cfg = TrainConfig(
+        obs=obs,
+        envs=envs,
+        batch_size=batch_size,
+        actor_batch=actor_batch,
+        samples_per_insert=0.0,
+        learning_starts=max(batch_size, 5000),
+        replay_capacity=200_000,
+        metrics_port=0,
+    ).validate()
+    started = start_ray(num_cpus=os.cpu_count() or 1)
+    try:
+        bench = _Bench(cfg, learner_threads)
+        solo_before = bench.solo(seconds, warmup)
+        rows = [bench.with_actors(n, seconds, warmup, with_learner) for n in counts]
+        solo_after = bench.solo(seconds, warmup)
+    finally:
+        if started:
+            ray.shutdown()
+    solo = (solo_before + solo_after) / 2
+    base = rows[0]["env_steps_per_s"]
+    for row in rows:
+        row["scaling_vs_first"] = row["env_steps_per_s"] / base if base else None
+        if row["learner_updates_per_s"] is not None:
+            row["learner_kept"] = row["learner_updates_per_s"] / solo if solo else None
+    return {
+        "benchmark": "actors",
+        "obs": obs,
+        "envs_per_actor": envs,
+        "actor_batch": actor_batch,
+        "learner_batch_size": batch_size,
+        "learner_threads": learner_threads,
+        "with_learner": with_learner,
+        "cpus": os.cpu_count(),
+        "solo_updates_per_s": solo,
+        "solo_updates_per_s_before_after": [solo_before, solo_after],
+        "runs": rows,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="apex-pong bench actors", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--num-actors", type=_parse_counts, default=[1, 2, 4], metavar="N,N", help="default 1,2,4"
+    )
+    parser.add_argument("--envs", type=int, default=8, help="games per actor (default 8)")
+    parser.add_argument(
+        "--seconds", type=float, default=15.0, help="measured window per setting (default 15)"
+    )
+    parser.add_argument("--warmup", type=float, default=5.0, help="seconds before each window (default 5)")
+    parser.add_argument("--batch-size", type=int, default=256, help="learner batch (default 256)")
+    parser.add_argument("--actor-batch", type=int, default=50, help="transitions per replay add (default 50)")
+    parser.add_argument(
+        "--learner-threads", type=int, default=1, help="torch threads of the learner (default 1)"
+    )
+    parser.add_argument("--no-learner", action="store_true", help="actors without a learner beside them")
+    parser.add_argument("--obs", choices=["state", "pixels"], default="state")
+    parser.add_argument("--json", action="store_true", help="print JSON only")
+    args = parser.parse_args(argv)
+    for name in ("envs", "batch_size", "actor_batch", "learner_threads"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')}={getattr(args, name)} is out of range; allowed: >= 1")
+    if args.seconds <= 0 or args.warmup < 0:
+        parser.error("--seconds must be > 0 and --warmup >= 0")
+    result = run_actors_benchmark(
+        args.num_actors,
+        envs=args.envs,
+        seconds=args.seconds,
+        warmup=args.warmup,
+        batch_size=args.batch_size,
+        actor_batch=args.actor_batch,
+        learner_threads=args.learner_threads,
+        with_learner=not args.no_learner,
+        obs=args.obs,
+    )
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+        return 0
+    print(f"learner alone: {result['solo_updates_per_s']:.0f} updates/s at batch {args.batch_size}")
+    for row in result["runs"]:
+        learner = row["learner_updates_per_s"]
+        print(
+            f"N={row['num_actors']}: {row['env_steps_per_s']:.0f} env steps/s "
+            f"(x{row['scaling_vs_first']:.2f}), {row['inserts_per_s']:.0f} inserts/s, "
+            f"learner {'-' if learner is None else f'{learner:.0f}'} updates/s, "
+            f"Ray calls {100 * row['ray_call_share_mean']:.1f}% of actor time"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
