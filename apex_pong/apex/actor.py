@@ -14,7 +14,9 @@ This module owns three layers, thinnest last:
   env meanwhile (that is the throttle). Weight pulls are asynchronous: the request names the
   version the actor holds and the learner answers None when it has nothing newer (no transfer),
   else the ObjectRef of weights it ``ray.put`` once for that version. Every Ray call is timed
-  (``ray_seconds``) so the benchmark can report the share of an actor's time spent in Ray.
+  (``ray_seconds``) so the benchmark can report the share of an actor's time spent in Ray. (A
+  sender thread was tried: it moves the submissions off the acting thread, but they hold the
+  GIL, so env steps/s fell by ~5% while the acting thread's "Ray share" looked 4x smaller.)
 - :class:`ApexActor`: the Ray actor shell (``torch.set_num_threads(1)``; built by
   :func:`apex_actor_class` with fractional CPUs and ``max_restarts``).
 
@@ -401,7 +403,9 @@ class ApexActor:
         self.incarnation = incarnation
 
     def run_chunk(self, steps: int) -> dict[str, Any]:
+        cpu = time.process_time()
         result = self.core.run_chunk(steps, self.transport)
+        result["cpu_seconds"] = time.process_time() - cpu  # this process, all its threads
         result["incarnation"] = self.incarnation
         result["pid"] = os.getpid()
         return result
