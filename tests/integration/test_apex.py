@@ -385,7 +385,7 @@ LEARNING_SETTINGS = {
     "envs": 8,
     "hidden": [256, 256],
     "points_to_win": 20,
-    "env_steps": 300_000,
+    "env_steps": 200_000,
     "learning_starts": 2000,
     "replay_capacity": 100_000,
     "batch_size": 64,
