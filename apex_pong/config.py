@@ -108,6 +108,9 @@ class TrainConfig:
     weights_publish_interval: int = _f(
         20, "learner updates between weight publications (ray.put once per version)", "distributed"
     )
+    actor_nice: int = _f(
+        0, "OS niceness added to actor processes, so the learner and replay win a busy CPU (0..19)", "distributed"
+    )
     # --- run
     env_steps: int = _f(200_000, "training budget in env steps (all games, all actors)", "run")
     seed: int = _f(0, "seed of envs, networks and replay", "run")
@@ -153,6 +156,9 @@ class TrainConfig:
         _int_at_least("actor_batch", self.actor_batch, 1)
         _int_at_least("weight_sync_interval", self.weight_sync_interval, 1)
         _int_at_least("weights_publish_interval", self.weights_publish_interval, 1)
+        _int_at_least("actor_nice", self.actor_nice, 0)
+        if self.actor_nice > 19:
+            raise ValueError(f"actor_nice={self.actor_nice!r} is out of range; allowed: an integer in 0..19")
         _int_at_least("env_steps", self.env_steps, 1)
         _int_at_least("eval_interval", self.eval_interval, 0)
         _int_at_least("eval_episodes", self.eval_episodes, 0)

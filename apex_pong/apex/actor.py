@@ -391,6 +391,10 @@ class ApexActor:
         import ray
 
         torch.set_num_threads(1)  # many actors share the cores; batch-K inference is small
+        nice = int(cfg.get("actor_nice", 0))
+        if nice:
+            # Actors produce more than the learner consumes; on a busy CPU the learner should win.
+            os.nice(nice)
         replay = ray.get_actor(replay) if isinstance(replay, str) else replay
         learner = ray.get_actor(learner) if isinstance(learner, str) else learner
         ctx = ray.get_runtime_context()

@@ -181,6 +181,7 @@ def run_actors_benchmark(
     learner_threads: int = 1,
     with_learner: bool = True,
     obs: str = "state",
+    actor_nice: int = 0,
 ) -> dict[str, Any]:
     """Run the benchmark in a local Ray session (started and shut down here); returns the figures."""
     import ray
@@ -196,6 +197,7 @@ def run_actors_benchmark(
         learning_starts=max(batch_size, 5000),
         replay_capacity=200_000,
         metrics_port=0,
+        actor_nice=actor_nice,
     ).validate()
     started = start_ray(num_cpus=os.cpu_count() or 1)
     try:
@@ -220,6 +222,7 @@ def run_actors_benchmark(
         "learner_batch_size": batch_size,
         "learner_threads": learner_threads,
         "with_learner": with_learner,
+        "actor_nice": actor_nice,
         "cpus": os.cpu_count(),
         "solo_updates_per_s": solo,
         "solo_updates_per_s_before_after": [solo_before, solo_after],
@@ -243,6 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--learner-threads", type=int, default=1, help="torch threads of the learner (default 1)"
     )
     parser.add_argument("--no-learner", action="store_true", help="actors without a learner beside them")
+    parser.add_argument("--actor-nice", type=int, default=0, help="niceness of actor processes (default 0)")
     parser.add_argument("--obs", choices=["state", "pixels"], default="state")
     parser.add_argument("--json", action="store_true", help="print JSON only")
     args = parser.parse_args(argv)
@@ -261,6 +265,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         learner_threads=args.learner_threads,
         with_learner=not args.no_learner,
         obs=args.obs,
+        actor_nice=args.actor_nice,
     )
     if args.json:
         print(json.dumps(result, sort_keys=True))
