@@ -26,6 +26,7 @@ Learner threads: ``torch_threads`` when set, else the CPUs not taken by actors (
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import socket
@@ -439,6 +440,7 @@ class _Runner:
             except Exception as exc:
                 raise RunFailed(f"replay shard {s} died: {_first_line(exc)}") from None
         if learner_stats.get("error"):
+            self._check_infrastructure()  # a dead shard is the usual cause: name it
             raise RunFailed(f"learner failed: {learner_stats['error']}")
         m = self.metrics
         self.learner_updates = int(learner_stats["num_updates"])
@@ -523,6 +525,7 @@ class _Runner:
         self.slots: list[_ActorSlot] = []
         self.last_eval: dict[str, Any] | None = None
         interrupted = False
+        keep_checkpoint = False
         try:
             self._build()
             if self.resume is None:
@@ -544,16 +547,33 @@ class _Runner:
             interrupted = True
             self.progress.write(f"apex-pong: error: {self.error}")
             if not self._fetch_learner_state(timeout_s=20):
+                # Keep the last periodic checkpoint as it is: its counters match its weights.
+                keep_checkpoint = True
                 self.progress.write("apex-pong: the checkpoint on disk is the last periodic one")
         finally:
             self.progress.close()
+            self._teardown()
         self.run_dir.flush()
-        self._checkpoint()
+        if not keep_checkpoint:
+            self._checkpoint()
         summary = self._summary(self.last_eval, interrupted)
         self.run_dir.write_summary(summary)
         self.run_dir.close()
         self.metrics.close()
         return summary
+
+    def _teardown(self) -> None:
+        """Kill this run's actors, learner and shards (a joined cluster outlives the run)."""
+        import ray
+
+        handles = [s.handle for s in self.slots] + [
+            getattr(self, "learner", None),
+            *getattr(self, "shards", []),
+        ]
+        for handle in handles:
+            if handle is not None:
+                with contextlib.suppress(Exception):  # already dead
+                    ray.kill(handle, no_restart=True)
 
     def _summary(self, last_eval: dict[str, Any] | None, interrupted: bool) -> dict[str, Any]:
         cfg = self.cfg

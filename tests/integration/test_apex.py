@@ -226,6 +226,50 @@ def test_killed_actor_is_restarted_and_the_run_finishes(ray_runtime, tmp_path):
     assert json.loads((run.path / "summary.json").read_text())["actor_restarts"] == 1
 
 
+def test_resume_continues_the_run(two_actor_run, tmp_path):
+    cfg, path, summary = two_actor_run
+    copy = tmp_path / "resumed"
+    shutil.copytree(path, copy)
+    run, _, payload = RunDir.open_for_resume(copy)
+    longer = dataclasses.replace(cfg, run_dir=str(copy), env_steps=cfg.env_steps + 8000).validate()
+    resumed = train_distributed(longer, run, resume=payload)
+    assert resumed["error"] is None and resumed["env_steps"] == cfg.env_steps + 8000
+    assert resumed["learner_updates"] > summary["learner_updates"]
+    rows = read_episodes(copy)
+    assert len(rows) > summary["episodes"] and rows[-1]["env_steps"] > cfg.env_steps
+    assert load_checkpoint(copy)["counters"]["resumes"] == 1
+
+
+def _run_and_kill(cfg: TrainConfig, victim: str) -> tuple[dict, RunDir]:
+    """Run in a thread; once episodes arrive, kill the run's learner or replay shard 0."""
+    run = RunDir.create(cfg)
+    result: dict = {}
+    thread = threading.Thread(target=lambda: result.update(train_distributed(cfg, run)), daemon=True)
+    thread.start()
+    deadline = time.time() + 120
+    while time.time() < deadline and len(_episodes(run.path)) < 2:
+        time.sleep(0.2)
+    assert _episodes(run.path), "no episodes before the deadline"
+    ray.kill(ray.get_actor(f"apex-pong/{run.path.name}/{victim}"), no_restart=True)
+    thread.join(300)
+    assert not thread.is_alive()
+    return result, run
+
+
+@pytest.mark.parametrize(("victim", "named"), [("replay-0", "replay shard 0"), ("learner", "learner")])
+def test_replay_or_learner_failure_ends_the_run_with_a_checkpoint(ray_runtime, tmp_path, victim, named):
+    cfg = _cfg(tmp_path, env_steps=400_000, checkpoint_interval=4000)
+    result, run = _run_and_kill(cfg, victim)
+    assert result["error"] and result["error"].startswith(named), result["error"]
+    assert "\n" not in result["error"]
+    assert result["interrupted"] and result["env_steps"] < cfg.env_steps
+    written = json.loads((run.path / "summary.json").read_text())
+    assert written["error"] == result["error"]
+    payload = load_checkpoint(run.path)  # usable: the learner's last state or a periodic one
+    assert payload["counters"]["env_steps"] <= result["env_steps"]
+    assert payload["learner"]["num_updates"] >= 0 and "online" in payload["learner"]
+
+
 def _episodes(path: Path) -> list[dict]:
     try:
         return read_episodes(path)
