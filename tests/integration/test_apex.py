@@ -270,6 +270,60 @@ def test_replay_or_learner_failure_ends_the_run_with_a_checkpoint(ray_runtime, t
     assert payload["learner"]["num_updates"] >= 0 and "online" in payload["learner"]
 
 
+def _samples(text: str) -> dict[tuple[str, str | None], float]:
+    """Prometheus text -> {(metric name, actor label or None): value} (last one wins)."""
+    out = {}
+    for line in text.splitlines():
+        match = re.match(r"^([a-zA-Z_:][a-zA-Z0-9_:]*)(\{[^}]*\})? (\S+)$", line)
+        if match:
+            actor = re.search(r'actor="([^"]*)"', match.group(2) or "")
+            out[(match.group(1), actor.group(1) if actor else None)] = float(match.group(3))
+    return out
+
+
+def test_runner_exports_actor_learner_and_replay_metrics(ray_runtime, tmp_path):
+    import urllib.request
+
+    port = _closed_port()
+    cfg = _cfg(tmp_path, env_steps=400_000, metrics_port=port)
+    run = RunDir.create(cfg)
+    result: dict = {}
+    thread = threading.Thread(target=lambda: result.update(train_distributed(cfg, run)), daemon=True)
+    thread.start()
+    wanted = [
+        ("apex_actor_env_steps_total", "0"),
+        ("apex_actor_env_steps_total", "1"),
+        ("apex_episodes_total", "0"),
+        ("apex_actor_epsilon", "1"),
+        ("apex_actor_weights_lag", "0"),
+        ("apex_learner_updates_total", None),
+        ("apex_replay_inserts_total", None),
+        ("apex_replay_samples_total", None),
+        ("apex_weights_version", None),
+    ]
+    deadline = time.time() + 120
+    values: dict = {}
+    try:
+        while time.time() < deadline:
+            try:
+                text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+            except OSError:
+                time.sleep(0.5)
+                continue
+            values = _samples(text)
+            ready = [values.get(key, 0.0) > 0 for key in wanted if key[0] != "apex_actor_weights_lag"]
+            if all(ready) and ("apex_actor_weights_lag", "0") in values:
+                break
+            time.sleep(0.5)
+    finally:
+        ray.kill(ray.get_actor(f"apex-pong/{run.path.name}/learner"), no_restart=True)  # end the run early
+        thread.join(300)
+    missing = [key for key in wanted if key not in values]
+    assert not missing, missing
+    assert all(values[key] > 0 for key in wanted if key[0] != "apex_actor_weights_lag"), values
+    assert values[("apex_actor_weights_lag", "0")] >= 0
+
+
 def _episodes(path: Path) -> list[dict]:
     try:
         return read_episodes(path)
