@@ -5,9 +5,11 @@ This module owns three layers, thinnest last:
 - :class:`ActorCore` (no Ray): the actor's body. ``run_chunk(steps, transport)`` plays ``steps``
   env steps (summed over its K games) with the vector env, the :class:`~apex_pong.agents.Policy`
   and the :class:`~apex_pong.replay.NStepAdder` the sequential trainer also uses; it batches the
-  n-step transitions (``actor_batch`` at least), stamps them with initial priorities from its own
-  network (Ape-X) and hands them to the transport; every ``weight_sync_interval`` env steps it
-  asks the transport for newer weights. It returns the chunk's finished episodes and counters.
+  n-step transitions (``actor_batch`` at least; up to 8x more while its previous adds are still
+  outstanding, so a slow shard gets fewer, larger calls instead of a waiting actor), stamps them
+  with initial priorities from its own network (Ape-X) and hands them to the transport; every
+  ``weight_sync_interval`` env steps it asks the transport for newer weights. It returns the
+  chunk's finished episodes and counters.
 - :class:`RayActorTransport`: the actor's side of the wire. ``send`` submits ``add`` to its replay
   shard with ``.remote()`` and keeps at most ``max_in_flight`` adds outstanding; a refused add
   (the rate limiter: actors too far ahead) is resent after a growing pause, and the actor steps no
@@ -50,6 +52,9 @@ __all__ = [
 ]
 
 
+MAX_BATCH_FACTOR = 8  # an add carries at most 8 x actor_batch transitions
+
+
 def actor_epsilon(cfg: TrainConfig, actor_id: int, num_actors: int) -> float:
     """Ape-X's per-actor epsilon for DQN; 0 for noisy-net (greedy on its own noise)."""
     if cfg.algo == "noisy":
@@ -71,6 +76,9 @@ class ActorTransport(Protocol):
 
     def send(self, batch: dict[str, np.ndarray]) -> None:
         """Hand a batch to replay; may block while the replay asks the actor to back off."""
+
+    def ready(self) -> bool:
+        """Would :meth:`send` go out at once (fewer than the allowed adds outstanding)?"""
 
     def request_weights(self, version: int) -> None:
         """Ask for weights newer than ``version`` (no-op while a request is outstanding)."""
@@ -134,6 +142,7 @@ class ActorCore:
         self.ep_length = np.zeros(self.num_envs, dtype=np.int64)
         self._pending: list[dict[str, np.ndarray]] = []
         self._pending_n = 0
+        self.max_batch = MAX_BATCH_FACTOR * cfg.actor_batch
         self.env_steps = 0
         self.episodes = 0
         self.transitions_sent = 0
@@ -211,7 +220,11 @@ class ActorCore:
             if batch is not None:
                 self._pending.append(batch)
                 self._pending_n += batch_size(batch)
-                if self._pending_n >= cfg.actor_batch:
+                # At least actor_batch per add; while the last adds are still on their way, keep
+                # batching (up to max_batch) instead of waiting: fewer, larger calls exactly when
+                # the shard or Ray is the bottleneck.
+                n = self._pending_n
+                if n >= self.max_batch or (n >= cfg.actor_batch and transport.ready()):
                     self._send(transport)
             if any_done:
                 speeds = np.broadcast_to(np.asarray(info.get("medium_speed", 1.0), dtype=np.float64), (k,))
@@ -309,6 +322,11 @@ class RayActorTransport:
             self.ray_seconds += time.perf_counter() - t
             if not accepted:
                 self._delay = min(2 * self._delay, self.backoff_s[1])
+
+    def ready(self) -> bool:
+        while self._inflight and self._inflight[0][0].done():
+            self._settle(*self._inflight.popleft())
+        return len(self._inflight) < self.max_in_flight
 
     def send(self, batch: dict[str, np.ndarray]) -> None:
         while self._inflight and self._inflight[0][0].done():

@@ -49,6 +49,7 @@ class LocalShardTransport:
         self.sent: list[dict[str, np.ndarray]] = []
         self.refused = 0
         self.weight_pulls = 0
+        self.ready_answer = True  # what ready() says: False mimics adds still in flight
         self._pending: int | None = None
 
     def send(self, batch):
@@ -57,6 +58,9 @@ class LocalShardTransport:
             self.refused += 1
             # What the Ray transport's backoff waits for: the learner sampling.
             self.shard.sample(self.shard.limiter.min_size and 32)
+
+    def ready(self):
+        return self.ready_answer
 
     def request_weights(self, version):
         if self._pending is None:

@@ -111,3 +111,14 @@ def test_bad_chunk_size(small_cfg):
         core.run_chunk(0, transport)
     with pytest.raises(ValueError, match="actor_id=2"):
         ActorCore(small_cfg, 2, 2)
+
+
+def test_batches_grow_while_adds_are_outstanding(small_cfg):
+    core, shard, _, transport = _setup(small_cfg)
+    transport.ready_answer = False  # the previous adds never come back in time
+    core.run_chunk(2000, transport)
+    sizes = [len(b["action"]) for b in transport.sent]
+    cap = core.max_batch
+    assert cap == 8 * small_cfg.actor_batch
+    assert sizes and all(cap <= s < cap + small_cfg.envs for s in sizes)
+    assert shard.replay.inserts == sum(sizes)
