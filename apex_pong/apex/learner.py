@@ -110,6 +110,9 @@ class LearnerLoop:
         # Accumulated between stats() calls.
         self._step_seconds = 0.0
         self._wait_seconds = 0.0
+        # The learner's wait for each batch it learned from (apex_replay_sample_seconds), since
+        # the previous stats() call; bounded in case nobody reads them.
+        self._sample_waits: list[float] = []
         self._updates_since = 0
         self._t_start = time.perf_counter()
         self._busy_seconds = 0.0
@@ -173,6 +176,8 @@ class LearnerLoop:
                     self.stop_event.wait(pause)
                 continue
             self._refusals_in_a_row = 0
+            if len(self._sample_waits) < 4096:
+                self._sample_waits.append(time.perf_counter() - t_wait)
             self._learn(shard, batch)
         self._flush_priorities()
 
@@ -214,6 +219,7 @@ class LearnerLoop:
             "updates": n,
             "step_seconds_mean": self._step_seconds / n if n else None,
             "wait_seconds": self._wait_seconds,
+            "sample_wait_seconds": self._sample_waits,
             "refused_samples": self.refused_samples,
             "noisy_sigma": sigma,
             "busy_fraction": self._busy_seconds / max(1e-9, time.perf_counter() - self._t_start),
@@ -223,6 +229,7 @@ class LearnerLoop:
         }
         self._step_seconds = 0.0
         self._wait_seconds = 0.0
+        self._sample_waits = []
         self._updates_since = 0
         return out
 

@@ -454,6 +454,8 @@ class _Runner:
                 learner_stats.get("grad_norm"),
                 updates=learner_stats["updates"],
             )
+        for seconds in learner_stats.get("sample_wait_seconds", ()):
+            m.replay_sample_seconds(seconds)
         m.weights(self.weights_version)
         if learner_stats.get("noisy_sigma") is not None:
             m.noisy_sigma(learner_stats["noisy_sigma"])

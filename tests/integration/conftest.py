@@ -232,8 +232,9 @@ class MetricsSource:
 def metrics_source(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MetricsSource]:
     """A real training run (`apex-pong train`) with its exporter on an ephemeral loopback port.
 
-    Noisy-net, so that sigma is reported; its budget outlasts the tests, which end it with
-    SIGINT (the clean stop that writes the checkpoint and summary) at teardown.
+    Distributed noisy-net with two Ray actors, so that every panel has real data: sigma, per-actor
+    weight pulls and lag, replay shards. Its budget outlasts the tests, which end it with SIGINT
+    (the clean stop that writes the checkpoint and summary) at teardown.
     """
     import signal
     import sys
@@ -242,7 +243,7 @@ def metrics_source(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Metrics
     port = free_port()
     cmd = [
         sys.executable, "-m", "apex_pong.cli", "train", "--algo", "noisy", "--obs", "state",
-        "--num-actors", "0", "--envs", "8", "--env-steps", "50000000", "--learning-starts", "500",
+        "--num-actors", "2", "--envs", "8", "--env-steps", "50000000", "--learning-starts", "500",
         "--points-to-win", "3", "--eval-episodes", "1", "--metrics-port", str(port),
         "--run-dir", str(run_dir), "--no-progress",
     ]  # fmt: skip
@@ -258,11 +259,9 @@ def metrics_source(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Metrics
             return False
 
     try:
-        wait_until(serving, 60, "the training run's exporter")
+        wait_until(serving, 120, "the training run's exporter")
         yield MetricsSource(
             f"{LOOPBACK}:{port}", run=run_dir.name, algo="noisy", pid=proc.pid,
-            # A sequential run pulls no weights and has no lag; noisy-net actors have epsilon 0.
-            not_applicable=frozenset({"apex_actor_weight_pull_seconds", "apex_actor_weights_lag"}),
         )
     finally:
         if proc.poll() is None:

@@ -102,6 +102,13 @@ def scraped(
         and bool(query(prom, "run:apex_actor_env_steps:rate1m")),
         60, "12 scrapes and the first recording-rule results",
     )
+    # A run reports its loss only once learning starts (NaN before): wait until the smoothing
+    # window holds learner updates only, so smoothed panels are numbers.
+    loss = f'avg_over_time(apex_learner_loss{{run="{metrics_source.run}"}}[{SMOOTHING}])'
+    services.wait_until(
+        lambda: any(math.isfinite(float(r["value"][1])) for r in query(prom, loss)),
+        120, "a smoothing window of learner updates",
+    )
     return prom, metrics_source
 
 
