@@ -109,7 +109,9 @@ class TrainConfig:
         20, "learner updates between weight publications (ray.put once per version)", "distributed"
     )
     actor_nice: int = _f(
-        0, "OS niceness added to actor processes, so the learner and replay win a busy CPU (0..19)", "distributed"
+        0,
+        "OS niceness added to actor processes, so the learner and replay win a busy CPU (0..19)",
+        "distributed",
     )
     # --- run
     env_steps: int = _f(200_000, "training budget in env steps (all games, all actors)", "run")
