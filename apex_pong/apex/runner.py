@@ -100,6 +100,27 @@ def _loopback_environment() -> None:
         constants.ENABLE_RAY_CLUSTER = False
 
 
+def _run_token() -> None:
+    """Token authentication for a local Ray without touching ``~/.ray``.
+
+    Ray 2.60 turns token auth on for a new local cluster and, with no token in the environment,
+    writes one to ``~/.ray/auth_token``. A token in ``RAY_AUTH_TOKEN`` (inherited by every Ray
+    process this one starts) keeps the protection and writes nothing outside the temp dir. A
+    token or mode the user set is left alone.
+    """
+    if "RAY_AUTH_TOKEN" in os.environ or "RAY_AUTH_MODE" in os.environ:
+        return
+    import secrets
+
+    os.environ["RAY_AUTH_MODE"] = "token"
+    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+    if "ray._raylet" in sys.modules:  # Ray already read its settings: refresh them, as Ray does
+        from ray._raylet import AuthenticationTokenLoader, Config
+
+        Config.initialize("")
+        AuthenticationTokenLoader.instance().reset_cache()
+
+
 def ray_temp_dir() -> str:
     """A short temp dir for Ray's sockets (Unix socket paths are limited to ~107 bytes)."""
     return f"/tmp/apex-ray-{os.getuid()}"
@@ -115,6 +136,7 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
 
     if address is None:
         _loopback_environment()
+        _run_token()
     import ray
 
     if ray.is_initialized():

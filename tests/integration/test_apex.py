@@ -491,3 +491,26 @@ LEARNING_SETTINGS = {
     "target_update_interval": 1000,
     "eval_episodes": 5,
 }
+
+
+@pytest.mark.integration
+def test_local_ray_writes_nothing_into_home(tmp_path):
+    """A local run keeps token auth on without writing ~/.ray/auth_token (a per-run token in env)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    env["HOME"] = str(tmp_path)
+    code = (
+        "import ray\n"
+        "from apex_pong.apex.runner import start_ray\n"
+        "assert start_ray(num_cpus=1)\n"
+        "import os; assert os.environ['RAY_AUTH_MODE'] == 'token'\n"
+        "print(ray.get(ray.remote(lambda: 7).remote()))\n"
+        "ray.shutdown()\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "7"
+    assert not (tmp_path / ".ray").exists()
