@@ -9,6 +9,7 @@ flags are the same names (dashes for underscores).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from dataclasses import fields
@@ -44,10 +45,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         group_name = f.metadata["group"]
         group = groups.get(group_name) or groups.setdefault(group_name, parser.add_argument_group(group_name))
         flag = "--" + f.name.replace("_", "-")
-        default = TrainConfig.__dataclass_fields__[f.name]
-        shown = (
-            default.default if default.default_factory is dataclass_missing() else default.default_factory()
-        )
+        shown = f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
         help_text = f"{f.metadata['help']} (default: {shown})"
         kw: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text}
         if f.type == "bool":
@@ -60,12 +58,6 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             group.add_argument(flag, type=float, metavar="X", **kw)
         else:
             group.add_argument(flag, type=str, metavar="S", **kw)
-
-
-def dataclass_missing() -> Any:
-    import dataclasses
-
-    return dataclasses.MISSING
 
 
 def build_parser() -> argparse.ArgumentParser:

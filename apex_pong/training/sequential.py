@@ -13,7 +13,6 @@ import math
 import signal
 import sys
 import time
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -268,10 +267,3 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     venv.close()
     return summary
 
-
-def resumed_config(saved: dict[str, Any], overrides: dict[str, Any]) -> TrainConfig:
-    """The saved settings of a run with CLI overrides (a larger --env-steps to extend it)."""
-    from apex_pong.config import config_from_dict
-
-    cfg = config_from_dict(saved)
-    return replace(config_from_dict(overrides, cfg)).validate()
