@@ -21,6 +21,7 @@ OBS_TYPES = ("state", "pixels")
 EPSILON_SCHEDULES = ("exp", "linear")
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
+PIN_MODES = ("auto", "off")  # apex_pong.apex.placement
 
 
 def _f(default: Any, help: str, group: str, **kw: Any) -> Any:
@@ -113,6 +114,11 @@ class TrainConfig:
         "OS niceness added to actor processes, so the learner and replay win a busy CPU (0..19)",
         "distributed",
     )
+    pin_cpus: str = _f(
+        "auto",
+        "local Ray: auto gives the learner CPUs of its own and actors/shards the rest (Linux); off",
+        "distributed",
+    )
     # --- run
     env_steps: int = _f(200_000, "training budget in env steps (all games, all actors)", "run")
     seed: int = _f(0, "seed of envs, networks and replay", "run")
@@ -141,6 +147,7 @@ class TrainConfig:
         _choice("epsilon_schedule", self.epsilon_schedule, EPSILON_SCHEDULES)
         _choice("device", self.device, DEVICES)
         _choice("precision", self.precision, PRECISIONS)
+        _choice("pin_cpus", self.pin_cpus, PIN_MODES)
         from apex_pong.envs import ENV_PRESETS
 
         _choice("env_preset", self.env_preset, tuple(ENV_PRESETS))

@@ -5,20 +5,22 @@ This module owns three layers, thinnest last:
 - :class:`ActorCore` (no Ray): the actor's body. ``run_chunk(steps, transport)`` plays ``steps``
   env steps (summed over its K games) with the vector env, the :class:`~apex_pong.agents.Policy`
   and the :class:`~apex_pong.replay.NStepAdder` the sequential trainer also uses; it batches the
-  n-step transitions (``actor_batch`` at least; up to 8x more while its previous adds are still
-  outstanding, so a slow shard gets fewer, larger calls instead of a waiting actor), stamps them
+  n-step transitions (``actor_batch`` at least; up to 8x more while the transport says it is
+  not ready, so a slow wire gets fewer, larger calls instead of a waiting actor), stamps them
   with initial priorities from its own network (Ape-X) and hands them to the transport; every
   ``weight_sync_interval`` env steps it asks the transport for newer weights. It returns the
   chunk's finished episodes and counters.
-- :class:`RayActorTransport`: the actor's side of the wire. ``send`` submits ``add`` to its replay
-  shard with ``.remote()`` and keeps at most ``max_in_flight`` adds outstanding; a refused add
-  (the rate limiter: actors too far ahead) is resent after a growing pause, and the actor steps no
-  env meanwhile (that is the throttle). Weight pulls are asynchronous: the request names the
-  version the actor holds and the learner answers None when it has nothing newer (no transfer),
-  else the ObjectRef of weights it ``ray.put`` once for that version. Every Ray call is timed
-  (``ray_seconds``) so the benchmark can report the share of an actor's time spent in Ray. (A
-  sender thread was tried: it moves the submissions off the acting thread, but they hold the
-  GIL, so env steps/s fell by ~5% while the acting thread's "Ray share" looked 4x smaller.)
+- :class:`RayActorTransport`: the actor's side of the wire. ``send`` packs the batch into one
+  bytes object (:mod:`apex_pong.replay.wire`: cheaper for Ray than a dict of arrays, and nothing
+  for the shard to unpickle) and submits ``add`` to its replay shard with ``.remote()`` without
+  waiting: it reads one answer per half window of adds, and when that answer says the shard
+  parked transitions (the rate limiter: actors too far ahead of the learner) the actor steps no
+  env until they are stored (that is the throttle). Weight pulls are asynchronous: the request
+  names the version the actor holds and the learner answers None when it has nothing newer (no
+  transfer), else the ObjectRef of weights it ``ray.put`` once for that version. Every Ray call
+  is timed (``ray_seconds``) so the benchmark can report the share of an actor's time spent in
+  Ray. (A sender thread was tried: it moves the submissions off the acting thread, but they hold
+  the GIL, so env steps/s fell by ~5% while the acting thread's "Ray share" looked 4x smaller.)
 - :class:`ApexActor`: the Ray actor shell (``torch.set_num_threads(1)``; built by
   :func:`apex_actor_class` with fractional CPUs and ``max_restarts``).
 
@@ -41,6 +43,7 @@ import torch
 from apex_pong.agents import Policy, apex_epsilons
 from apex_pong.config import TrainConfig, config_from_dict
 from apex_pong.replay import NStepAdder, batch_size, concat_batches
+from apex_pong.replay.wire import pack_batch
 
 __all__ = [
     "ActorCore",
@@ -246,6 +249,7 @@ class ActorCore:
             "wall_seconds": time.perf_counter() - t0,
             "ray_seconds": after["ray_seconds"] - before["ray_seconds"],
             "submit_seconds": after.get("submit_seconds", 0.0) - before.get("submit_seconds", 0.0),
+            "pack_seconds": after.get("pack_seconds", 0.0) - before.get("pack_seconds", 0.0),
             "throttled_seconds": after["throttled_seconds"] - before["throttled_seconds"],
             "refused": int(after["refused"] - before["refused"]),
             "weight_pull_seconds": transport.drain_pull_seconds(),
@@ -260,84 +264,95 @@ class ActorCore:
 class RayActorTransport:
     """The actor's side of the wire over Ray (see the module docstring).
 
+    Adds are fire-and-forget with a window: at most ``window`` are unanswered; when it is full,
+    the answer of the add ``window // 2`` back is read (Ray runs one caller's calls to an actor in
+    order, so every earlier add is done too) and the older half is forgotten. An answer is the
+    shard's parked transitions (:class:`~apex_pong.apex.replay_actor.ReplayShard`): above 0 the
+    actor pauses and polls ``parked()`` until the learner's samples have let them in (the
+    throttle), the pause doubling while it lasts and halving after. Fetching every answer cost
+    ~0.45 ms of CPU per add in this process and ~0.47 ms in the shard; with most answers never
+    fetched, ~0.23 and ~0.25 (Ray 2.60, this 2-core machine).
+
     Args:
         replay: the actor's replay shard (an actor handle).
         learner: the learner actor's handle (``get_weights(version)``).
-        max_in_flight: adds outstanding at most (1 or 2: the actor never floods the shard).
-        backoff_s: shortest and longest pause before resending a refused batch (doubled after each
-            refusal, halved after each batch taken at once).
+        window: unanswered adds at most (>= 2).
+        backoff_s: shortest and longest pause while the shard holds parked transitions.
     """
 
     def __init__(
         self,
         replay: Any,
         learner: Any,
-        max_in_flight: int = 2,
+        window: int = 16,
         backoff_s: tuple[float, float] = (0.002, 0.05),
     ) -> None:
-        if max_in_flight < 1:
-            raise ValueError(f"max_in_flight={max_in_flight!r} is out of range; allowed: an integer >= 1")
+        if isinstance(window, bool) or not isinstance(window, int) or window < 2:
+            raise ValueError(f"window={window!r} is out of range; allowed: an integer >= 2")
         self.replay = replay
         self.learner = learner
-        self.max_in_flight = int(max_in_flight)
+        self.window = window
         self.backoff_s = backoff_s
         self._delay = backoff_s[0]
-        self._inflight: deque[tuple[concurrent.futures.Future, dict[str, np.ndarray]]] = deque()
+        self._unanswered: deque[Any] = deque()  # ObjectRefs of adds, oldest first
         self._weights_request: concurrent.futures.Future | None = None
         self._request_t = 0.0
         self.ray_seconds = 0.0
         self.submit_seconds = 0.0  # the part of ray_seconds spent submitting adds
+        self.pack_seconds = 0.0  # packing batches (our code, not Ray's; not in ray_seconds)
         self.throttled_seconds = 0.0
-        self.refused = 0
+        self.refused = 0  # answers that said "parked": times the actor was throttled
         self.weight_pulls = 0
         self._pull_seconds: deque[float] = deque(maxlen=64)
 
     # ------------------------------------------------------------------ adds
-    def _submit(self, batch: dict[str, np.ndarray]) -> concurrent.futures.Future:
-        t = time.perf_counter()
-        fut = self.replay.add.remote(batch).future()
-        dt = time.perf_counter() - t
-        self.ray_seconds += dt
-        self.submit_seconds += dt
-        return fut
+    def _get(self, ref: Any) -> Any:
+        import ray
 
-    def _settle(self, fut: concurrent.futures.Future, batch: dict[str, np.ndarray]) -> None:
-        """Wait for one add; resend it after a pause until the shard takes it."""
         t = time.perf_counter()
-        accepted = fut.result()
+        value = ray.get(ref)
         self.ray_seconds += time.perf_counter() - t
-        if accepted:
-            # Taken at once: the pause that worked last time may be too long now.
-            self._delay = max(self.backoff_s[0], self._delay / 2)
-            return
-        while not accepted:
-            # The pause is kept between batches, so it settles near the learner's pace
-            # instead of hammering the shard with resends from the shortest pause each time.
-            self.refused += 1
+        return value
+
+    def _throttle(self, parked: int) -> None:
+        """Pause until the shard has stored every parked transition."""
+        while parked > 0:
             time.sleep(self._delay)
             self.throttled_seconds += self._delay
-            fut = self._submit(batch)
-            t = time.perf_counter()
-            accepted = fut.result()
-            self.ray_seconds += time.perf_counter() - t
-            if not accepted:
+            parked = self._get(self.replay.parked.remote())
+            if parked > 0:
                 self._delay = min(2 * self._delay, self.backoff_s[1])
+        # The pause that worked this time may be too long next time.
+        self._delay = max(self.backoff_s[0], self._delay / 2)
+
+    def _answer(self, upto: int) -> None:
+        """Read the answer of the ``upto``-th oldest add, forget it and the older ones."""
+        parked = self._get(self._unanswered[upto - 1])
+        for _ in range(upto):
+            self._unanswered.popleft()
+        if parked > 0:
+            self.refused += 1
+            self._throttle(parked)
 
     def ready(self) -> bool:
-        while self._inflight and self._inflight[0][0].done():
-            self._settle(*self._inflight.popleft())
-        return len(self._inflight) < self.max_in_flight
+        return len(self._unanswered) < self.window
 
     def send(self, batch: dict[str, np.ndarray]) -> None:
-        while self._inflight and self._inflight[0][0].done():
-            self._settle(*self._inflight.popleft())
-        while len(self._inflight) >= self.max_in_flight:
-            self._settle(*self._inflight.popleft())
-        self._inflight.append((self._submit(batch), batch))
+        t = time.perf_counter()
+        packed = pack_batch(batch)
+        t1 = time.perf_counter()
+        self.pack_seconds += t1 - t
+        self._unanswered.append(self.replay.add.remote(packed))
+        dt = time.perf_counter() - t1
+        self.ray_seconds += dt
+        self.submit_seconds += dt
+        if len(self._unanswered) >= self.window:
+            self._answer(self.window // 2)
 
     def flush(self) -> None:
-        while self._inflight:
-            self._settle(*self._inflight.popleft())
+        """Wait until every add sent so far has been answered and nothing is parked."""
+        if self._unanswered:
+            self._answer(len(self._unanswered))
 
     # ------------------------------------------------------------------ weights
     def request_weights(self, version: int) -> None:
@@ -384,6 +399,7 @@ class RayActorTransport:
         return {
             "ray_seconds": self.ray_seconds,
             "submit_seconds": self.submit_seconds,
+            "pack_seconds": self.pack_seconds,
             "throttled_seconds": self.throttled_seconds,
             "refused": self.refused,
             "weight_pulls": self.weight_pulls,
@@ -404,10 +420,19 @@ class ApexActor:
     """
 
     def __init__(
-        self, cfg: Mapping[str, Any], actor_id: int, num_actors: int, replay: Any, learner: Any
+        self,
+        cfg: Mapping[str, Any],
+        actor_id: int,
+        num_actors: int,
+        replay: Any,
+        learner: Any,
+        cpus: list[int] | None = None,
     ) -> None:
         import ray
 
+        from apex_pong.apex.placement import pin_this_process
+
+        pin_this_process(cpus)  # before torch starts threads: they inherit the CPU set
         torch.set_num_threads(1)  # many actors share the cores; batch-K inference is small
         nice = int(cfg.get("actor_nice", 0))
         if nice:
@@ -438,6 +463,12 @@ class ApexActor:
 
     def ping(self) -> int:
         return os.getpid()
+
+    def placement(self) -> dict[str, Any]:
+        """This process's pid and the CPUs it may run on (what pinning did)."""
+        from apex_pong.apex.placement import process_placement
+
+        return process_placement()
 
 
 def apex_actor_class(num_cpus: float, max_restarts: int = -1) -> Any:

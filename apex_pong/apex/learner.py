@@ -350,6 +350,12 @@ class ApexLearner:
     def ping(self) -> bool:
         return True
 
+    def placement(self) -> dict[str, Any]:
+        """This process's pid and the CPUs it may run on (what pinning did)."""
+        from apex_pong.apex.placement import process_placement
+
+        return process_placement()
+
 
 def apex_learner_class(num_cpus: float, node_id: str | None = None, max_concurrency: int = 8) -> Any:
     """The Ray actor class of :class:`ApexLearner` (threaded, pinned to ``node_id`` if given)."""

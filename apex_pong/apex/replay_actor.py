@@ -7,9 +7,15 @@ shard only adds the rate limiter, beta annealing driven by the learner, and coun
 
 Calls (all return at once; nothing here blocks):
 
-- ``add(batch) -> bool``: a wire-format batch from an actor (with the actor's initial
-  priorities); False means "refused, back off and send it again" (the limiter says the
-  actors are too far ahead of the learner).
+- ``add(batch) -> int``: a wire-format batch from an actor (with the actor's initial
+  priorities), as a dict of arrays or packed by :func:`apex_pong.replay.wire.pack_batch`. It is
+  stored at once, or, when the limiter says the actors are too far ahead of the learner,
+  *parked*: kept in arrival order and stored as soon as the learner's samples allow (checked at
+  every call). The answer is the number of transitions parked after this call: 0 means "go on",
+  more means "back off" (the actor pauses and polls ``parked()``). Nothing is refused or resent,
+  so an actor need not wait for each answer: it reads one in a while (Ray's per-call cost falls
+  by half when the results of most calls are never fetched, measured on this machine).
+- ``parked() -> int``: stores what the limiter now allows; returns the transitions still parked.
 - ``sample(batch_size, beta_progress, indices, priorities) -> dict | None``: a sampled batch,
   or None while the replay is below its minimum size or the learner is too far ahead (the
   learner asks again); the learner's previous priorities for this shard ride along.
@@ -24,6 +30,7 @@ actor, so no copy is made here.
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -32,9 +39,18 @@ import numpy as np
 
 from apex_pong.apex.rate_limiter import SampleToInsertRatio, error_buffer_for
 from apex_pong.config import TrainConfig
+from apex_pong.replay import batch_size as transitions_in
 from apex_pong.replay import make_replay
+from apex_pong.replay.wire import unpack_batch
 
-__all__ = ["ReplayShard", "make_shard_limiter", "replay_shard_actor", "shard_capacity", "shard_min_size"]
+__all__ = [
+    "ReplayShard",
+    "ReplayShardActor",
+    "make_shard_limiter",
+    "replay_shard_actor",
+    "shard_capacity",
+    "shard_min_size",
+]
 
 
 def shard_capacity(cfg: TrainConfig) -> int:
@@ -83,16 +99,35 @@ class ReplayShard:
             frame_stack=cfg.frame_stack,
         )
         self.limiter = make_shard_limiter(cfg)
-        self.refused_inserts = 0
+        self.refused_inserts = 0  # adds that had to be parked
         self.refused_samples = 0
+        self._parked: collections.deque[Mapping[str, np.ndarray]] = collections.deque()
+        self._parked_n = 0
 
-    def add(self, batch: Mapping[str, np.ndarray]) -> bool:
-        """Insert an actor's batch; False (nothing stored) when the limiter refuses it."""
-        if not self.limiter.can_insert(self.replay.inserts, self.replay.samples):
+    def _store_parked(self) -> None:
+        replay = self.replay
+        while self._parked and self.limiter.can_insert(replay.inserts, replay.samples):
+            batch = self._parked.popleft()
+            self._parked_n -= transitions_in(batch)
+            replay.add(batch)
+
+    def add(self, batch: Mapping[str, np.ndarray] | bytes) -> int:
+        """Store an actor's batch, or park it behind the limiter; returns the transitions parked."""
+        if isinstance(batch, (bytes, bytearray, memoryview)):
+            batch = unpack_batch(batch)
+        self._store_parked()
+        if self._parked or not self.limiter.can_insert(self.replay.inserts, self.replay.samples):
             self.refused_inserts += 1
-            return False
-        self.replay.add(batch)
-        return True
+            self._parked.append(batch)
+            self._parked_n += transitions_in(batch)
+        else:
+            self.replay.add(batch)
+        return self._parked_n
+
+    def parked(self) -> int:
+        """Store what the limiter allows now; returns the transitions still parked."""
+        self._store_parked()
+        return self._parked_n
 
     def sample(
         self,
@@ -115,7 +150,9 @@ class ReplayShard:
             return None
         if beta_progress is not None:
             self.replay.set_beta_progress(beta_progress)
-        return self.replay.sample(batch_size)
+        out = self.replay.sample(batch_size)
+        self._store_parked()  # the samples just taken may let parked batches in
+        return out
 
     def update_priorities(self, indices: np.ndarray, priorities: np.ndarray) -> int:
         """Apply new priorities; returns how many were fresh (stale ones are dropped)."""
@@ -127,6 +164,7 @@ class ReplayShard:
         st.update(
             shard=self.shard_id,
             refused_inserts=self.refused_inserts,
+            parked=self._parked_n,
             refused_samples=self.refused_samples,
             samples_per_insert_target=self.limiter.samples_per_insert,
             min_size=self.limiter.min_size,
@@ -138,6 +176,28 @@ class ReplayShard:
         return True
 
 
+class ReplayShardActor(ReplayShard):
+    """The Ray actor's body: a :class:`ReplayShard` whose process is pinned to ``cpus`` (or not)."""
+
+    def __init__(
+        self,
+        cfg: TrainConfig | Mapping[str, Any],
+        obs_shape: tuple[int, ...],
+        shard_id: int = 0,
+        cpus: list[int] | None = None,
+    ) -> None:
+        from apex_pong.apex.placement import pin_this_process
+
+        pin_this_process(cpus)
+        super().__init__(cfg, obs_shape, shard_id)
+
+    def placement(self) -> dict[str, Any]:
+        """This process's pid and the CPUs it may run on (what pinning did)."""
+        from apex_pong.apex.placement import process_placement
+
+        return process_placement()
+
+
 def replay_shard_actor(node_id: str | None = None) -> Any:
     """The Ray actor class of a shard: no CPU reserved, pinned to ``node_id`` (the learner's node)."""
     import ray
@@ -147,4 +207,4 @@ def replay_shard_actor(node_id: str | None = None) -> Any:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         options["scheduling_strategy"] = NodeAffinitySchedulingStrategy(node_id=node_id, soft=False)
-    return ray.remote(**options)(ReplayShard)
+    return ray.remote(**options)(ReplayShardActor)

@@ -22,6 +22,9 @@ driver and of the processes it starts, Ray resolves the node to the loopback add
 every server to 127.0.0.1 (verified with ``ss -ltn`` in tests/integration/test_apex.py).
 
 Learner threads: ``torch_threads`` when set, else the CPUs not taken by actors (at least 1).
+CPU placement (``pin_cpus``, :mod:`apex_pong.apex.placement`): on a local Ray that many CPUs
+are kept for the learner and the actors and shards are pinned to the others; the plan is in
+``summary.json`` (``cpu_plan``).
 """
 
 from __future__ import annotations
@@ -245,6 +248,7 @@ class _Runner:
 
         from apex_pong.apex.actor import apex_actor_class
         from apex_pong.apex.learner import apex_learner_class
+        from apex_pong.apex.placement import cpu_plan
         from apex_pong.apex.replay_actor import replay_shard_actor
         from apex_pong.envs import RefractivePongEnv
 
@@ -259,12 +263,15 @@ class _Runner:
         run_name = self.run_dir.path.name
         self.shard_names = [f"apex-pong/{run_name}/replay-{s}" for s in range(cfg.replay_shards)]
         self.learner_name = f"apex-pong/{run_name}/learner"
+        threads = cfg.torch_threads or max(1, int(os.cpu_count() or 1) - n)
+        # On a local machine actors and shards stay off the learner's cores.
+        self.cpu_plan = cpu_plan(cfg.pin_cpus, threads, local=cfg.ray_address is None)
+        others = self.cpu_plan["others"] if self.cpu_plan else None
         self.shards = [
-            replay_shard_actor(node_id).options(name=name).remote(self.cfg_dict, self.obs_shape, s)
+            replay_shard_actor(node_id).options(name=name).remote(self.cfg_dict, self.obs_shape, s, others)
             for s, name in enumerate(self.shard_names)
         ]
         learner_cpus = min(1.0, total_cpus)
-        threads = cfg.torch_threads or max(1, int(os.cpu_count() or 1) - n)
         self.learner = (
             apex_learner_class(learner_cpus, node_id)
             .options(name=self.learner_name)
@@ -278,7 +285,7 @@ class _Runner:
             _ActorSlot(
                 i,
                 actor_cls.options(name=actor_name(run_name, i)).remote(
-                    self.cfg_dict, i, n, self.shard_names[i % len(self.shards)], self.learner_name
+                    self.cfg_dict, i, n, self.shard_names[i % len(self.shards)], self.learner_name, others
                 ),
             )
             for i in range(n)
@@ -624,11 +631,13 @@ class _Runner:
             "last_loss": self.last_loss,
             "actor_restarts": self.actor_restarts,
             "actor_cpus": getattr(self, "actor_cpus", None),
+            "cpu_plan": getattr(self, "cpu_plan", None),
             "actors": {str(s.actor_id): s.report() for s in self.slots},
             "learner": {
                 k: self.learner_stats.get(k) for k in ("busy_fraction", "refused_samples", "noisy_sigma")
             },
             "replay_refused_inserts": sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
+            "replay_parked": sum(int(st.get("parked", 0)) for st in self.shard_stats),
             "error": self.error,
         }
 

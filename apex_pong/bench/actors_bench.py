@@ -1,22 +1,26 @@
 """Actors benchmark (`apex-pong bench actors`): Ape-X throughput on Ray for N = 1, 2, 4, ... actors.
 
 This module owns ``run_actors_benchmark`` and ``main``. In one local Ray session (loopback, as the
-runner starts it) it measures, for each N:
+runner starts it) it measures two things, because on a small machine they compete for the same
+cores and one number would hide which part is short:
 
-- ``env_steps_per_s``: env steps per second of all actors together (chunks finished in the window);
-- ``inserts_per_s``: transitions per second that reached the replay shard (the shard's counter);
-- ``learner_updates_per_s``: the learner's updates per second while the actors run (batch
-  ``--batch-size``, 256 by default), sampling from the same shard;
-- ``ray_call_share``: per actor, the time spent in Ray calls (``.remote()`` submissions,
-  ``future.result()``/``ray.get`` waits for adds and weight pulls) over its wall time, as
-  :class:`~apex_pong.apex.actor.RayActorTransport` times it; mean and max over the actors;
+1. **Acting** (``acting``: one row per N): N real actors and one replay shard, with an idle
+   learner that only serves weights. Per N: ``env_steps_per_s`` (all actors, chunks finished in
+   the window), ``inserts_per_s`` (transitions the shard stored, its own counter),
+   ``scaling_vs_first``, and ``ray_call_share`` per actor: time in Ray calls (``.remote()``
+   submissions, ``future.result()``/``ray.get`` waits for adds and weight pulls) over its wall
+   time, as :class:`~apex_pong.apex.actor.RayActorTransport` times it (mean and max), with the
+   submission part and the packing of batches (our code, not Ray's) beside it.
+2. **Learner** (``learner``): the learner's updates/s at ``--batch-size`` on a prefilled shard,
+   alone (``solo``, before and after the rest) and while one unthrottled actor runs
+   (``with_one_actor``); ``kept`` is their ratio. Both use the run's CPU placement
+   (``--pin-cpus auto``, :mod:`apex_pong.apex.placement`): the shard and the actor pinned off
+   the CPU kept for the learner; the learner itself unpinned.
 
-and, in the same session before and after the actor runs, the learner alone
-(``solo_updates_per_s``) on a prefilled shard. ``--no-learner`` measures the actors without a
-learner beside them (actor scaling on its own; the default keeps the learner running, as a run
-does). The rate limiter is off (``samples_per_insert 0``): this measures capacity, not a ratio.
-
-Machines are shared and noisy: compare the ratios of one run (``scaling``, ``learner_kept``).
+``--with-learner`` adds rows of N actors with the learner training beside them (the training
+layout; on 2 cores the actors then share one core). The rate limiter is off
+(``samples_per_insert 0``): this measures capacity, not a ratio. Machines are shared and noisy:
+compare the ratios of one run.
 """
 
 from __future__ import annotations
@@ -58,7 +62,8 @@ def _random_batch(n: int, dim: int, rng: np.random.Generator) -> dict[str, np.nd
 
 
 class _Bench:
-    def __init__(self, cfg: TrainConfig, learner_threads: int) -> None:
+    def __init__(self, cfg: TrainConfig, learner_threads: int, pin_cpus: str) -> None:
+        from apex_pong.apex.placement import cpu_plan
         from apex_pong.envs import RefractivePongEnv
 
         self.cfg = cfg
@@ -67,6 +72,13 @@ class _Bench:
         self.obs_shape = tuple(int(d) for d in probe.observation_space.shape)
         probe.close()
         self.learner_threads = learner_threads
+        self.plan = cpu_plan(pin_cpus, learner_threads)
+
+    def _cpus(self, role: str, with_learner: bool) -> list[int] | None:
+        """The CPU set of a process: the run's plan when the learner trains, else anywhere."""
+        if not with_learner or self.plan is None:
+            return None
+        return self.plan[role]
 
     def _shard_and_learner(self, with_learner: bool = True) -> tuple[Any, Any]:
         import ray
@@ -74,16 +86,16 @@ class _Bench:
         from apex_pong.apex.learner import apex_learner_class
         from apex_pong.apex.replay_actor import replay_shard_actor
 
-        shard = replay_shard_actor().remote(self.cfg_dict, self.obs_shape, 0)
+        others = self._cpus("others", with_learner)
+        shard = replay_shard_actor().remote(self.cfg_dict, self.obs_shape, 0, others)
         rng = np.random.default_rng(0)
         for _ in range(max(1, self.cfg.learning_starts // 1000)):
             ray.get(shard.add.remote(_random_batch(1000, self.obs_shape[0], rng)))
-        learner = None
-        if with_learner:
-            learner = apex_learner_class(1.0).remote(
-                self.cfg_dict, self.obs_shape, 3, [shard], None, self.learner_threads
-            )
-            ray.get(learner.ping.remote())
+        # Without a training learner the actors still pull weights: from one that never starts.
+        learner = apex_learner_class(1.0 if with_learner else 0.0).remote(
+            self.cfg_dict, self.obs_shape, 3, [shard], None, self.learner_threads
+        )
+        ray.get(learner.ping.remote())
         return shard, learner
 
     def solo(self, seconds: float, warmup: float) -> float:
@@ -107,35 +119,28 @@ class _Bench:
         from apex_pong.apex.actor import apex_actor_class
 
         shard, learner = self._shard_and_learner(with_learner)
-        weights_source = learner
-        if learner is None:  # actors still pull weights: from an idle learner that never starts
-            from apex_pong.apex.learner import apex_learner_class
-
-            weights_source = apex_learner_class(0.0).remote(
-                self.cfg_dict, self.obs_shape, 3, [shard], None, 1
-            )
         cpus = float(ray.cluster_resources().get("CPU", 1.0))
         actor_cpus = max(0.01, min(1.0, (cpus - (1.0 if with_learner else 0.0)) / n))
         cls = apex_actor_class(actor_cpus)
-        actors = [cls.remote(self.cfg_dict, i, n, shard, weights_source) for i in range(n)]
+        actor_set = self._cpus("others", with_learner)
+        actors = [cls.remote(self.cfg_dict, i, n, shard, learner, actor_set) for i in range(n)]
         ray.get([a.ping.remote() for a in actors])
-        if learner is not None:
+        if with_learner:
             ray.get(learner.start.remote())
         chunk = 2000
         refs = {a.run_chunk.remote(chunk): i for i, a in enumerate(actors)}
         t_start = time.perf_counter()
         window: tuple[float, float] | None = None
         steps = 0
-        ray_s = np.zeros(n)
-        wall_s = np.zeros(n)
+        keys = ("ray_seconds", "submit_seconds", "pack_seconds", "wall_seconds")
+        timers = {key: np.zeros(n) for key in keys}
         marks: dict[str, Any] = {}
         while True:
             now = time.perf_counter()
             if window is None and now - t_start >= warmup:
                 window = (now, now + seconds)
                 marks["inserts"] = ray.get(shard.stats.remote())["inserts"]
-                if learner is not None:
-                    marks["updates"] = ray.get(learner.stats.remote())["num_updates"]
+                marks["updates"] = ray.get(learner.stats.remote())["num_updates"]
             if window is not None and now >= window[1]:
                 break
             ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.1)
@@ -144,31 +149,41 @@ class _Bench:
                 res = ray.get(ref)
                 if window is not None:
                     steps += res["steps"]
-                    ray_s[i] += res["ray_seconds"]
-                    wall_s[i] += res["wall_seconds"]
+                    for key, acc in timers.items():
+                        acc[i] += res.get(key, 0.0)
                 refs[actors[i].run_chunk.remote(chunk)] = i
         t_end = time.perf_counter()
         inserts = ray.get(shard.stats.remote())["inserts"] - marks["inserts"]
-        updates = None
-        if learner is not None:
-            updates = ray.get(learner.stats.remote())["num_updates"] - marks["updates"]
+        updates = ray.get(learner.stats.remote())["num_updates"] - marks["updates"]
+        placement = ray.get(actors[0].placement.remote())
         elapsed = t_end - window[0]
-        share = ray_s / np.maximum(wall_s, 1e-9)
+        wall = np.maximum(timers["wall_seconds"], 1e-9)
+        share = timers["ray_seconds"] / wall
         for a in actors:
             ray.kill(a)
-        for h in (learner, weights_source, shard):
-            if h is not None:
-                ray.kill(h)
+        for h in (learner, shard):
+            ray.kill(h)
         return {
             "num_actors": n,
             "actor_cpus": actor_cpus,
+            "actor_cpu_set": placement["cpus"],
             "env_steps_per_s": steps / elapsed,
             "inserts_per_s": inserts / elapsed,
-            "learner_updates_per_s": None if updates is None else updates / elapsed,
+            "learner_updates_per_s": updates / elapsed if with_learner else None,
             "ray_call_share_mean": float(share.mean()),
             "ray_call_share_max": float(share.max()),
+            "submit_share_mean": float((timers["submit_seconds"] / wall).mean()),
+            "pack_share_mean": float((timers["pack_seconds"] / wall).mean()),
             "window_s": elapsed,
         }
+
+
+def _add_scaling(rows: list[dict[str, Any]], solo: float | None = None) -> None:
+    base = rows[0]["env_steps_per_s"] if rows else 0.0
+    for row in rows:
+        row["scaling_vs_first"] = row["env_steps_per_s"] / base if base else None
+        if solo and row.get("learner_updates_per_s") is not None:
+            row["learner_kept"] = row["learner_updates_per_s"] / solo
 
 
 def run_actors_benchmark(
@@ -179,9 +194,10 @@ def run_actors_benchmark(
     batch_size: int = 256,
     actor_batch: int = 50,
     learner_threads: int = 1,
-    with_learner: bool = True,
+    with_learner: bool = False,
     obs: str = "state",
     actor_nice: int = 0,
+    pin_cpus: str = "auto",
 ) -> dict[str, Any]:
     """Run the benchmark in a local Ray session (started and shut down here); returns the figures."""
     import ray
@@ -198,22 +214,23 @@ def run_actors_benchmark(
         replay_capacity=200_000,
         metrics_port=0,
         actor_nice=actor_nice,
+        pin_cpus=pin_cpus,
     ).validate()
     started = start_ray(num_cpus=os.cpu_count() or 1)
     try:
-        bench = _Bench(cfg, learner_threads)
+        bench = _Bench(cfg, learner_threads, pin_cpus)
+        acting = [bench.with_actors(n, seconds, warmup, with_learner=False) for n in counts]
         solo_before = bench.solo(seconds, warmup)
-        rows = [bench.with_actors(n, seconds, warmup, with_learner) for n in counts]
+        one = bench.with_actors(1, seconds, warmup, with_learner=True)
+        training = [bench.with_actors(n, seconds, warmup, True) for n in counts] if with_learner else []
         solo_after = bench.solo(seconds, warmup)
     finally:
         if started:
             ray.shutdown()
     solo = (solo_before + solo_after) / 2
-    base = rows[0]["env_steps_per_s"]
-    for row in rows:
-        row["scaling_vs_first"] = row["env_steps_per_s"] / base if base else None
-        if row["learner_updates_per_s"] is not None:
-            row["learner_kept"] = row["learner_updates_per_s"] / solo if solo else None
+    _add_scaling(acting)
+    _add_scaling(training, solo)
+    with_one = one["learner_updates_per_s"]
     return {
         "benchmark": "actors",
         "obs": obs,
@@ -221,12 +238,19 @@ def run_actors_benchmark(
         "actor_batch": actor_batch,
         "learner_batch_size": batch_size,
         "learner_threads": learner_threads,
-        "with_learner": with_learner,
         "actor_nice": actor_nice,
+        "pin_cpus": pin_cpus,
+        "cpu_plan": bench.plan,
         "cpus": os.cpu_count(),
-        "solo_updates_per_s": solo,
-        "solo_updates_per_s_before_after": [solo_before, solo_after],
-        "runs": rows,
+        "acting": acting,
+        "learner": {
+            "solo_updates_per_s": solo,
+            "solo_updates_per_s_before_after": [solo_before, solo_after],
+            "with_one_actor_updates_per_s": with_one,
+            "kept": with_one / solo if solo else None,
+            "one_actor": one,
+        },
+        "with_learner": training,
     }
 
 
@@ -245,8 +269,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--learner-threads", type=int, default=1, help="torch threads of the learner (default 1)"
     )
-    parser.add_argument("--no-learner", action="store_true", help="actors without a learner beside them")
+    parser.add_argument(
+        "--with-learner",
+        action="store_true",
+        help="also run every N with the learner training beside the actors (the training layout)",
+    )
     parser.add_argument("--actor-nice", type=int, default=0, help="niceness of actor processes (default 0)")
+    parser.add_argument(
+        "--pin-cpus", choices=["auto", "off"], default="auto", help="CPU placement when the learner trains"
+    )
     parser.add_argument("--obs", choices=["state", "pixels"], default="state")
     parser.add_argument("--json", action="store_true", help="print JSON only")
     args = parser.parse_args(argv)
@@ -263,21 +294,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         batch_size=args.batch_size,
         actor_batch=args.actor_batch,
         learner_threads=args.learner_threads,
-        with_learner=not args.no_learner,
+        with_learner=args.with_learner,
         obs=args.obs,
         actor_nice=args.actor_nice,
+        pin_cpus=args.pin_cpus,
     )
     if args.json:
         print(json.dumps(result, sort_keys=True))
         return 0
-    print(f"learner alone: {result['solo_updates_per_s']:.0f} updates/s at batch {args.batch_size}")
-    for row in result["runs"]:
-        learner = row["learner_updates_per_s"]
+    for row in result["acting"]:
         print(
-            f"N={row['num_actors']}: {row['env_steps_per_s']:.0f} env steps/s "
+            f"acting N={row['num_actors']}: {row['env_steps_per_s']:.0f} env steps/s "
             f"(x{row['scaling_vs_first']:.2f}), {row['inserts_per_s']:.0f} inserts/s, "
-            f"learner {'-' if learner is None else f'{learner:.0f}'} updates/s, "
             f"Ray calls {100 * row['ray_call_share_mean']:.1f}% of actor time"
+        )
+    lrn = result["learner"]
+    print(
+        f"learner at batch {args.batch_size}: {lrn['solo_updates_per_s']:.0f} updates/s alone, "
+        f"{lrn['with_one_actor_updates_per_s']:.0f} with one actor (kept {lrn['kept']:.2f}), "
+        f"CPU plan {result['cpu_plan']}"
+    )
+    for row in result["with_learner"]:
+        print(
+            f"training layout N={row['num_actors']}: {row['env_steps_per_s']:.0f} env steps/s "
+            f"(x{row['scaling_vs_first']:.2f}), learner {row['learner_updates_per_s']:.0f} updates/s "
+            f"(kept {row['learner_kept']:.2f}), Ray calls {100 * row['ray_call_share_mean']:.1f}%"
         )
     return 0
 

@@ -3,7 +3,8 @@
 Layers, as in Dopamine: :class:`SumTree` (the priority sums) -> :class:`StateStorage` /
 :class:`PixelStorage` (arrays; pixels keep each frame once) -> :class:`UniformReplay` /
 :class:`PrioritizedReplay` (FIFO ring, sampling, IS weights; both are :class:`Replay`) built by
-:func:`make_replay`; :class:`NStepAdder` turns vector-env steps into wire-format batches.
+:func:`make_replay`; :class:`NStepAdder` turns vector-env steps into wire-format batches, which
+:func:`pack_batch` / :func:`unpack_batch` carry as one bytes object.
 No Ray and no torch here: the Ray replay actor in ``apex_pong.apex`` wraps these objects.
 """
 
@@ -12,6 +13,7 @@ from apex_pong.replay.buffer import PrioritizedReplay, Replay, ReplayBuffer, Uni
 from apex_pong.replay.nstep import NStepAdder
 from apex_pong.replay.storage import PixelStorage, StateStorage, TransitionStorage
 from apex_pong.replay.sum_tree import SumTree
+from apex_pong.replay.wire import pack_batch, unpack_batch
 
 __all__ = [
     "NStepAdder",
@@ -27,4 +29,6 @@ __all__ = [
     "concat_batches",
     "decode_pixels",
     "make_replay",
+    "pack_batch",
+    "unpack_batch",
 ]

@@ -41,7 +41,7 @@ class WeightServer:
 
 
 class LocalShardTransport:
-    """An actor transport over a ReplayShard in this process (refused adds are resent at once)."""
+    """An actor transport over a ReplayShard in this process (parked adds: it samples until stored)."""
 
     def __init__(self, shard: ReplayShard, server: WeightServer) -> None:
         self.shard = shard
@@ -54,10 +54,11 @@ class LocalShardTransport:
 
     def send(self, batch):
         self.sent.append(batch)
-        while not self.shard.add(batch):
+        if self.shard.add(batch) > 0:  # parked: the actor pauses until it is stored
             self.refused += 1
-            # What the Ray transport's backoff waits for: the learner sampling.
-            self.shard.sample(self.shard.limiter.min_size and 32)
+            while self.shard.parked() > 0:
+                # What the Ray transport's pause waits for: the learner sampling.
+                self.shard.sample(32)
 
     def ready(self):
         return self.ready_answer

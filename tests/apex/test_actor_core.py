@@ -89,7 +89,7 @@ def test_noisy_actors_use_their_own_noise(small_cfg):
     assert not np.allclose(a.policy.greedy_q(obs), b.policy.greedy_q(obs))
 
 
-def test_refused_adds_are_resent(small_cfg):
+def test_parked_adds_are_stored_in_the_end(small_cfg):
     cfg = dataclasses.replace(small_cfg, samples_per_insert=4.0, samples_per_insert_tolerance=0.0)
     core, shard, _, transport = _setup(cfg)
     core.run_chunk(2000, transport)

@@ -25,17 +25,45 @@ def test_min_size_and_ratio(small_cfg):
     shard = ReplayShard(cfg, (6,))
     rng = np.random.default_rng(0)
     assert shard.sample(32) is None  # empty
-    assert shard.add(_batch(150, rng))
+    assert shard.add(_batch(150, rng)) == 0
     assert shard.sample(32) is None  # below learning_starts = 200
-    assert shard.add(_batch(50, rng))
+    assert shard.add(_batch(50, rng)) == 0
     # Buffer 0.5 * 2 * 200 = 200 samples of head start: 6 batches of 32, not 7.
     got = [shard.sample(32) is not None for _ in range(7)]
     assert got == [True] * 6 + [False]
-    # Actors may run 100 transitions ahead (buffer / spi), checked before each add.
-    accepted = [shard.add(_batch(50, rng)) for _ in range(5)]
-    assert accepted == [True, True, True, True, False]
+    # Actors may run 100 transitions ahead (buffer / spi), checked before each add; the fifth
+    # batch is parked, and so is the sixth (behind it, in order), not stored.
+    parked = [shard.add(_batch(50, rng)) for _ in range(6)]
+    assert parked == [0, 0, 0, 0, 50, 100]
     st = shard.stats()
-    assert st["refused_inserts"] == 1 and st["refused_samples"] == 3 and st["inserts"] == 400
+    assert st["refused_inserts"] == 2 and st["refused_samples"] == 3 and st["inserts"] == 400
+    assert st["parked"] == 100 and shard.parked() == 100
+
+
+def test_parked_batches_are_stored_in_order_as_samples_allow(small_cfg):
+    cfg = dataclasses.replace(small_cfg, samples_per_insert=2.0, samples_per_insert_tolerance=0.5)
+    shard = ReplayShard(cfg, (6,))
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        shard.add(_batch(50, rng))  # 200 = min size: sampling may start
+    while shard.add(_batch(50, rng)) == 0:
+        pass
+    first = _batch(50, rng)
+    first["reward"][:] = 7.0  # marks the batches parked next
+    second = _batch(50, rng)
+    second["reward"][:] = 9.0
+    before = shard.stats()["inserts"]
+    assert shard.add(first) == 100 and shard.add(second) == 150  # 50 parked before them
+    # Sampling lets the limiter open: the parked batches go in, oldest first, none lost.
+    for _ in range(200):
+        if shard.parked() == 0:
+            break
+        assert shard.sample(32) is not None
+    assert shard.parked() == 0
+    assert shard.stats()["inserts"] == before + 150
+    assert shard.replay.inserts <= cfg.replay_capacity  # nothing evicted: slots are insert order
+    rewards = shard.replay.storage.reward[: shard.replay.inserts].tolist()
+    assert [r for r in rewards if r in (7.0, 9.0)] == [7.0] * 50 + [9.0] * 50
 
 
 def test_split_over_shards(small_cfg):
@@ -53,3 +81,16 @@ def test_stale_priority_updates_are_dropped(small_cfg):
     shard.add(_batch(100, rng))  # FIFO: every sampled slot now holds a newer transition
     assert shard.update_priorities(indices, np.full(32, 5.0)) == 0
     assert shard.stats()["stale_priority_updates"] == 32
+
+
+def test_packed_and_dict_batches_store_the_same_transitions(small_cfg):
+    from apex_pong.replay import pack_batch
+
+    cfg = dataclasses.replace(small_cfg, replay_capacity=100, learning_starts=32, prioritized=False)
+    plain, packed = ReplayShard(cfg, (6,)), ReplayShard(cfg, (6,))
+    batch = _batch(40, np.random.default_rng(2))
+    assert plain.add(batch) == 0 and packed.add(pack_batch(batch)) == 0
+    a, b = plain.sample(32), packed.sample(32)  # same seed: the same slots
+    for key in ("obs", "next_obs", "action", "reward", "discount"):
+        np.testing.assert_array_equal(a[key], b[key])
+    assert packed.stats()["inserts"] == 40

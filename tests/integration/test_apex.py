@@ -102,11 +102,44 @@ def test_learner_updates_and_replay_ratio(two_actor_run):
     assert summary["last_loss"] is not None and np.isfinite(summary["last_loss"])
     # The limiter holds samples per insert near the target (4) once learning has started.
     inserts, samples = summary["replay_inserts"], summary["replay_samples"]
-    assert inserts >= cfg.env_steps - 2 * cfg.actor_batch * cfg.num_actors - cfg.n_step * cfg.envs * 2
+    # Every transition sent is stored or parked (held behind the limiter); only each actor's
+    # unsent tail (under one batch) and n-step tails of unfinished games are missing.
+    stored_or_parked = inserts + summary["replay_parked"]
+    missing = 2 * cfg.actor_batch * cfg.num_actors + cfg.n_step * cfg.envs * 2
+    assert stored_or_parked >= cfg.env_steps - missing
     assert (
         samples <= (inserts - cfg.learning_starts) * cfg.samples_per_insert + 0.5 * 4 * 1000 + cfg.batch_size
     )
     assert samples >= 0.5 * (inserts - cfg.learning_starts) * cfg.samples_per_insert
+
+
+def test_actors_and_shards_stay_off_the_learners_cpu(two_actor_run):
+    from apex_pong.apex.placement import cpu_plan, usable_cpus
+
+    cfg, _, summary = two_actor_run
+    threads = max(1, (os.cpu_count() or 1) - cfg.num_actors)
+    assert summary["cpu_plan"] == cpu_plan("auto", threads)
+    if len(usable_cpus()) >= 2:  # CI's machine and this one have 2
+        plan = summary["cpu_plan"]
+        assert plan["others"] and not set(plan["others"]) & set(plan["learner_reserved"])
+
+
+def test_pinned_actor_process_has_every_thread_on_its_cpus(ray_runtime, tmp_path):
+    from apex_pong.apex.actor import apex_actor_class
+    from apex_pong.apex.replay_actor import replay_shard_actor
+
+    cfg = _cfg(tmp_path).to_dict()
+    cpu = min(os.sched_getaffinity(0))
+    shard = replay_shard_actor().remote(cfg, (6,), 0, [cpu])
+    actor = apex_actor_class(0.01, max_restarts=0).remote(cfg, 0, 1, shard, None, [cpu])
+    for handle in (actor, shard):
+        placement = ray.get(handle.placement.remote())
+        assert placement["cpus"] == [cpu]
+        tasks = os.listdir(f"/proc/{placement['pid']}/task")
+        assert len(tasks) > 1  # Ray's own threads are there, and moved too
+        assert all(os.sched_getaffinity(int(t)) == {cpu} for t in tasks)
+    ray.kill(actor)
+    ray.kill(shard)
 
 
 def test_weights_reach_actors_with_bounded_lag(two_actor_run):
@@ -155,6 +188,61 @@ def test_checkpoint_has_the_sequential_shape(two_actor_run):
     )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1])["episodes"] == 1
+
+
+def _state_batch(n, rng, reward=0.0):
+    return {
+        "obs": rng.standard_normal((n, 6)).astype(np.float32),
+        "next_obs": rng.standard_normal((n, 6)).astype(np.float32),
+        "action": rng.integers(0, 3, n),
+        "reward": np.full(n, reward, np.float32),
+        "discount": np.full(n, 0.97, np.float32),
+        "priority": np.ones(n, np.float32),
+    }
+
+
+def test_actor_transport_throttles_on_parked_adds_and_loses_nothing(ray_runtime):
+    """Fire-and-forget adds over real Ray: the actor pauses while the shard parks, nothing is lost."""
+    from apex_pong.apex.actor import RayActorTransport
+    from apex_pong.apex.replay_actor import replay_shard_actor
+
+    cfg = TrainConfig(
+        obs="state", batch_size=32, learning_starts=200, samples_per_insert=2.0,
+        samples_per_insert_tolerance=0.5, replay_capacity=10_000, prioritized=False,
+    ).validate()
+    shard = replay_shard_actor().remote(cfg.to_dict(), (6,), 0)
+    transport = RayActorTransport(shard, learner=None, window=4)
+    rng = np.random.default_rng(0)
+    sent = 0
+    for _ in range(8):  # 400: the limiter lets actors run 100 past min size, then parks
+        transport.send(_state_batch(50, rng))
+        sent += 50
+    done = threading.Event()
+
+    def more():
+        for _ in range(8):
+            transport.send(_state_batch(50, rng))
+        transport.flush()
+        done.set()
+
+    sender = threading.Thread(target=more, daemon=True)
+    sender.start()
+    time.sleep(1.0)
+    assert not done.is_set(), "the actor did not wait for the learner"
+    st = ray.get(shard.stats.remote())
+    assert st["inserts"] < sent + 400 and st["parked"] + st["inserts"] <= sent + 400
+    samples = 0
+    while not done.is_set() and samples < 400:  # the learner's samples open the limiter
+        ray.get(shard.sample.remote(32))
+        samples += 1
+        time.sleep(0.005)
+    sender.join(30)
+    assert done.is_set()
+    st = ray.get(shard.stats.remote())
+    assert st["inserts"] == sent + 400 and st["parked"] == 0
+    assert transport.refused >= 1 and transport.throttled_seconds > 0
+    assert transport.submit_seconds <= transport.ray_seconds
+    ray.kill(shard)
 
 
 def test_priorities_change_sampling(ray_runtime):

@@ -1,0 +1,83 @@
+"""CPU placement on a local Ray: actors and shards stay off the cores kept for the learner.
+
+This module owns :func:`cpu_plan` (which CPUs the learner keeps, which the rest of the run may
+use) and :func:`pin_this_process` (apply a CPU set to every thread of the calling process, Linux).
+
+Why: Ray's CPU resources are bookkeeping, not isolation. On a small machine (2 cores here) an
+unthrottled actor, its replay shard and the learner are three busy processes on two cores, and
+the kernel shares them out evenly: the learner, the part every other part waits for, ran at 0.60x
+of its solo speed beside one actor. With ``pin_cpus = "auto"`` (the default) a local run keeps
+the last ``learner_threads`` CPUs for the learner: actors and replay shards are pinned to the
+others. The learner itself is not pinned: it may still use an idle moment on the other cores
+(pinning it too was tried: the same updates/s beside an actor, 10% fewer alone, because its Ray
+threads then share its one core). The rate limiter keeps the actors at the learner's pace in
+training anyway. Nothing is pinned when joining a cluster (``ray_address``: the nodes are not
+ours to partition), with fewer than two usable CPUs, off Linux, or with ``pin_cpus = "off"``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+
+from apex_pong.config import PIN_MODES
+
+__all__ = ["PIN_MODES", "cpu_plan", "pin_this_process", "process_placement", "usable_cpus"]
+
+
+def usable_cpus() -> list[int]:
+    """The CPUs this process may run on (all of them where the OS cannot say)."""
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return list(range(os.cpu_count() or 1))
+
+
+def cpu_plan(
+    mode: str,
+    learner_threads: int = 1,
+    local: bool = True,
+    cpus: Iterable[int] | None = None,
+) -> dict[str, list[int]] | None:
+    """``{"learner_reserved": [...], "others": [...]}`` (CPU numbers), or None: leave it to the OS.
+
+    The last ``learner_threads`` usable CPUs (at most all but one) are kept for the learner;
+    actors, replay shards and anything else of the run are pinned to the rest.
+    """
+    if mode not in PIN_MODES:
+        raise ValueError(f"pin_cpus={mode!r} is invalid; allowed: {', '.join(PIN_MODES)}")
+    if isinstance(learner_threads, bool) or not isinstance(learner_threads, int) or learner_threads < 1:
+        raise ValueError(f"learner_threads={learner_threads!r} is out of range; allowed: an integer >= 1")
+    available = sorted(set(usable_cpus() if cpus is None else cpus))
+    if mode == "off" or not local or len(available) < 2 or not hasattr(os, "sched_setaffinity"):
+        return None
+    take = min(learner_threads, len(available) - 1)
+    return {"learner_reserved": available[-take:], "others": available[:-take]}
+
+
+def pin_this_process(cpus: Iterable[int] | None) -> bool:
+    """Restrict every thread of this process (and the threads it starts later) to ``cpus``.
+
+    ``os.sched_setaffinity(0, ...)`` moves only the calling thread; a Ray worker already runs
+    several (gRPC, the core worker's io loop), so each thread in ``/proc/self/task`` is moved.
+    Returns False (and changes nothing) for None, an empty set, or a platform without affinity.
+    """
+    if cpus is None or not hasattr(os, "sched_setaffinity"):
+        return False
+    wanted = {int(c) for c in cpus}
+    if not wanted:
+        return False
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, wanted)
+        except (ProcessLookupError, PermissionError):  # a thread that just ended, or not ours
+            continue
+    return True
+
+
+def process_placement() -> dict[str, object]:
+    """This process's pid and the CPUs it may run on (what a ``placement()`` actor call returns)."""
+    return {"pid": os.getpid(), "cpus": usable_cpus()}
