@@ -46,6 +46,7 @@ class TrainConfig:
     noisy_sigma0: float = _f(0.5, "NoisyLinear sigma_0 (Fortunato et al. 2017)", "algorithm")
     # --- learning rule
     n_step: int = _f(3, "n of n-step double Q-learning (Ape-X: 3)", "learning rule")
+    double_q: bool = _f(True, "double Q-learning targets (false: plain DQN's max target)", "learning rule")
     gamma: float = _f(0.99, "discount per env step", "learning rule")
     lr: float = _f(5e-4, "Adam learning rate", "learning rule")
     adam_eps: float = _f(1.5e-4, "Adam epsilon (Rainbow's value)", "learning rule")

@@ -3,7 +3,7 @@
 No Ray here: ``apex/`` wraps these objects in Ray actors, and the sequential trainer uses them directly.
 """
 
-from apex_pong.agents.learner import DQNLearnerCore, resolve_device
+from apex_pong.agents.learner import DQNLearnerCore, flush_denormals, resolve_device
 from apex_pong.agents.losses import LossOutput, batch_tensors, double_q_loss, double_q_td
 from apex_pong.agents.networks import DuelingHead, MLPTorso, NatureEncoder, QHead, QNetwork
 from apex_pong.agents.noisy import NoisyLinear, noisy_sigma_mean, reset_noise
@@ -24,6 +24,7 @@ __all__ = [
     "double_q_loss",
     "double_q_td",
     "exp_epsilon",
+    "flush_denormals",
     "linear_epsilon",
     "noisy_sigma_mean",
     "reset_noise",

@@ -14,12 +14,14 @@ For a sampled transition (s, a, R, d, s') (see docs/internals.md: ``reward`` is 
     priority_i = |delta_i|                                 (Ape-X: new priorities from the learner's TD)
 
 Departures from the paper: the paper (section 4.2) writes the one-step Q-learning update; this is
-the n-step double-Q form of Ape-X. Huber (smooth L1, delta 1) as in Mnih et al. 2015's error clipping.
+the n-step double-Q form of Ape-X (``double=False`` gives the max target of Mnih et al. 2015, for
+comparisons with plain DQN). Huber (smooth L1, delta 1) as in Mnih et al. 2015's error clipping.
 The online network's argmax and its Q(s, a) use the same noise sample for noisy nets.
 """
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Mapping
 from typing import NamedTuple
@@ -47,10 +49,17 @@ def _double_q_target(
     next_obs: torch.Tensor,
     reward: torch.Tensor,
     discount: torch.Tensor,
+    double: bool = True,
 ) -> torch.Tensor:
-    """y = R + d * Q_target(s', argmax_a Q_online(s', a)), float32, no gradient."""
-    # The target is a constant of the loss: build no autograd graph for its two forwards.
+    """y = R + d * Q_target(s', argmax_a Q_online(s', a)), float32, no gradient.
+
+    ``double=False``: the max target of Mnih et al. 2015, y = R + d * max_a Q_target(s', a)
+    (one forward fewer; what Stable-Baselines3's DQN does).
+    """
+    # The target is a constant of the loss: build no autograd graph for its forwards.
     with torch.no_grad():
+        if not double:
+            return reward.float() + discount.float() * target(next_obs).float().amax(dim=1)
         a_star = online(next_obs).argmax(dim=1, keepdim=True)
         q_next = target(next_obs).float().gather(1, a_star).squeeze(1)
         return reward.float() + discount.float() * q_next
@@ -64,13 +73,15 @@ def double_q_td(
     reward: torch.Tensor,
     discount: torch.Tensor,
     next_obs: torch.Tensor,
+    double: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """TD error ``delta = y - Q_online(s, a)`` and ``Q_online(s, a)``, both float32 ``(B,)``.
 
     ``delta`` carries the gradient of ``Q_online(s, a)`` when grad mode is on. ``online`` and
-    ``target`` may be the same module (an actor's single network).
+    ``target`` may be the same module (an actor's single network). ``double=False`` uses the
+    max target instead of double Q.
     """
-    y = _double_q_target(online, target, next_obs, reward, discount)
+    y = _double_q_target(online, target, next_obs, reward, discount, double)
     q_sa = online(obs).float().gather(1, action.long().view(-1, 1)).squeeze(1)
     return y - q_sa, q_sa
 
@@ -85,12 +96,13 @@ def double_q_loss(
     next_obs: torch.Tensor,
     weights: torch.Tensor | None = None,
     huber_delta: float = 1.0,
+    double: bool = True,
 ) -> LossOutput:
     """Importance-weighted Huber loss of the n-step double-Q TD error (see module docstring).
 
-    ``weights`` None means all ones (uniform replay).
+    ``weights`` None means all ones (uniform replay); ``double=False``: the max target.
     """
-    delta, q_sa = double_q_td(online, target, obs, action, reward, discount, next_obs)
+    delta, q_sa = double_q_td(online, target, obs, action, reward, discount, next_obs, double)
     # huber(delta) with y fixed: smooth_l1(q_sa, y) == smooth_l1(delta, 0) per element.
     per_sample = F.huber_loss(delta, torch.zeros_like(delta), reduction="none", delta=huber_delta)
     loss = (per_sample * weights.float()).mean() if weights is not None else per_sample.mean()
@@ -118,9 +130,11 @@ def batch_tensors(
     def tensor(a: np.ndarray, dtype: type | None = None) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a, dtype=dtype)).to(device, non_blocking=nb)
 
-    with warnings.catch_warnings():
-        # Replay and msgpack hand out read-only arrays; the learner only reads them.
-        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+    arrays = (obs, next_obs, batch["action"], batch["reward"], batch["discount"], batch.get("weights"))
+    read_only = any(isinstance(a, np.ndarray) and not a.flags.writeable for a in arrays)
+    with warnings.catch_warnings() if read_only else contextlib.nullcontext():
+        if read_only:  # replay and msgpack hand out read-only arrays; the learner only reads them
+            warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
         out = {
             "obs": tensor(obs),
             "next_obs": tensor(next_obs),

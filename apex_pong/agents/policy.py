@@ -35,6 +35,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import torch
 
+from apex_pong.agents.fused_mlp import FusedMLPUpdate, plain_mlp_q
 from apex_pong.agents.losses import batch_tensors, double_q_td
 from apex_pong.agents.networks import DEFAULT_HIDDEN, QNetwork
 from apex_pong.agents.noisy import DEFAULT_SIGMA_0
@@ -171,7 +172,12 @@ class Policy:
             if self.noisy:
                 self.net.reset_noise(self._torch_gen)
             x = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-            return self.net(x).float().cpu().numpy()
+            if self.noisy or self.net.pixels:
+                return self.net(x).float().cpu().numpy()
+            if getattr(self, "_plain_mlp", None) is None:
+                self._plain_mlp = FusedMLPUpdate.supports(self.net)
+            q = plain_mlp_q(self.net, x) if self._plain_mlp else self.net(x)
+            return q.float().cpu().numpy()
 
     def act(self, obs: np.ndarray, epsilon: float | np.ndarray = 0.0) -> np.ndarray:
         """Actions int64 ``(K,)`` for a batch of K observations ``(K, *obs_shape)``.

@@ -198,7 +198,10 @@ class LearnerLoop:
 
     def run_safely(self) -> None:
         """:meth:`run` that records an exception in :attr:`error` instead of losing it in a thread."""
+        from apex_pong.agents import flush_denormals
+
         try:
+            flush_denormals()  # per thread: this one trains
             self.run()
         except BaseException as exc:  # the runner reads it from stats() and ends the run
             self.error = f"{type(exc).__name__}: {exc}".splitlines()[0]

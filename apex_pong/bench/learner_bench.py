@@ -375,6 +375,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.threads < 1:
                 raise ValueError(f"threads={args.threads} is invalid; allowed: >= 1")
             torch.set_num_threads(args.threads)
+        from apex_pong.agents import flush_denormals
+
+        flush_denormals()  # as the trainers do, for the real and the bare step alike
         result = run_learner_benchmark(
             obs=args.obs,
             batch_size=args.batch_size,

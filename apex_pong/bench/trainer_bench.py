@@ -1,11 +1,16 @@
 """Sequential trainer throughput beside Stable-Baselines3 DQN, measured in the same run.
 
-Both train a DQN on state observations of the baseline medium with the same batch size, train
+Both train on state observations of the baseline medium with the same batch size, train
 frequency (env steps per gradient step), replay size, learning start and MLP (256, 256), for the
 same number of env steps, and report env steps per second including learning. SB3 is what a
 user would pick instead (ANCHORS.md: `DQN(policy, env, buffer_size=50000, learning_starts=1000,
 train_freq=4, batch_size=32)`); it needs the optional `bench` extra (`pip install
-stable-baselines3`), and without it only apex-pong's figure is printed.
+stable-baselines3`), and without it only apex-pong's figures are printed.
+
+apex-pong runs twice: with SB3's algorithm (``same_algorithm``: uniform replay, 1-step targets, no
+dueling head, the max target instead of double Q, the target network every 10,000 env steps:
+the headline ratio, like for like) and with its own defaults (``defaults``: prioritized replay,
+3-step double Q, dueling: more work per update than SB3 does, reported beside it).
 """
 
 from __future__ import annotations
@@ -18,8 +23,18 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+# What Stable-Baselines3's DQN computes, in apex-pong's settings (its defaults, 2.x docs).
+SB3_ALGORITHM: dict[str, Any] = {"prioritized": False, "n_step": 1, "dueling": False, "double_q": False}
 
-def run_apex_pong(env_steps: int, batch_size: int, train_freq: int, envs: int, seed: int) -> dict[str, Any]:
+
+def run_apex_pong(
+    env_steps: int,
+    batch_size: int,
+    train_freq: int,
+    envs: int,
+    seed: int,
+    same_algorithm_as_sb3: bool = True,
+) -> dict[str, Any]:
     import torch
 
     from apex_pong.config import TrainConfig
@@ -27,8 +42,12 @@ def run_apex_pong(env_steps: int, batch_size: int, train_freq: int, envs: int, s
     from apex_pong.training.sequential import train_sequential
 
     threads = torch.get_num_threads()
+    algorithm = dict(SB3_ALGORITHM) if same_algorithm_as_sb3 else {}
+    if same_algorithm_as_sb3:  # SB3 copies its target every 10,000 env steps
+        algorithm["target_update_interval"] = max(1, 10_000 // train_freq)
     with tempfile.TemporaryDirectory(prefix="apex-bench-") as tmp:
         cfg = TrainConfig(
+            **algorithm,
             algo="dqn",
             obs="state",
             envs=envs,
@@ -56,6 +75,7 @@ def run_apex_pong(env_steps: int, batch_size: int, train_freq: int, envs: int, s
         "seconds": seconds,
         "env_steps_per_s": summary["env_steps"] / seconds,
         "envs": envs,
+        "algorithm": {key: getattr(cfg, key) for key in (*SB3_ALGORITHM, "target_update_interval")},
     }
 
 
@@ -110,8 +130,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 2
-    ours = run_apex_pong(args.env_steps, args.batch_size, args.train_freq, args.envs, args.seed)
+    common = (args.env_steps, args.batch_size, args.train_freq, args.envs, args.seed)
+    ours = run_apex_pong(*common, same_algorithm_as_sb3=True)
     sb3 = None if args.no_sb3 else run_sb3(args.env_steps, args.batch_size, args.train_freq, args.seed)
+    defaults = run_apex_pong(*common, same_algorithm_as_sb3=False)
     result: dict[str, Any] = {
         "benchmark": "trainer",
         "settings": {
@@ -120,17 +142,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             "env_steps": args.env_steps,
         },
         "apex_pong": ours,
+        "apex_pong_defaults": defaults,
         "sb3": sb3,
     }
     if sb3:
         result["ratio_env_steps_per_s"] = ours["env_steps_per_s"] / sb3["env_steps_per_s"]
+        result["ratio_defaults_env_steps_per_s"] = defaults["env_steps_per_s"] / sb3["env_steps_per_s"]
     if args.json:
         print(json.dumps(result))
     else:
-        line = f"apex-pong {ours['env_steps_per_s']:,.0f} env steps/s"
+        line = (
+            f"apex-pong {ours['env_steps_per_s']:,.0f} env steps/s with SB3's algorithm, "
+            f"{defaults['env_steps_per_s']:,.0f} with its defaults"
+        )
         if sb3:
-            ratio = result["ratio_env_steps_per_s"]
-            line += f", SB3 {sb3['env_steps_per_s']:,.0f} env steps/s, ratio {ratio:.2f}x"
+            line += (
+                f"; SB3 {sb3['env_steps_per_s']:,.0f} env steps/s; ratios "
+                f"{result['ratio_env_steps_per_s']:.2f}x / {result['ratio_defaults_env_steps_per_s']:.2f}x"
+            )
         print(line)
     return 0
 

@@ -18,7 +18,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from apex_pong.agents import DQNLearnerCore, Policy, exp_epsilon, linear_epsilon, resolve_device
+from apex_pong.agents import (
+    DQNLearnerCore,
+    Policy,
+    exp_epsilon,
+    flush_denormals,
+    linear_epsilon,
+    resolve_device,
+)
 from apex_pong.config import TrainConfig
 from apex_pong.envs.vector import RefractivePongVectorEnv
 from apex_pong.replay import NStepAdder, make_replay
@@ -48,6 +55,7 @@ def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int)
         adam_eps=cfg.adam_eps,
         grad_clip=cfg.grad_clip,
         target_update_interval=cfg.target_update_interval,
+        double_q=cfg.double_q,
         device=str(resolve_device(cfg.device)),
         precision=cfg.precision,
         seed=cfg.seed,
@@ -115,9 +123,13 @@ class _StopFlag:
 
 
 def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Train until `cfg.env_steps`; returns the summary also written to summary.json."""
+    """Train until `cfg.env_steps`; returns the summary also written to summary.json.
+
+    The calling thread keeps torch's thread count and flush-denormal mode set here.
+    """
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(learner_threads(cfg))
+    flush_denormals()  # this thread trains (Adam's subnormal second moments are slow on x86)
     env_kwargs = cfg.env_kwargs()
     venv = RefractivePongVectorEnv(cfg.envs, **env_kwargs)
     obs_shape = tuple(venv.single_observation_space.shape)
@@ -206,7 +218,8 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                     sample = replay.sample(cfg.batch_size)
                     t_u = time.perf_counter()
                     stats = learner.update(sample)
-                    replay.update_priorities(sample["indices"], stats["priorities"])
+                    if cfg.prioritized:  # uniform replay has no priorities to update
+                        replay.update_priorities(sample["indices"], stats["priorities"])
                     t_e = time.perf_counter()
                     metrics.learner_update(stats["loss"], stats["q_mean"], t_e - t_u, stats["grad_norm"])
                     metrics.replay_sample_seconds(t_u - t_s)

@@ -45,6 +45,19 @@ def test_double_q_by_hand() -> None:
     assert float(out.q_mean) == pytest.approx((2.0 + 0.2) / 2)
 
 
+def test_max_target_by_hand_when_double_q_is_off() -> None:
+    online = TableQ([[1.0, 2.0, 0.0], [0.0, 3.0, 1.0]])
+    target = TableQ([[9.0, 9.0, 9.0], [10.0, 0.5, 7.0]])
+    obs, next_obs = torch.tensor([0.0]), torch.tensor([1.0])
+    action, reward, discount = torch.tensor([1]), torch.tensor([1.0]), torch.tensor([0.9])
+    double = double_q_loss(online, target, obs, action, reward, discount, next_obs)
+    plain = double_q_loss(online, target, obs, action, reward, discount, next_obs, double=False)
+    # Double Q: the target evaluates the online argmax (action 1): 0.5. Max target: 10.0.
+    assert double.td_abs.tolist() == pytest.approx([abs(1.0 + 0.9 * 0.5 - 2.0)])
+    assert plain.td_abs.tolist() == pytest.approx([abs(1.0 + 0.9 * 10.0 - 2.0)])
+    assert plain.loss.item() == pytest.approx(huber(1.0 + 0.9 * 10.0 - 2.0))
+
+
 def test_is_weights_scale_loss_and_huber_is_linear_for_large_errors() -> None:
     online = TableQ([[0.0, 0.0], [0.0, 0.0]])
     args = (

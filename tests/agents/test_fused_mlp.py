@@ -1,0 +1,108 @@
+"""The hand-written MLP update equals the autograd update: losses, priorities, parameters, Adam."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from apex_pong.agents import DQNLearnerCore
+from apex_pong.agents.fused_mlp import FusedMLPUpdate
+from apex_pong.agents.networks import QNetwork
+
+
+def _batch(rng, n=32, dim=6, weights=True):
+    batch = {
+        "obs": rng.standard_normal((n, dim)).astype(np.float32),
+        "next_obs": rng.standard_normal((n, dim)).astype(np.float32),
+        "action": rng.integers(0, 3, n),
+        "reward": (3 * rng.standard_normal(n)).astype(np.float32),  # |TD| on both sides of 1
+        "discount": np.where(rng.random(n) < 0.2, 0.0, 0.97).astype(np.float32),
+    }
+    if weights:
+        batch["weights"] = rng.uniform(0.2, 1.0, n).astype(np.float32)
+    return batch
+
+
+def _pair(**kw):
+    common = dict(hidden=(32, 16), device="cpu", seed=3, lr=1e-3, target_update_interval=4, **kw)
+    fused = DQNLearnerCore((6,), 3, fused_mlp=True, **common)
+    plain = DQNLearnerCore((6,), 3, fused_mlp=False, **common)
+    assert fused._fused is not None and plain._fused is None
+    return fused, plain
+
+
+@pytest.mark.parametrize("dueling", [True, False])
+@pytest.mark.parametrize("double_q", [True, False])
+@pytest.mark.parametrize("weights", [True, False])
+def test_ten_updates_match_autograd(dueling, double_q, weights):
+    fused, plain = _pair(dueling=dueling, double_q=double_q, grad_clip=0.1)  # clipping active
+    rng = np.random.default_rng(0)
+    norms = []
+    for _ in range(10):  # crosses two target syncs
+        batch = _batch(rng, weights=weights)
+        a, b = fused.update(batch), plain.update(batch)
+        np.testing.assert_allclose(a["priorities"], b["priorities"], rtol=1e-4, atol=1e-5)
+        for key in ("loss", "q_mean", "grad_norm"):
+            assert a[key] == pytest.approx(b[key], rel=1e-4, abs=1e-6), key
+        norms.append(a["grad_norm"])
+    assert max(norms) > 0.1  # the clip did act
+    for (name, p), q in zip(fused.online.named_parameters(), plain.online.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6, msg=name)
+    for p, q in zip(fused.target.parameters(), plain.target.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+    sa, sb = fused.optimizer.state_dict()["state"], plain.optimizer.state_dict()["state"]
+    for i in sa:
+        assert float(sa[i]["step"]) == float(sb[i]["step"]) == 10
+        torch.testing.assert_close(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"], rtol=1e-3, atol=1e-9)
+
+
+def test_checkpoint_round_trip_keeps_training_identically():
+    fused, plain = _pair(dueling=True)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        batch = _batch(rng)
+        fused.update(batch)
+        plain.update(batch)
+    resumed = DQNLearnerCore((6,), 3, hidden=(32, 16), device="cpu", seed=99, lr=1e-3, dueling=True)
+    resumed.load_state_dict(fused.state_dict())  # new Adam state tensors: the fast path must follow
+    batch = _batch(rng)
+    a, b = resumed.update(batch), plain.update(batch)
+    np.testing.assert_allclose(a["priorities"], b["priorities"], rtol=1e-4, atol=1e-5)
+    for p, q in zip(resumed.online.parameters(), plain.online.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+
+
+def test_only_plain_fp32_mlps_take_the_fast_path():
+    assert FusedMLPUpdate.supports(QNetwork((6,), 3, hidden=(8,)))
+    assert not FusedMLPUpdate.supports(QNetwork((6,), 3, hidden=(8,), noisy=True))
+    assert not FusedMLPUpdate.supports(QNetwork((4, 84, 84), 3))
+    bf16 = DQNLearnerCore((6,), 3, hidden=(8,), device="cpu", precision="bf16")
+    noisy = DQNLearnerCore((6,), 3, hidden=(8,), device="cpu", noisy=True)
+    assert bf16._fused is None and noisy._fused is None
+    with pytest.raises(ValueError, match="plain MLP"):
+        FusedMLPUpdate(QNetwork((6,), 3, noisy=True), QNetwork((6,), 3, noisy=True), None, 10.0, 1.0, True)
+
+
+def test_fallback_to_the_optimizer_gives_the_same_update():
+    fused, plain = _pair(dueling=False)
+    fused._fused._kernel = None  # as on a torch without the fused kernel
+    rng = np.random.default_rng(2)
+    for _ in range(4):
+        batch = _batch(rng)
+        fused.update(batch)
+        plain.update(batch)
+    for p, q in zip(fused.online.parameters(), plain.online.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("dueling", [True, False])
+def test_plain_forward_equals_the_module(dueling):
+    from apex_pong.agents import Policy
+    from apex_pong.agents.fused_mlp import plain_mlp_q
+
+    net = QNetwork((6,), 3, hidden=(16, 8), dueling=dueling)
+    x = torch.randn(40, 6)
+    torch.testing.assert_close(plain_mlp_q(net, x), net(x), rtol=0, atol=0)  # same ops, same order
+    policy = Policy.sharing(net, seed=0)
+    np.testing.assert_array_equal(policy.greedy_q(x.numpy()), net(x).detach().numpy())
