@@ -11,7 +11,8 @@ in one process and interleaved in rounds (so both see the same machine noise):
   cost of the algorithm itself, without the library around it.
 - ``real``: what the trainer does per batch: ``replay.sample`` (prioritized replay from
   ``apex_pong.replay.make_replay``, filled with random transitions), ``DQNLearnerCore.update`` (n-step
-  double Q, IS weights, gradient clipping, fused Adam) and ``replay.update_priorities``.
+  double Q, IS weights, gradient clipping, fused Adam) and ``replay.update_priorities``. With
+  ``--no-double-q`` its update uses the max target: the algorithm of ``bare``, like for like.
 
 Figures are samples (transitions) per second; ``ratio_real_over_bare`` is the median of the
 per-round ratios. Machines are shared and noisy: compare ratios from one run.
@@ -220,6 +221,7 @@ def run_learner_benchmark(
     *,
     dueling: bool = False,
     noisy: bool = False,
+    double_q: bool = True,
     rounds: int = 10,
     prefetch: bool = False,
     replay_capacity: int | None = None,
@@ -254,7 +256,14 @@ def run_learner_benchmark(
             net.to_channels_last()
         nets[name] = net
     learner = DQNLearnerCore(
-        shape, NUM_ACTIONS, noisy=noisy, dueling=dueling, device=str(dev), precision=precision, seed=seed
+        shape,
+        NUM_ACTIONS,
+        noisy=noisy,
+        dueling=dueling,
+        double_q=double_q,
+        device=str(dev),
+        precision=precision,
+        seed=seed,
     )
     t_fill = time.perf_counter()
     replay = _make_filled_replay(obs, capacity, seed)
@@ -324,6 +333,7 @@ def run_learner_benchmark(
         "precision": precision,
         "device": str(dev),
         "dueling": dueling,
+        "double_q": double_q,
         "noisy": noisy,
         "torch_threads": torch.get_num_threads(),
         "torch_version": torch.__version__,
@@ -364,6 +374,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu", help="auto, cpu or cuda")
     parser.add_argument("--dueling", action="store_true", help="dueling head")
     parser.add_argument("--noisy", action="store_true", help="noisy-net layers")
+    parser.add_argument(
+        "--no-double-q",
+        action="store_true",
+        help="real path with the max target (the algorithm of `bare`) instead of double Q",
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     parser.add_argument(
         "--prefetch", action="store_true", help="also time the real path with replay sampling on a thread"
@@ -386,6 +401,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             device=args.device,
             dueling=args.dueling,
             noisy=args.noisy,
+            double_q=not args.no_double_q,
             rounds=args.rounds,
             prefetch=args.prefetch,
         )
