@@ -602,3 +602,27 @@ def test_local_ray_writes_nothing_into_home(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "7"
     assert not (tmp_path / ".ray").exists()
+
+
+def test_actors_benchmark_reports_acting_and_learner_figures(ray_runtime):
+    """`apex-pong bench actors` on the real runtime, tiny windows: every figure is there and sane."""
+    from apex_pong.apex.placement import cpu_plan
+    from apex_pong.bench.actors_bench import run_actors_benchmark
+
+    result = run_actors_benchmark(counts=(1, 2), seconds=1.5, warmup=0.5, batch_size=64)
+    assert [row["num_actors"] for row in result["acting"]] == [1, 2]
+    for row in result["acting"]:
+        assert row["env_steps_per_s"] > 0 and row["inserts_per_s"] > 0
+        assert 0 < row["ray_call_share_mean"] <= row["ray_call_share_max"] < 1
+        assert 0 <= row["submit_share_mean"] <= row["ray_call_share_mean"]
+        assert row["learner_updates_per_s"] is None  # no learner trains while acting is measured
+    assert result["acting"][0]["scaling_vs_first"] == 1.0
+    learner = result["learner"]
+    assert learner["solo_updates_per_s"] > 0 and learner["with_one_actor_updates_per_s"] > 0
+    kept = learner["with_one_actor_updates_per_s"] / learner["solo_updates_per_s"]
+    assert learner["kept"] == pytest.approx(kept)
+    assert result["cpu_plan"] == cpu_plan("auto", 1)
+    if result["cpu_plan"]:  # the actor beside the learner ran off the learner's CPU
+        assert learner["one_actor"]["actor_cpu_set"] == result["cpu_plan"]["others"]
+    assert result["with_learner"] == []
+    json.dumps(result)
