@@ -98,6 +98,12 @@ class TrainConfig:
     actor_batch: int = _f(
         50, "n-step transitions an actor batches before one replay call (Ape-X: 50)", "distributed"
     )
+    actor_ray_budget: float = _f(
+        0.05,
+        "actors grow their batches (up to 8x actor_batch) while Ray calls take more than this share "
+        "of their time (0: fixed batches)",
+        "distributed",
+    )
     weight_sync_interval: int = _f(400, "actor env steps between weight pulls (Ape-X: 400)", "distributed")
     ray_address: str | None = _f(
         None, "join this Ray cluster instead of starting one on 127.0.0.1", "distributed"
@@ -196,6 +202,7 @@ class TrainConfig:
         _at_least("samples_per_insert", self.samples_per_insert, 0.0)
         _at_least("samples_per_insert_tolerance", self.samples_per_insert_tolerance, 0.0)
         _at_least("actor_cpus", self.actor_cpus, 0.0)
+        _in_range("actor_ray_budget", self.actor_ray_budget, 0.0, 1.0)
         if self.refraction_speed is not None:
             _positive("refraction_speed", self.refraction_speed)
         return self

@@ -6,7 +6,9 @@ This module owns three layers, thinnest last:
   env steps (summed over its K games) with the vector env, the :class:`~apex_pong.agents.Policy`
   and the :class:`~apex_pong.replay.NStepAdder` the sequential trainer also uses; it batches the
   n-step transitions (``actor_batch`` at least; up to 8x more while the transport says it is
-  not ready, so a slow wire gets fewer, larger calls instead of a waiting actor), stamps them
+  not ready, so a slow wire gets fewer, larger calls instead of a waiting actor; and while its
+  Ray calls took more than ``actor_ray_budget`` of its last chunk's time, the batch it waits for
+  grows by half, shrinking back when they take under half the budget), stamps them
   with initial priorities from its own network (Ape-X) and hands them to the transport; every
   ``weight_sync_interval`` env steps it asks the transport for newer weights. It returns the
   chunk's finished episodes and counters.
@@ -31,6 +33,7 @@ actors act greedily on their own noise (the policy's seed differs per actor and 
 from __future__ import annotations
 
 import concurrent.futures
+import math
 import os
 import time
 from collections import deque
@@ -146,6 +149,7 @@ class ActorCore:
         self._pending: list[dict[str, np.ndarray]] = []
         self._pending_n = 0
         self.max_batch = MAX_BATCH_FACTOR * cfg.actor_batch
+        self.batch_target = int(cfg.actor_batch)  # grows and shrinks with the Ray share
         self.env_steps = 0
         self.episodes = 0
         self.transitions_sent = 0
@@ -227,7 +231,7 @@ class ActorCore:
                 # batching (up to max_batch) instead of waiting: fewer, larger calls exactly when
                 # the shard or Ray is the bottleneck.
                 n = self._pending_n
-                if n >= self.max_batch or (n >= cfg.actor_batch and transport.ready()):
+                if n >= self.max_batch or (n >= self.batch_target and transport.ready()):
                     self._send(transport)
             if any_done:
                 speeds = np.broadcast_to(np.asarray(info.get("medium_speed", 1.0), dtype=np.float64), (k,))
@@ -237,6 +241,11 @@ class ActorCore:
                 self.ep_length[done] = 0
                 self.episodes += int(done.sum())
         after = transport.counters()
+        wall = time.perf_counter() - t0
+        self._adapt_batch(
+            after["ray_seconds"] - before["ray_seconds"],
+            wall - (after["throttled_seconds"] - before["throttled_seconds"]),
+        )
         return {
             "actor": self.actor_id,
             "steps": int(self.env_steps - start),
@@ -246,7 +255,9 @@ class ActorCore:
             "weights_version": int(self.policy.version),
             "newest_version_seen": int(self._newest_seen),
             "max_weights_lag": int(max_lag),
-            "wall_seconds": time.perf_counter() - t0,
+            "wall_seconds": wall,
+            "batch_target": int(self.batch_target),
+            "batches_sent": int(self.batches_sent),
             "ray_seconds": after["ray_seconds"] - before["ray_seconds"],
             "submit_seconds": after.get("submit_seconds", 0.0) - before.get("submit_seconds", 0.0),
             "pack_seconds": after.get("pack_seconds", 0.0) - before.get("pack_seconds", 0.0),
@@ -256,6 +267,18 @@ class ActorCore:
             "transitions_sent": int(self.transitions_sent),
             "weight_pulls": int(after["weight_pulls"]),
         }
+
+    def _adapt_batch(self, ray_seconds: float, busy_seconds: float) -> None:
+        """Grow the batch by half while Ray took more than the budget of the chunk's unthrottled
+        time, shrink it back (never below ``actor_batch``) while it took under half the budget."""
+        budget = self.cfg.actor_ray_budget
+        if budget <= 0 or busy_seconds <= 0:
+            return
+        share = ray_seconds / busy_seconds
+        if share > budget:
+            self.batch_target = min(self.max_batch, math.ceil(self.batch_target * 1.5))
+        elif share < budget / 2:
+            self.batch_target = max(self.cfg.actor_batch, math.floor(self.batch_target / 1.5))
 
     def close(self) -> None:
         self.venv.close()

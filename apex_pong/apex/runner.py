@@ -29,6 +29,7 @@ are kept for the learner and the actors and shards are pinned to the others; the
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import math
 import os
@@ -327,16 +328,20 @@ class _Runner:
             },
         )
 
-    def _evaluate(self) -> dict[str, Any] | None:
-        """Greedy games with the learner's newest weights, played in this process."""
+    def _eval_weights(self) -> tuple[Any, int] | None:
+        """The learner's newest weights and their version (None when evaluation is off)."""
         import ray
-
-        from apex_pong.agents import Policy
-        from apex_pong.training.evaluate import evaluate
 
         if not self.cfg.eval_episodes:
             return None
         reply = ray.get(self.learner.get_weights.remote(-2), timeout=60)
+        return ray.get(reply[1]), int(reply[0])
+
+    def _play_eval(self, weights: Any, version: int, env_steps: int) -> dict[str, Any]:
+        """Greedy games with ``weights`` (no Ray calls: safe in the evaluation thread)."""
+        from apex_pong.agents import Policy
+        from apex_pong.training.evaluate import evaluate
+
         policy = Policy(
             self.obs_shape,
             self.num_actions,
@@ -345,13 +350,42 @@ class _Runner:
             hidden=tuple(self.cfg.hidden),
             sigma_0=self.cfg.noisy_sigma0,
         )
-        policy.set_weights(ray.get(reply[1]), reply[0])
+        policy.set_weights(weights, version)
         result = evaluate(
             policy.net, self.cfg.env_kwargs(), self.cfg.eval_episodes, seed=self.cfg.seed + 10_000
         )
-        result["env_steps"] = self.env_steps
-        result["weights_version"] = int(reply[0])
+        result["env_steps"] = env_steps
+        result["weights_version"] = version
         return result
+
+    def _evaluate(self) -> dict[str, Any] | None:
+        """Greedy games with the learner's newest weights, played now in this thread."""
+        pulled = self._eval_weights()
+        return None if pulled is None else self._play_eval(*pulled, self.env_steps)
+
+    def _start_eval(self) -> None:
+        """A periodic evaluation in a background thread: actors keep getting chunks meanwhile.
+        One at a time: an evaluation still running when the next is due makes that one skip."""
+        if self._eval_future is not None:
+            return
+        pulled = self._eval_weights()
+        if pulled is not None:
+            self._eval_future = self._eval_pool.submit(self._play_eval, *pulled, self.env_steps)
+
+    def _finish_eval(self, wait: bool = False) -> None:
+        """Record a finished background evaluation (all of it when ``wait``)."""
+        fut = self._eval_future
+        if fut is None or not (wait or fut.done()):
+            return
+        self._eval_future = None
+        try:
+            self.last_eval = fut.result()
+        except Exception as exc:  # a failed evaluation is reported, the run goes on
+            self.progress.write(f"apex-pong: warning: evaluation failed: {_first_line(exc)}")
+            return
+        reward = self.last_eval["mean_reward"]
+        at = self.last_eval["env_steps"]
+        self.progress.write(f"eval at {at} env steps: mean reward {reward:+.2f}")
 
     # ------------------------------------------------------------------ chunks
     def _issue(self, slot: _ActorSlot, steps: int) -> None:
@@ -532,12 +566,10 @@ class _Runner:
                 self.run_dir.flush()
                 if self._fetch_learner_state():
                     self._checkpoint()
+            self._finish_eval()
             if self.env_steps >= next_eval:
                 next_eval += cfg.eval_interval
-                self.last_eval = self._evaluate()
-                if self.last_eval is not None:
-                    reward = self.last_eval["mean_reward"]
-                    self.progress.write(f"eval at {self.env_steps} env steps: mean reward {reward:+.2f}")
+                self._start_eval()
         return flag.stop or self.env_steps < cfg.env_steps
 
     def run(self) -> dict[str, Any]:
@@ -555,6 +587,8 @@ class _Runner:
         self.shard_stats: list[dict[str, Any]] = []
         self.slots: list[_ActorSlot] = []
         self.last_eval: dict[str, Any] | None = None
+        self._eval_future: concurrent.futures.Future | None = None
+        self._eval_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="apex-eval")
         interrupted = False
         keep_checkpoint = False
         try:
@@ -566,6 +600,7 @@ class _Runner:
             with _StopFlag() as flag:
                 interrupted = self._drive(flag)
             self._poll(force=True)
+            self._finish_eval(wait=True)
             ray.get(self.learner.stop.remote(), timeout=120)
             self._poll(force=True)
             if not self._fetch_learner_state():
@@ -582,6 +617,9 @@ class _Runner:
                 keep_checkpoint = True
                 self.progress.write("apex-pong: the checkpoint on disk is the last periodic one")
         finally:
+            if self._eval_future is not None:  # an error ended the run: let the games finish
+                self._eval_future.cancel()
+            self._eval_pool.shutdown(wait=True)
             self.progress.close()
             self._teardown()
         self.run_dir.flush()

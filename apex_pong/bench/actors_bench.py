@@ -135,6 +135,9 @@ class _Bench:
         keys = ("ray_seconds", "submit_seconds", "pack_seconds", "wall_seconds")
         timers = {key: np.zeros(n) for key in keys}
         marks: dict[str, Any] = {}
+        first: dict[int, tuple[int, int]] = {}  # (transitions, batches) sent, cumulative
+        last: dict[int, tuple[int, int]] = {}
+        targets: list[int] = []
         while True:
             now = time.perf_counter()
             if window is None and now - t_start >= warmup:
@@ -151,6 +154,10 @@ class _Bench:
                     steps += res["steps"]
                     for key, acc in timers.items():
                         acc[i] += res.get(key, 0.0)
+                    sent = (res["transitions_sent"], res["batches_sent"])
+                    first.setdefault(i, sent)
+                    last[i] = sent
+                    targets.append(res["batch_target"])
                 refs[actors[i].run_chunk.remote(chunk)] = i
         t_end = time.perf_counter()
         inserts = ray.get(shard.stats.remote())["inserts"] - marks["inserts"]
@@ -174,6 +181,10 @@ class _Bench:
             "ray_call_share_max": float(share.max()),
             "submit_share_mean": float((timers["submit_seconds"] / wall).mean()),
             "pack_share_mean": float((timers["pack_seconds"] / wall).mean()),
+            # Transitions per replay call in the window (the batch grows while Ray takes too long).
+            "mean_batch": sum(last[i][0] - first[i][0] for i in last)
+            / max(1, sum(last[i][1] - first[i][1] for i in last)),
+            "batch_target_max": max(targets) if targets else None,
             "window_s": elapsed,
         }
 
@@ -193,6 +204,7 @@ def run_actors_benchmark(
     warmup: float = 5.0,
     batch_size: int = 256,
     actor_batch: int = 50,
+    actor_ray_budget: float = 0.05,
     learner_threads: int = 1,
     with_learner: bool = False,
     obs: str = "state",
@@ -209,6 +221,7 @@ def run_actors_benchmark(
         envs=envs,
         batch_size=batch_size,
         actor_batch=actor_batch,
+        actor_ray_budget=actor_ray_budget,
         samples_per_insert=0.0,
         learning_starts=max(batch_size, 5000),
         replay_capacity=200_000,
@@ -236,6 +249,7 @@ def run_actors_benchmark(
         "obs": obs,
         "envs_per_actor": envs,
         "actor_batch": actor_batch,
+        "actor_ray_budget": actor_ray_budget,
         "learner_batch_size": batch_size,
         "learner_threads": learner_threads,
         "actor_nice": actor_nice,
@@ -267,6 +281,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=256, help="learner batch (default 256)")
     parser.add_argument("--actor-batch", type=int, default=50, help="transitions per replay add (default 50)")
     parser.add_argument(
+        "--actor-ray-budget",
+        type=float,
+        default=0.05,
+        help="Ray share above which actors grow their batches (default 0.05; 0: fixed batches)",
+    )
+    parser.add_argument(
         "--learner-threads", type=int, default=1, help="torch threads of the learner (default 1)"
     )
     parser.add_argument(
@@ -293,6 +313,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         warmup=args.warmup,
         batch_size=args.batch_size,
         actor_batch=args.actor_batch,
+        actor_ray_budget=args.actor_ray_budget,
         learner_threads=args.learner_threads,
         with_learner=args.with_learner,
         obs=args.obs,
@@ -306,7 +327,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(
             f"acting N={row['num_actors']}: {row['env_steps_per_s']:.0f} env steps/s "
             f"(x{row['scaling_vs_first']:.2f}), {row['inserts_per_s']:.0f} inserts/s, "
-            f"Ray calls {100 * row['ray_call_share_mean']:.1f}% of actor time"
+            f"Ray calls {100 * row['ray_call_share_mean']:.1f}% of actor time, "
+            f"{row['mean_batch']:.0f} transitions per call"
         )
     lrn = result["learner"]
     print(

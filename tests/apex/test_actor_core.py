@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -122,3 +123,32 @@ def test_batches_grow_while_adds_are_outstanding(small_cfg):
     assert cap == 8 * small_cfg.actor_batch
     assert sizes and all(cap <= s < cap + small_cfg.envs for s in sizes)
     assert shard.replay.inserts == sum(sizes)
+
+
+def test_batch_target_follows_the_ray_share(small_cfg):
+    cfg = dataclasses.replace(small_cfg, actor_ray_budget=0.05)
+    core = ActorCore(cfg, 0, 1)
+    base, cap = cfg.actor_batch, core.max_batch
+    assert core.batch_target == base
+    seen = []
+    for _ in range(10):  # Ray took 20% of the chunk: grow by half until the cap
+        core._adapt_batch(0.2, 1.0)
+        seen.append(core.batch_target)
+    assert seen[0] == math.ceil(base * 1.5) and seen == sorted(seen) and seen[-1] == cap
+    core._adapt_batch(0.04, 1.0)  # within the budget's band: unchanged
+    assert core.batch_target == cap
+    for _ in range(20):  # under half the budget: back down, never below actor_batch
+        core._adapt_batch(0.001, 1.0)
+    assert core.batch_target == base
+    fixed = ActorCore(dataclasses.replace(small_cfg, actor_ray_budget=0.0), 0, 1)
+    fixed._adapt_batch(0.9, 1.0)
+    assert fixed.batch_target == base
+
+
+def test_sends_wait_for_the_batch_target(small_cfg):
+    core, _, _, transport = _setup(small_cfg)
+    core.batch_target = 3 * small_cfg.actor_batch
+    res = core.run_chunk(1000, transport)
+    sizes = [len(b["action"]) for b in transport.sent]
+    assert sizes and all(s >= 3 * small_cfg.actor_batch for s in sizes)
+    assert res["batch_target"] == core.batch_target and res["batches_sent"] == len(sizes)

@@ -103,9 +103,10 @@ def test_learner_updates_and_replay_ratio(two_actor_run):
     # The limiter holds samples per insert near the target (4) once learning has started.
     inserts, samples = summary["replay_inserts"], summary["replay_samples"]
     # Every transition sent is stored or parked (held behind the limiter); only each actor's
-    # unsent tail (under one batch) and n-step tails of unfinished games are missing.
+    # unsent tail (under one batch, which may have grown to 8x actor_batch while Ray was slow)
+    # and the n-step tails of unfinished games are missing.
     stored_or_parked = inserts + summary["replay_parked"]
-    missing = 2 * cfg.actor_batch * cfg.num_actors + cfg.n_step * cfg.envs * 2
+    missing = cfg.num_actors * (8 * cfg.actor_batch + cfg.envs) + cfg.n_step * cfg.envs * 2
     assert stored_or_parked >= cfg.env_steps - missing
     assert (
         samples <= (inserts - cfg.learning_starts) * cfg.samples_per_insert + 0.5 * 4 * 1000 + cfg.batch_size
@@ -284,6 +285,19 @@ def test_priorities_change_sampling(ray_runtime):
     assert share_after > 5 * share_before and share_after > 0.1
     ray.kill(learner)
     ray.kill(shard)
+
+
+def test_periodic_evaluations_run_beside_the_actors(ray_runtime, tmp_path, capfd):
+    """Evaluations due during the run are played in a background thread and reported."""
+    cfg = _cfg(tmp_path, env_steps=12_000, eval_interval=3_000, eval_episodes=1, progress=True)
+    summary = train_distributed(cfg, RunDir.create(cfg))
+    err = capfd.readouterr().err
+    assert summary["error"] is None and summary["env_steps"] == cfg.env_steps
+    periodic = re.findall(r"eval at (\d+) env steps: mean reward ([+-][\d.]+)", err)
+    assert periodic, err[-2000:]
+    assert all(3_000 <= int(at) <= cfg.env_steps for at, _ in periodic)
+    assert all(abs(float(r)) <= cfg.points_to_win for _, r in periodic)
+    assert summary["eval"]["episodes"] == 1  # the last one covers the end of the run
 
 
 def test_killed_actor_is_restarted_and_the_run_finishes(ray_runtime, tmp_path):
@@ -616,6 +630,7 @@ def test_actors_benchmark_reports_acting_and_learner_figures(ray_runtime):
         assert 0 < row["ray_call_share_mean"] <= row["ray_call_share_max"] < 1
         assert 0 <= row["submit_share_mean"] <= row["ray_call_share_mean"]
         assert row["learner_updates_per_s"] is None  # no learner trains while acting is measured
+        assert 50 <= row["mean_batch"] <= 8 * 50 + 8 and row["batch_target_max"] >= 50
     assert result["acting"][0]["scaling_vs_first"] == 1.0
     learner = result["learner"]
     assert learner["solo_updates_per_s"] > 0 and learner["with_one_actor_updates_per_s"] > 0
