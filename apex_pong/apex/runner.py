@@ -13,7 +13,10 @@ driver's node; N actors anywhere, each with a fractional CPU. Actor i pushes to 
 The runner (this process) drives each actor in chunks of env steps (``run_chunk``), so it gets
 the finished episodes with every chunk, notices a dead actor from the chunk's RayActorError (Ray
 restarts it: ``max_restarts=-1``), and keeps the env-step budget exact. It polls the learner and
-the shards about twice a second for the metrics, the progress bar and beta annealing.
+the shards about twice a second for the metrics, the progress bar and beta annealing. Periodic
+greedy evaluations (``eval_interval``) play in a background thread of this process with the
+learner's newest weights, so the actors keep getting chunks meanwhile; the final one runs after
+the last chunk.
 
 Loopback: ``ray.init(_node_ip_address="127.0.0.1")`` alone is not enough in Ray 2.60: it maps
 127.0.0.1 to the host's routable address and the GCS, raylet, workers and agents listen there
