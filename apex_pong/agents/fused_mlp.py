@@ -6,9 +6,9 @@ norm clipping and Adam, in about half the time. On a small MLP the CPU time of a
 mostly per-operation overhead (module calls, the autograd graph and engine, the optimizer's
 Python), not arithmetic: for the (256, 256) MLP at batch 32 the matrix products are ~0.25 ms of a
 1.0 ms autograd step on this machine, and this path takes ~0.55 ms. It is used for MLP networks
-of plain ``nn.Linear`` layers (plain or dueling head, double-Q or max target, fp32) and is
-checked against the autograd path to float rounding in ``tests/agents/test_fused_mlp.py``.
-Noisy nets, the CNN and bf16 keep the autograd path.
+of ``nn.Linear`` or :class:`~apex_pong.agents.NoisyLinear` layers (plain or dueling head,
+double-Q or max target, fp32) and is checked against the autograd path to float rounding in
+``tests/agents/test_fused_mlp.py``. The CNN and bf16 keep the autograd path.
 
 The maths, for a batch of B transitions with TD error delta = y - Q(s, a) (y has no gradient):
 
@@ -16,7 +16,10 @@ The maths, for a batch of B transitions with TD error delta = y - Q(s, a) (y has
   Huber threshold) and dloss/dQ(s_i, a) = 0 for the other actions;
 - dueling head Q = V + A - mean_a A: dV = sum_a dQ and dA = dQ - mean_a dQ;
 - a linear layer z = h W^T + b: dW = dz^T h, db = sum_i dz, dh = dz W; a ReLU passes dz where
-  its output is positive.
+  its output is positive;
+- a noisy layer uses W = mu + sigma * (eps_out eps_in^T) and b = mu_b + sigma_b * eps_out for the
+  whole batch (its noise drawn before the update): dmu = dW, dsigma = dW * (eps_out eps_in^T),
+  and the same for the bias.
 
 The online network runs once on ``[s; s']`` (2B rows) when double Q needs its argmax at s'; only
 the first B rows carry gradient. Adam: the optimizer's own state (so checkpoints and
@@ -27,55 +30,99 @@ call, ``optimizer.step()`` does the same update.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from torch import nn
 
+from apex_pong.agents.noisy import NoisyLinear
+
 __all__ = ["FusedMLPUpdate", "plain_mlp_q"]
 
 
-def _plain_linears(module: nn.Module) -> list[nn.Linear] | None:
-    """The Linear layers of an MLP torso (Linear, ReLU, Linear, ReLU, ...), or None if it is not one."""
+def _layer_ok(m: nn.Module) -> bool:
+    return type(m) is nn.Linear or type(m) is NoisyLinear
+
+
+def _plain_linears(module: nn.Module) -> list[nn.Module] | None:
+    """The linear layers (plain or noisy) of an MLP torso (Linear, ReLU, ...), or None."""
     layers = list(getattr(module, "layers", []))
     if not layers or len(layers) % 2:
         return None
     linears = layers[0::2]
-    if any(type(m) is not nn.Linear for m in linears) or any(type(m) is not nn.ReLU for m in layers[1::2]):
+    if not all(_layer_ok(m) for m in linears) or any(type(m) is not nn.ReLU for m in layers[1::2]):
         return None
     return linears
 
 
-def _head_linears(head: nn.Module) -> tuple[nn.Linear, ...] | None:
+def _head_linears(head: nn.Module) -> tuple[nn.Module, ...] | None:
     """``(q,)`` for a plain head, ``(value, advantage)`` for a dueling head, else None."""
     names = ("value", "advantage") if hasattr(head, "advantage") else ("q",)
     found = tuple(getattr(head, n, None) for n in names)
-    return found if all(type(m) is nn.Linear for m in found) else None
+    return found if all(m is not None and _layer_ok(m) for m in found) else None
+
+
+class _Weights(NamedTuple):
+    """A layer's weight and bias as used by its forward (noisy: mu + sigma * eps), and its noise."""
+
+    w: torch.Tensor
+    b: torch.Tensor
+    noise: torch.Tensor | None  # the q x p factorised weight noise of a noisy layer in train mode
+
+
+def _weights(layer: nn.Module) -> _Weights:
+    """The same tensors :class:`NoisyLinear` / ``nn.Linear`` build in their forward."""
+    if type(layer) is nn.Linear:
+        return _Weights(layer.weight, layer.bias, None)
+    if not layer.training:
+        return _Weights(layer.weight_mu, layer.bias_mu, None)
+    noise = torch.outer(layer.eps_out, layer.eps_in)
+    w = torch.addcmul(layer.weight_mu, layer.weight_sigma, noise)
+    return _Weights(w, torch.addcmul(layer.bias_mu, layer.bias_sigma, layer.eps_out), noise)
 
 
 def _forward(
-    layers: list[nn.Linear], head: tuple[nn.Linear, ...], x: torch.Tensor, acts: list[torch.Tensor] | None
+    layers: list[_Weights], head: list[_Weights], x: torch.Tensor, acts: list[torch.Tensor] | None
 ) -> torch.Tensor:
     """Q-values of an MLP QNetwork, the same operations in the same order as its ``forward``;
     the hidden layers' outputs are appended to ``acts`` when it is a list."""
     h = x
     for layer in layers:
-        h = torch.addmm(layer.bias, h, layer.weight.t()).relu_()
+        h = torch.addmm(layer.b, h, layer.w.t()).relu_()
         if acts is not None:
             acts.append(h)
     if len(head) == 1:
-        return torch.addmm(head[0].bias, h, head[0].weight.t())
+        return torch.addmm(head[0].b, h, head[0].w.t())
     value, advantage = head
-    a = torch.addmm(advantage.bias, h, advantage.weight.t())
+    a = torch.addmm(advantage.b, h, advantage.w.t())
     mean = a.mean(dim=1, keepdim=True)
-    return a.add_(torch.addmm(value.bias, h, value.weight.t())).sub_(mean)  # (V + A) - mean A
+    return a.add_(torch.addmm(value.b, h, value.w.t())).sub_(mean)  # (V + A) - mean A
+
+
+def _write_grads(layer: nn.Module, used: _Weights, dz: torch.Tensor, h: torch.Tensor) -> None:
+    """dloss/dparams of one layer from the gradient ``dz`` at its output and its input ``h``."""
+    if type(layer) is nn.Linear:
+        torch.mm(dz.t(), h, out=layer.weight.grad)
+        torch.sum(dz, 0, out=layer.bias.grad)
+        return
+    torch.mm(dz.t(), h, out=layer.weight_mu.grad)
+    torch.sum(dz, 0, out=layer.bias_mu.grad)
+    if used.noise is None:  # eval mode: mu only, sigma gets no gradient
+        layer.weight_sigma.grad.zero_()
+        layer.bias_sigma.grad.zero_()
+        return
+    # W = mu + sigma * noise: dsigma = dW * noise; b = mu_b + sigma_b * eps_out likewise.
+    torch.mul(layer.weight_mu.grad, used.noise, out=layer.weight_sigma.grad)
+    torch.mul(layer.bias_mu.grad, layer.eps_out, out=layer.bias_sigma.grad)
 
 
 def plain_mlp_q(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """``net(x)`` for a network :meth:`FusedMLPUpdate.supports`, without the module calls
     (half the time of a K = 8 acting forward). No gradient is recorded."""
     with torch.no_grad():
-        return _forward(_plain_linears(net.torso), _head_linears(net.head), x.float(), None)
+        layers = [_weights(m) for m in _plain_linears(net.torso)]
+        head = [_weights(m) for m in _head_linears(net.head)]
+        return _forward(layers, head, x.float(), None)
 
 
 class FusedMLPUpdate:
@@ -99,7 +146,7 @@ class FusedMLPUpdate:
         double: bool,
     ) -> None:
         if not self.supports(online):
-            raise ValueError("online is not a plain MLP QNetwork; allowed: state obs, no noisy layers")
+            raise ValueError("online is not an MLP QNetwork; allowed: state obs, linear or noisy layers")
         self.online_layers = _plain_linears(online.torso)
         self.target_layers = _plain_linears(target.torso)
         self.online_head = _head_linears(online.head)
@@ -127,8 +174,8 @@ class FusedMLPUpdate:
 
     @staticmethod
     def supports(net: nn.Module) -> bool:
-        """Whether ``net`` is an MLP QNetwork this path can train (no CNN, no noisy layers)."""
-        if getattr(net, "pixels", True) or getattr(net, "noisy", True):
+        """Whether ``net`` is an MLP QNetwork (linear or noisy layers) this path can train."""
+        if getattr(net, "pixels", True) or not hasattr(net, "torso") or not hasattr(net, "head"):
             return False
         return _plain_linears(net.torso) is not None and _head_linears(net.head) is not None
 
@@ -144,8 +191,13 @@ class FusedMLPUpdate:
         action = t["action"].long().view(-1, 1)
         x = torch.cat([obs, next_obs]) if self.double else obs
         acts: list[torch.Tensor] = [x]
-        q_all = _forward(self.online_layers, self.online_head, x, acts)
-        q_next_target = _forward(self.target_layers, self.target_head, next_obs, None)
+        # Noisy layers: this batch's weights, built once and used forward and backward.
+        online = [_weights(m) for m in self.online_layers]
+        online_head = [_weights(m) for m in self.online_head]
+        target = [_weights(m) for m in self.target_layers]
+        target_head = [_weights(m) for m in self.target_head]
+        q_all = _forward(online, online_head, x, acts)
+        q_next_target = _forward(target, target_head, next_obs, None)
         if self.double:
             a_star = q_all[n:].argmax(dim=1, keepdim=True)
             q_next = q_next_target.gather(1, a_star).squeeze(1)
@@ -166,36 +218,33 @@ class FusedMLPUpdate:
             g_qsa.mul_(w)
         loss = per_sample.mean()
         dq = torch.zeros_like(q).scatter_(1, action, g_qsa.view(-1, 1))
-        self._backward(dq, [a[:n] for a in acts])
+        self._backward(dq, [a[:n] for a in acts], online, online_head)
         norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(self.grads)))
         torch._foreach_mul_(self.grads, torch.clamp(self.grad_clip / (norm + 1e-6), max=1.0))
         self._adam()
         return loss, q_sa.mean(), norm, td_abs
 
-    def _backward(self, dq: torch.Tensor, acts: list[torch.Tensor]) -> None:
-        """Write dloss/dparams into the ``p.grad`` buffers (``acts``: layer inputs and outputs)."""
+    def _backward(
+        self, dq: torch.Tensor, acts: list[torch.Tensor], used: list[_Weights], used_head: list[_Weights]
+    ) -> None:
+        """Write dloss/dparams into the ``p.grad`` buffers (``acts``: layer inputs and outputs;
+        ``used``: the weights the forward pass used)."""
         h = acts[-1]
         if self.dueling:
-            value, advantage = self.online_head
+            (value, advantage), (v_used, a_used) = self.online_head, used_head
             dv = dq.sum(dim=1, keepdim=True)
             da = dq - dq.mean(dim=1, keepdim=True)
-            torch.mm(dv.t(), h, out=value.weight.grad)
-            torch.sum(dv, 0, out=value.bias.grad)
-            torch.mm(da.t(), h, out=advantage.weight.grad)
-            torch.sum(da, 0, out=advantage.bias.grad)
-            dh = torch.addmm(torch.mm(da, advantage.weight), dv, value.weight)
+            _write_grads(value, v_used, dv, h)
+            _write_grads(advantage, a_used, da, h)
+            dh = torch.addmm(torch.mm(da, a_used.w), dv, v_used.w)
         else:
-            (head,) = self.online_head
-            torch.mm(dq.t(), h, out=head.weight.grad)
-            torch.sum(dq, 0, out=head.bias.grad)
-            dh = torch.mm(dq, head.weight)
+            _write_grads(self.online_head[0], used_head[0], dq, h)
+            dh = torch.mm(dq, used_head[0].w)
         for i in range(len(self.online_layers) - 1, -1, -1):
-            layer = self.online_layers[i]
             dh = dh.mul_(acts[i + 1] > 0)  # through the ReLU after layer i
-            torch.mm(dh.t(), acts[i], out=layer.weight.grad)
-            torch.sum(dh, 0, out=layer.bias.grad)
+            _write_grads(self.online_layers[i], used[i], dh, acts[i])
             if i:
-                dh = torch.mm(dh, layer.weight)
+                dh = torch.mm(dh, used[i].w)
 
     def _adam(self) -> None:
         opt = self.optimizer

@@ -15,9 +15,9 @@ Choices and departures:
 - Noisy nets: online and target noise resampled before every batch (Fortunato et al. 2017, NoisyNet-DQN).
 - ``precision='bf16'``: the forward passes run under a bfloat16 autocast (master weights, gradients
   and Adam state stay fp32); on CPU the CNN is also stored and fed channels-last (oneDNN's fast path).
-- Plain fp32 MLPs (state observations, DQN) are trained by
+- fp32 MLPs (state observations; plain or noisy layers) are trained by
   :class:`~apex_pong.agents.fused_mlp.FusedMLPUpdate`, the same update with its gradients written
-  by hand (about half the CPU time); the rest by autograd.
+  by hand (about half the CPU time); the CNN and bf16 by autograd.
 - Host syncs: one ``.cpu()`` per update (priorities, loss, q_mean and grad norm in one tensor).
 """
 
@@ -182,6 +182,9 @@ class DQNLearnerCore:
         discount, weights). Returns ``priorities`` (np.float32 |TD| per sample, computed before the
         step), ``loss``, ``q_mean`` and ``grad_norm`` (floats; grad norm before clipping)."""
         t = batch_tensors(batch, self.device)
+        if self._net_kwargs["noisy"]:
+            self.online.reset_noise(self._gen)
+            self.target.reset_noise(self._gen)
         if self._fused is not None:
             loss, q_mean, grad_norm, td_abs = self._fused(t)
         else:
@@ -211,9 +214,6 @@ class DQNLearnerCore:
 
     def _autograd_update(self, t: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         """Loss, backward, clipping and Adam with autograd: ``(loss, q_mean, grad_norm, td_abs)``."""
-        if self._net_kwargs["noisy"]:
-            self.online.reset_noise(self._gen)
-            self.target.reset_noise(self._gen)
         with self._autocast():
             out = double_q_loss(
                 self.online,

@@ -172,7 +172,7 @@ class Policy:
             if self.noisy:
                 self.net.reset_noise(self._torch_gen)
             x = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-            if self.noisy or self.net.pixels:
+            if self.net.pixels:
                 return self.net(x).float().cpu().numpy()
             if getattr(self, "_plain_mlp", None) is None:
                 self._plain_mlp = FusedMLPUpdate.supports(self.net)

@@ -32,11 +32,13 @@ def _pair(**kw):
     return fused, plain
 
 
+@pytest.mark.parametrize("noisy", [False, True])
 @pytest.mark.parametrize("dueling", [True, False])
 @pytest.mark.parametrize("double_q", [True, False])
 @pytest.mark.parametrize("weights", [True, False])
-def test_ten_updates_match_autograd(dueling, double_q, weights):
-    fused, plain = _pair(dueling=dueling, double_q=double_q, grad_clip=0.1)  # clipping active
+def test_ten_updates_match_autograd(noisy, dueling, double_q, weights):
+    # Noisy nets: both learners draw the same noise (same seed), resampled before every batch.
+    fused, plain = _pair(noisy=noisy, dueling=dueling, double_q=double_q, grad_clip=0.1)  # clipping active
     rng = np.random.default_rng(0)
     norms = []
     for _ in range(10):  # crosses two target syncs
@@ -73,15 +75,16 @@ def test_checkpoint_round_trip_keeps_training_identically():
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
 
 
-def test_only_plain_fp32_mlps_take_the_fast_path():
+def test_only_fp32_mlps_take_the_fast_path():
     assert FusedMLPUpdate.supports(QNetwork((6,), 3, hidden=(8,)))
-    assert not FusedMLPUpdate.supports(QNetwork((6,), 3, hidden=(8,), noisy=True))
+    assert FusedMLPUpdate.supports(QNetwork((6,), 3, hidden=(8,), noisy=True, dueling=True))
     assert not FusedMLPUpdate.supports(QNetwork((4, 84, 84), 3))
     bf16 = DQNLearnerCore((6,), 3, hidden=(8,), device="cpu", precision="bf16")
     noisy = DQNLearnerCore((6,), 3, hidden=(8,), device="cpu", noisy=True)
-    assert bf16._fused is None and noisy._fused is None
-    with pytest.raises(ValueError, match="plain MLP"):
-        FusedMLPUpdate(QNetwork((6,), 3, noisy=True), QNetwork((6,), 3, noisy=True), None, 10.0, 1.0, True)
+    assert bf16._fused is None and noisy._fused is not None
+    cnn = QNetwork((4, 84, 84), 3)
+    with pytest.raises(ValueError, match="MLP QNetwork"):
+        FusedMLPUpdate(cnn, cnn, None, 10.0, 1.0, True)
 
 
 def test_fallback_to_the_optimizer_gives_the_same_update():
@@ -96,13 +99,18 @@ def test_fallback_to_the_optimizer_gives_the_same_update():
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("noisy", [False, True])
 @pytest.mark.parametrize("dueling", [True, False])
-def test_plain_forward_equals_the_module(dueling):
+def test_plain_forward_equals_the_module(dueling, noisy):
     from apex_pong.agents import Policy
     from apex_pong.agents.fused_mlp import plain_mlp_q
 
-    net = QNetwork((6,), 3, hidden=(16, 8), dueling=dueling)
+    net = QNetwork((6,), 3, hidden=(16, 8), dueling=dueling, noisy=noisy)
     x = torch.randn(40, 6)
-    torch.testing.assert_close(plain_mlp_q(net, x), net(x), rtol=0, atol=0)  # same ops, same order
+    for mode in (True, False):  # noisy: the current noise in train mode, the means in eval mode
+        net.train(mode)
+        torch.testing.assert_close(plain_mlp_q(net, x), net(x), rtol=0, atol=0)  # same ops, same order
+    net.train()
     policy = Policy.sharing(net, seed=0)
-    np.testing.assert_array_equal(policy.greedy_q(x.numpy()), net(x).detach().numpy())
+    q = policy.greedy_q(x.numpy())  # noisy: resamples the noise, which stays in the net after
+    np.testing.assert_array_equal(q, net(x).detach().numpy())
