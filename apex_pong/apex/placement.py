@@ -70,12 +70,16 @@ def pin_this_process(cpus: Iterable[int] | None) -> bool:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
         tids = [0]
+    moved = False
     for tid in tids:
         try:
             os.sched_setaffinity(tid, wanted)
+            moved = True
         except (ProcessLookupError, PermissionError):  # a thread that just ended, or not ours
             continue
-    return True
+        except OSError:  # CPUs this machine does not have: leave the process as it is
+            return False
+    return moved
 
 
 def process_placement() -> dict[str, object]:

@@ -269,7 +269,9 @@ class _Runner:
         self.learner_name = f"apex-pong/{run_name}/learner"
         threads = cfg.torch_threads or max(1, int(os.cpu_count() or 1) - n)
         # On a local machine actors and shards stay off the learner's cores.
-        self.cpu_plan = cpu_plan(cfg.pin_cpus, threads, local=cfg.ray_address is None)
+        # Only a one-node Ray we started or share on this machine is ours to partition.
+        one_node = len([n for n in ray.nodes() if n.get("Alive")]) == 1
+        self.cpu_plan = cpu_plan(cfg.pin_cpus, threads, local=cfg.ray_address is None and one_node)
         others = self.cpu_plan["others"] if self.cpu_plan else None
         self.shards = [
             replay_shard_actor(node_id).options(name=name).remote(self.cfg_dict, self.obs_shape, s, others)

@@ -62,3 +62,18 @@ def test_pinning_moves_every_thread_and_later_ones():
     assert out.returncode == 0, out.stderr
     count, all_pinned = out.stdout.split()
     assert int(count) >= 3 and all_pinned == "True"
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is Linux-only")
+def test_cpus_the_machine_lacks_change_nothing():
+    code = textwrap.dedent(
+        """
+        import os
+        from apex_pong.apex.placement import pin_this_process
+        before = os.sched_getaffinity(0)
+        print(pin_this_process([4095]), os.sched_getaffinity(0) == before)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "True"]
