@@ -46,6 +46,7 @@ services:
       APEX_ENV_STEPS: ${APEX_ENV_STEPS:-1000000}
       APEX_METRICS_PORT: "8000"
       APEX_METRICS_HOST: 0.0.0.0
+      APEX_REDIS_URL: ${APEX_REDIS_URL:-redis://redis:6379/0}
       APEX_TRAIN_ARGS: ${APEX_TRAIN_ARGS:---obs state --env-preset baseline}
     volumes:
       - ray-tmp:/tmp/ray

@@ -117,12 +117,14 @@ def _prepare_run(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[T
         run, saved, payload = RunDir.open_for_resume(args.resume)
         cfg = config_from_dict(overrides, config_from_dict(saved)).validate()
         _check_ray_address(cfg)
+        _check_redis(cfg)
         cfg.run_dir = str(run.path)
         run.write_config(cfg)
     else:
         cfg = resolve_config(args.config, overrides)
         payload = None
         _check_ray_address(cfg)
+        _check_redis(cfg)
         run = RunDir.create(cfg)
     return cfg, run, payload
 
@@ -133,6 +135,14 @@ def _check_ray_address(cfg: TrainConfig) -> None:
         from apex_pong.apex.runner import check_ray_address
 
         check_ray_address(cfg)
+
+
+def _check_redis(cfg: TrainConfig) -> None:
+    """An unreachable --redis-url is bad input: ValueError before anything is written."""
+    if cfg.redis_url:
+        from apex_pong.store import RedisStore
+
+        RedisStore(cfg.redis_url, "check").close()
 
 
 def _eval(args: argparse.Namespace) -> int:

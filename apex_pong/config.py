@@ -131,6 +131,9 @@ class TrainConfig:
     seed: int = _f(0, "seed of envs, networks and replay", "run")
     run_dir: str | None = _f(None, "run directory (default runs/<preset>__<algo>__<seed>__<time>)", "run")
     device: str = _f("auto", "auto, cpu or cuda (learner)", "run")
+    redis_url: str | None = _f(
+        None, "keep the run's newest weights and episode stream in this Redis (redis://HOST:PORT/DB)", "run"
+    )
     precision: str = _f("fp32", "fp32 or bf16 (autocast; channels-last CNN)", "run")
     torch_threads: int = _f(
         0, "torch threads of the learner (0: auto, 1 for state observations, all cores for pixels)", "run"
@@ -203,6 +206,10 @@ class TrainConfig:
         _at_least("samples_per_insert_tolerance", self.samples_per_insert_tolerance, 0.0)
         _at_least("actor_cpus", self.actor_cpus, 0.0)
         _in_range("actor_ray_budget", self.actor_ray_budget, 0.0, 1.0)
+        if self.redis_url is not None:
+            from apex_pong.store.redis_store import check_redis_url
+
+            check_redis_url(self.redis_url)
         if self.refraction_speed is not None:
             _positive("refraction_speed", self.refraction_speed)
         return self

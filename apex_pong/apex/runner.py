@@ -333,6 +333,19 @@ class _Runner:
             },
         )
 
+    def _publish_weights(self) -> None:
+        """The learner's newest published weights to the run's Redis store, when they changed."""
+        import ray
+
+        from apex_pong.training.sequential import publish_weights
+
+        store = self.store
+        if store is None or self.weights_version <= store.weights_version:
+            return
+        reply = ray.get(self.learner.get_weights.remote(store.weights_version), timeout=30)
+        if reply is not None:
+            publish_weights(store, int(reply[0]), lambda: ray.get(reply[1], timeout=30))
+
     def _eval_weights(self) -> tuple[Any, int] | None:
         """The learner's newest weights and their version (None when evaluation is off)."""
         import ray
@@ -513,6 +526,7 @@ class _Runner:
         m = self.metrics
         self.learner_updates = int(learner_stats["num_updates"])
         self.weights_version = int(learner_stats["weights_version"])
+        self._publish_weights()
         if learner_stats["updates"]:
             self.last_loss = learner_stats.get("loss")
             m.learner_update(
@@ -580,11 +594,14 @@ class _Runner:
     def run(self) -> dict[str, Any]:
         import ray
 
+        from apex_pong.store import open_store
         from apex_pong.telemetry.progress import Progress
-        from apex_pong.training.sequential import _StopFlag, open_metrics
+        from apex_pong.training.sequential import _StopFlag, close_store, open_metrics
 
         cfg = self.cfg
         self.metrics = open_metrics(cfg, self.run_dir.path.name, actors=list(range(cfg.num_actors)))
+        self.store = open_store(cfg, self.run_dir.path.name)  # None without --redis-url
+        self.run_dir.store = self.store
         self.progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=self.env_steps)
         self._stats_refs: list[Any] | None = None
         self._next_poll = 0.0
@@ -610,6 +627,7 @@ class _Runner:
             self._poll(force=True)
             if not self._fetch_learner_state():
                 raise RunFailed("the learner did not hand over its final state")
+            self._publish_weights()
             last = self.last_eval
             if cfg.eval_episodes and (last is None or last.get("env_steps") != self.env_steps):
                 self.last_eval = self._evaluate()
@@ -633,6 +651,7 @@ class _Runner:
         summary = self._summary(self.last_eval, interrupted)
         self.run_dir.write_summary(summary)
         self.run_dir.close()
+        close_store(self.store, summary)
         self.metrics.close()
         return summary
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import sys
 import tempfile
 import time
 from collections import deque
@@ -106,6 +107,7 @@ class RunDir:
         self._writer: Any = None
         self.recent_rewards: deque[float] = deque(maxlen=10)
         self.num_episodes = 0
+        self.store: Any = None  # a RedisStore that also gets every episode (``--redis-url``)
 
     @classmethod
     def create(cls, cfg: TrainConfig) -> RunDir:
@@ -179,6 +181,22 @@ class RunDir:
         )
         # Episodes are rare (thousands of steps each): flush each, so `tail -f` and plots see it.
         self._episodes_fh.flush()
+        if self.store is not None:
+            row = {
+                "episode": self.num_episodes,
+                "actor": int(actor),
+                "reward": float(reward),
+                "length": int(length),
+                "env_steps": int(env_steps),
+                "learner_updates": int(learner_updates),
+                "medium_speed": float(medium_speed),
+                "wall_time_s": float(wall_time_s),
+            }
+            try:
+                self.store.add_episodes([row])
+            except Exception as exc:  # Redis went away: the run goes on with its run directory
+                print(f"apex-pong: warning: episodes no longer go to Redis ({exc})", file=sys.stderr)
+                self.store = None
 
     def flush(self) -> None:
         if self._episodes_fh is not None:

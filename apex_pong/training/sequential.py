@@ -29,6 +29,7 @@ from apex_pong.agents import (
 from apex_pong.config import TrainConfig
 from apex_pong.envs.vector import RefractivePongVectorEnv
 from apex_pong.replay import NStepAdder, make_replay
+from apex_pong.store import open_store
 from apex_pong.telemetry.metrics import Metrics
 from apex_pong.telemetry.progress import Progress
 from apex_pong.training.evaluate import evaluate
@@ -60,6 +61,32 @@ def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int)
         precision=cfg.precision,
         seed=cfg.seed,
     )
+
+
+def publish_weights(store: Any, version: int, get_weights: Any) -> None:
+    """Newest weights to the run's store (if any and newer); a Redis failure is only a warning."""
+    if store is None or version <= store.weights_version:
+        return
+    try:
+        store.publish_weights(version, get_weights())
+    except Exception as exc:
+        print(f"apex-pong: warning: weights not written to Redis ({exc})", file=sys.stderr)
+
+
+def close_store(store: Any, summary: dict[str, Any]) -> None:
+    """The run's final state to its store, then the connection closed."""
+    if store is None:
+        return
+    try:
+        store.write_run(
+            status="interrupted" if summary.get("interrupted") else "finished",
+            env_steps=int(summary["env_steps"]),
+            learner_updates=int(summary["learner_updates"]),
+            eval_mean_reward=(summary.get("eval") or {}).get("mean_reward"),
+        )
+    except Exception as exc:
+        print(f"apex-pong: warning: run state not written to Redis ({exc})", file=sys.stderr)
+    store.close()
 
 
 def open_metrics(cfg: TrainConfig, run_name: str, actors: list[int]) -> Metrics:
@@ -152,6 +179,8 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     counters = {"resumes": seed_offset}
 
     metrics = open_metrics(cfg, run.path.name, actors=[0])
+    store = open_store(cfg, run.path.name)  # None without --redis-url
+    run.store = store
     progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=env_steps)
     obs, info = venv.reset(seed=cfg.seed + 1000 * seed_offset)
     adder.reset(obs)
@@ -169,6 +198,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         return wall_offset + time.perf_counter() - t0
 
     def checkpoint() -> None:
+        publish_weights(store, learner.num_updates, learner.get_weights)
         save_checkpoint(
             run.checkpoint_path,
             {
@@ -276,6 +306,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     }
     run.write_summary(summary)
     run.close()
+    close_store(store, summary)
     metrics.close()
     venv.close()
     return summary

@@ -10,6 +10,7 @@
 #   APEX_METRICS_PORT=8000    the exporter Prometheus scrapes
 #   APEX_METRICS_HOST=127.0.0.1  its bind address (compose: 0.0.0.0 inside the container network)
 #   APEX_RUN_DIR              run directory (unset: runs/<preset>__<algo>__<seed>__<time>)
+#   APEX_REDIS_URL            keep the run's weights and episode stream there (compose: redis://redis:6379/0)
 #   APEX_TRAIN_ARGS           more flags, word-split (e.g. "--obs state --env-preset changing")
 set -euo pipefail
 
@@ -31,6 +32,9 @@ if [ "$num_actors" != "0" ]; then
 fi
 if [ -n "${APEX_RUN_DIR:-}" ]; then
     args+=(--run-dir "$APEX_RUN_DIR")
+fi
+if [ -n "${APEX_REDIS_URL:-}" ]; then
+    args+=(--redis-url "$APEX_REDIS_URL")
 fi
 # shellcheck disable=SC2206
 extra=(${APEX_TRAIN_ARGS:-})

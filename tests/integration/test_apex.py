@@ -641,3 +641,25 @@ def test_actors_benchmark_reports_acting_and_learner_figures(ray_runtime):
         assert learner["one_actor"]["actor_cpu_set"] == result["cpu_plan"]["others"]
     assert result["with_learner"] == []
     json.dumps(result)
+
+
+def test_distributed_run_keeps_weights_and_episodes_in_redis(ray_runtime, tmp_path, redis_url):
+    """--redis-url on a real Ray run: every actor's episodes stream in, the newest weights land."""
+    from apex_pong.store import RedisStore
+
+    cfg = _cfg(tmp_path, env_steps=12_000, redis_url=redis_url)
+    run = RunDir.create(cfg)
+    summary = train_distributed(cfg, run)
+    assert summary["error"] is None
+    store = RedisStore(redis_url, run.path.name)
+    streamed = [row for _, row in store.episodes()]
+    csv_rows = read_episodes(run.path)
+    assert len(streamed) == len(csv_rows) == summary["episodes"] > 0
+    assert {row["actor"] for row in streamed} == {0, 1}
+    assert [r["episode"] for r in streamed] == [r["episode"] for r in csv_rows]
+    version, weights = store.latest_weights()
+    assert 0 < version <= summary["weights_version"]
+    assert summary["weights_version"] - version <= cfg.weights_publish_interval  # the last published
+    held = load_checkpoint(run.checkpoint_path)["learner"]["online"]
+    assert set(weights) == set(held)
+    assert store.read_run()["status"] == "finished"

@@ -73,3 +73,14 @@ def test_env_kwargs_follow_preset_and_override():
     kwargs = TrainConfig(env_preset="baseline", refraction_speed=1.7).env_kwargs()
     assert kwargs["refraction_speed"] == pytest.approx(1.7)
     assert TrainConfig(env_preset="changing").env_kwargs()["medium"] == "random_walk"
+
+
+@pytest.mark.parametrize("url", ["redis://127.0.0.1:6379/0", "rediss://cache:6380/1", "unix:///tmp/redis.sock"])
+def test_redis_urls_that_validate(url):
+    assert TrainConfig(redis_url=url).validate().redis_url == url
+
+
+@pytest.mark.parametrize("url", ["http://127.0.0.1:6379", "127.0.0.1:6379", ""])
+def test_redis_urls_that_do_not(url):
+    with pytest.raises(ValueError, match=r"redis_url=.*allowed: redis://HOST:PORT/DB"):
+        TrainConfig(redis_url=url).validate()

@@ -1,0 +1,168 @@
+"""The run's shared state in Redis (``--redis-url``): newest weights and an episode stream.
+
+This module owns :class:`RedisStore`. A run with ``--redis-url redis://HOST:PORT/DB`` keeps, under
+the prefix ``apex-pong:<run name>:``:
+
+- ``weights``: a hash with ``version`` (an integer, the learner's update count) and ``data``
+  (the online network's weights packed by :func:`apex_pong.replay.wire.pack_batch`: msgpack of
+  plain numeric arrays, never pickle). Written by the trainer whenever the version changed since
+  its last write (distributed: at its twice-a-second poll; sequential: with every checkpoint and
+  at the end), only ever with a newer version; read by evaluators, dashboards or a restarted
+  process with :meth:`RedisStore.latest_weights`.
+- ``episodes``: a Redis stream, one entry per finished game with the fields of ``episodes.csv``
+  (each value a msgpack scalar), capped at about ``max_episodes`` entries; read with
+  :meth:`RedisStore.episodes` (or ``XRANGE`` / ``XREAD`` from any client: plots, dashboards).
+- ``run``: a hash with the run's settings (msgpack of ``TrainConfig.to_dict()``) and its state.
+
+Without ``--redis-url`` a run keeps the same records in its run directory (``episodes.csv``,
+``checkpoint.pt``, ``config.toml``). The medium shared by every actor of a changing environment,
+which DESIGN.md also places here, is not built yet.
+
+Nothing read from Redis is unpickled: weights decode through
+:func:`~apex_pong.replay.wire.unpack_batch` (numeric dtypes only, sizes checked) and episode
+fields through msgpack.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from apex_pong.replay.wire import pack_batch, unpack_batch
+
+__all__ = ["EPISODE_FIELDS", "RedisStore", "check_redis_url", "open_store"]
+
+EPISODE_FIELDS = (
+    "episode", "actor", "reward", "length", "env_steps", "learner_updates", "medium_speed", "wall_time_s"
+)
+_SCHEMES = ("redis://", "rediss://", "unix://")
+
+# Write the weights only if the stored version is older (or absent): one round trip, atomic.
+_SET_IF_NEWER = """
+local current = redis.call('HGET', KEYS[1], 'version')
+if current and tonumber(current) >= tonumber(ARGV[1]) then return 0 end
+redis.call('HSET', KEYS[1], 'version', ARGV[1], 'data', ARGV[2])
+return 1
+"""
+
+
+def check_redis_url(url: object) -> str:
+    """``url`` if it names a Redis server (``redis://``, ``rediss://`` or ``unix://``), else ValueError."""
+    if not isinstance(url, str) or not url.startswith(_SCHEMES):
+        raise ValueError(
+            f"redis_url={url!r} is invalid; allowed: redis://HOST:PORT/DB, rediss://... or unix://PATH"
+        )
+    return url
+
+
+class RedisStore:
+    """One run's records in Redis (see the module docstring).
+
+    Args:
+        url: ``redis://HOST:PORT/DB`` (or ``rediss://``, ``unix://``).
+        run_name: the run directory's name: the key prefix is ``apex-pong:<run_name>:``.
+        max_episodes: the episode stream is trimmed to about this many entries.
+        timeout_s: socket timeouts of the connection.
+
+    Raises ValueError when the URL is malformed or the server does not answer a PING, naming
+    the URL (the CLI turns it into one line on stderr and exit status 2).
+    """
+
+    def __init__(self, url: str, run_name: str, max_episodes: int = 100_000, timeout_s: float = 5.0) -> None:
+        import redis
+
+        check_redis_url(url)
+        if not run_name or not isinstance(run_name, str):
+            raise ValueError(f"run_name={run_name!r} is invalid; allowed: a non-empty string")
+        if isinstance(max_episodes, bool) or not isinstance(max_episodes, int) or max_episodes < 1:
+            raise ValueError(f"max_episodes={max_episodes!r} is out of range; allowed: an integer >= 1")
+        self.url = url
+        self.run_name = run_name
+        self.prefix = f"apex-pong:{run_name}:"
+        self.max_episodes = max_episodes
+        try:
+            self.client = redis.Redis.from_url(
+                url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s
+            )
+            self.client.ping()
+        except (redis.RedisError, OSError, ValueError) as exc:
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ValueError(f"redis_url={url!r} could not be reached: {why}") from None
+        self._set_if_newer = self.client.register_script(_SET_IF_NEWER)
+        self.weights_version = -1  # the newest version this process wrote
+
+    def key(self, name: str) -> str:
+        return self.prefix + name
+
+    # ------------------------------------------------------------------ run
+    def write_run(self, config: Mapping[str, Any] | None = None, **state: Any) -> None:
+        """The run's settings (when given) and any state fields (``status``, ``env_steps``, ...)."""
+        fields = {k: msgpack.packb(_plain(v), use_bin_type=True) for k, v in state.items()}
+        if config is not None:
+            fields["config"] = msgpack.packb(dict(config), use_bin_type=True)
+        if fields:
+            self.client.hset(self.key("run"), mapping=fields)
+
+    def read_run(self) -> dict[str, Any]:
+        """What :meth:`write_run` stored (an empty dict for an unknown run)."""
+        raw = self.client.hgetall(self.key("run"))
+        return {k.decode(): msgpack.unpackb(v, raw=False) for k, v in raw.items()}
+
+    # ------------------------------------------------------------------ weights
+    def publish_weights(self, version: int, weights: Mapping[str, np.ndarray]) -> bool:
+        """Store ``weights`` as ``version`` unless Redis already holds that version or a newer one."""
+        version = int(version)
+        if version <= self.weights_version:
+            return False
+        written = bool(self._set_if_newer(keys=[self.key("weights")], args=[version, pack_batch(weights)]))
+        self.weights_version = version
+        return written
+
+    def latest_weights(self) -> tuple[int, dict[str, np.ndarray]] | None:
+        """``(version, weights)`` of the newest stored weights (read-only arrays), or None."""
+        version, data = self.client.hmget(self.key("weights"), ["version", "data"])
+        if version is None or data is None:
+            return None
+        return int(version), unpack_batch(data)
+
+    # ------------------------------------------------------------------ episodes
+    def add_episodes(self, rows: Iterable[Mapping[str, Any]]) -> int:
+        """Append finished games (the fields of ``episodes.csv``) to the stream; returns how many."""
+        pipe = self.client.pipeline(transaction=False)
+        count = 0
+        for row in rows:
+            fields = {name: msgpack.packb(_plain(row[name]), use_bin_type=True) for name in EPISODE_FIELDS}
+            pipe.xadd(self.key("episodes"), fields, maxlen=self.max_episodes, approximate=True)
+            count += 1
+        if count:
+            pipe.execute()
+        return count
+
+    def episodes(self, after: str = "-", count: int | None = None) -> list[tuple[str, dict[str, Any]]]:
+        """``(entry id, row)`` of the stream from ``after`` on ("-": the start), oldest first."""
+        start = after if after == "-" else f"({after}"
+        entries = self.client.xrange(self.key("episodes"), min=start, max="+", count=count)
+        return [
+            (eid.decode(), {k.decode(): msgpack.unpackb(v, raw=False) for k, v in fields.items()})
+            for eid, fields in entries
+        ]
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def open_store(cfg: Any, run_name: str) -> RedisStore | None:
+    """The run's store when ``cfg.redis_url`` is set (its settings written), else None."""
+    if not getattr(cfg, "redis_url", None):
+        return None
+    store = RedisStore(cfg.redis_url, run_name)
+    store.write_run(cfg.to_dict(), status="running")
+    return store
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars as Python numbers (msgpack knows only the latter)."""
+    return value.item() if isinstance(value, np.generic) else value
