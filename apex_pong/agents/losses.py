@@ -56,13 +56,12 @@ def _double_q_target(
     ``double=False``: the max target of Mnih et al. 2015, y = R + d * max_a Q_target(s', a)
     (one forward fewer; what Stable-Baselines3's DQN does).
     """
-    # The target is a constant of the loss: build no autograd graph for its forwards.
-    with torch.no_grad():
-        if not double:
-            return reward.float() + discount.float() * target(next_obs).float().amax(dim=1)
-        a_star = online(next_obs).argmax(dim=1, keepdim=True)
-        q_next = target(next_obs).float().gather(1, a_star).squeeze(1)
-        return reward.float() + discount.float() * q_next
+    # The target is a constant of the loss: no autograd graph for its forwards (the decorator).
+    if not double:
+        return reward.float() + discount.float() * target(next_obs).float().amax(dim=1)
+    a_star = online(next_obs).argmax(dim=1, keepdim=True)
+    q_next = target(next_obs).float().gather(1, a_star).squeeze(1)
+    return reward.float() + discount.float() * q_next
 
 
 def double_q_td(

@@ -130,6 +130,8 @@ class Policy:
             self._torch_gen = torch.Generator(device=self.device)
             self._torch_gen.manual_seed(int(seed))
         self._version = -1
+        # MLPs act through the same addmm chain without module calls (bit for bit net(x)).
+        self._plain_mlp = FusedMLPUpdate.supports(self.net)
 
     @classmethod
     def sharing(cls, net: QNetwork, seed: int | None = None) -> Policy:
@@ -146,6 +148,7 @@ class Policy:
             policy._torch_gen = torch.Generator(device=policy.device)
             policy._torch_gen.manual_seed(int(seed))
         policy._version = -1
+        policy._plain_mlp = FusedMLPUpdate.supports(net)
         return policy
 
     @property
@@ -172,10 +175,6 @@ class Policy:
             if self.noisy:
                 self.net.reset_noise(self._torch_gen)
             x = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-            if self.net.pixels:
-                return self.net(x).float().cpu().numpy()
-            if getattr(self, "_plain_mlp", None) is None:
-                self._plain_mlp = FusedMLPUpdate.supports(self.net)
             q = plain_mlp_q(self.net, x) if self._plain_mlp else self.net(x)
             return q.float().cpu().numpy()
 

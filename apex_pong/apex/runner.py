@@ -268,9 +268,8 @@ class _Runner:
         self.shard_names = [f"apex-pong/{run_name}/replay-{s}" for s in range(cfg.replay_shards)]
         self.learner_name = f"apex-pong/{run_name}/learner"
         threads = cfg.torch_threads or max(1, int(os.cpu_count() or 1) - n)
-        # On a local machine actors and shards stay off the learner's cores.
-        # Only a one-node Ray we started or share on this machine is ours to partition.
-        one_node = len([n for n in ray.nodes() if n.get("Alive")]) == 1
+        # Actors and shards stay off the learner's cores, on a one-node Ray on this machine only.
+        one_node = sum(1 for node in ray.nodes() if node.get("Alive")) == 1
         self.cpu_plan = cpu_plan(cfg.pin_cpus, threads, local=cfg.ray_address is None and one_node)
         others = self.cpu_plan["others"] if self.cpu_plan else None
         self.shards = [
@@ -337,14 +336,12 @@ class _Runner:
         """The learner's newest published weights to the run's Redis store, when they changed."""
         import ray
 
-        from apex_pong.training.sequential import publish_weights
-
         store = self.store
         if store is None or self.weights_version <= store.weights_version:
             return
         reply = ray.get(self.learner.get_weights.remote(store.weights_version), timeout=30)
         if reply is not None:
-            publish_weights(store, int(reply[0]), lambda: ray.get(reply[1], timeout=30))
+            store.offer_weights(int(reply[0]), lambda: ray.get(reply[1], timeout=30))
 
     def _eval_weights(self) -> tuple[Any, int] | None:
         """The learner's newest weights and their version (None when evaluation is off)."""
@@ -596,7 +593,7 @@ class _Runner:
 
         from apex_pong.store import open_store
         from apex_pong.telemetry.progress import Progress
-        from apex_pong.training.sequential import _StopFlag, close_store, open_metrics
+        from apex_pong.training.sequential import _StopFlag, open_metrics
 
         cfg = self.cfg
         self.metrics = open_metrics(cfg, self.run_dir.path.name, actors=list(range(cfg.num_actors)))
@@ -640,7 +637,7 @@ class _Runner:
                 keep_checkpoint = True
                 self.progress.write("apex-pong: the checkpoint on disk is the last periodic one")
         finally:
-            if self._eval_future is not None:  # an error ended the run: let the games finish
+            if self._eval_future is not None:  # an error ended the run: drop it if not started
                 self._eval_future.cancel()
             self._eval_pool.shutdown(wait=True)
             self.progress.close()
@@ -651,7 +648,8 @@ class _Runner:
         summary = self._summary(self.last_eval, interrupted)
         self.run_dir.write_summary(summary)
         self.run_dir.close()
-        close_store(self.store, summary)
+        if self.store is not None:
+            self.store.finish(summary)
         self.metrics.close()
         return summary
 

@@ -286,6 +286,10 @@ class UniformReplay(ReplayBuffer):
                 bad = bad[self._ids[slots[bad]] < 0]
         return slots
 
+    def update_priorities(self, indices: npt.ArrayLike, priorities: npt.ArrayLike) -> int:
+        """Uniform replay has no priorities: nothing is applied (0), at no cost per learner step."""
+        return 0
+
     def set_beta_progress(self, fraction: float) -> None:
         super().set_beta_progress(fraction)  # validated, without effect
 

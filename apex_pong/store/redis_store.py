@@ -25,7 +25,8 @@ fields through msgpack.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+import sys
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import msgpack
@@ -127,6 +128,29 @@ class RedisStore:
         if version is None or data is None:
             return None
         return int(version), unpack_batch(data)
+
+    def offer_weights(self, version: int, get_weights: Callable[[], Mapping[str, np.ndarray]]) -> None:
+        """:meth:`publish_weights` of ``get_weights()`` if ``version`` is newer than the last one
+        this process wrote (weights are fetched only then); a Redis failure is only a warning."""
+        if int(version) <= self.weights_version:
+            return
+        try:
+            self.publish_weights(version, get_weights())
+        except Exception as exc:  # Redis went away: the run goes on with its run directory
+            print(f"apex-pong: warning: weights not written to Redis ({exc})", file=sys.stderr)
+
+    def finish(self, summary: Mapping[str, Any]) -> None:
+        """The run's final state from its ``summary``, then the connection closed."""
+        try:
+            self.write_run(
+                status="interrupted" if summary.get("interrupted") else "finished",
+                env_steps=int(summary["env_steps"]),
+                learner_updates=int(summary["learner_updates"]),
+                eval_mean_reward=(summary.get("eval") or {}).get("mean_reward"),
+            )
+        except Exception as exc:
+            print(f"apex-pong: warning: run state not written to Redis ({exc})", file=sys.stderr)
+        self.close()
 
     # ------------------------------------------------------------------ episodes
     def add_episodes(self, rows: Iterable[Mapping[str, Any]]) -> int:

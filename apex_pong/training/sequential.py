@@ -63,32 +63,6 @@ def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int)
     )
 
 
-def publish_weights(store: Any, version: int, get_weights: Any) -> None:
-    """Newest weights to the run's store (if any and newer); a Redis failure is only a warning."""
-    if store is None or version <= store.weights_version:
-        return
-    try:
-        store.publish_weights(version, get_weights())
-    except Exception as exc:
-        print(f"apex-pong: warning: weights not written to Redis ({exc})", file=sys.stderr)
-
-
-def close_store(store: Any, summary: dict[str, Any]) -> None:
-    """The run's final state to its store, then the connection closed."""
-    if store is None:
-        return
-    try:
-        store.write_run(
-            status="interrupted" if summary.get("interrupted") else "finished",
-            env_steps=int(summary["env_steps"]),
-            learner_updates=int(summary["learner_updates"]),
-            eval_mean_reward=(summary.get("eval") or {}).get("mean_reward"),
-        )
-    except Exception as exc:
-        print(f"apex-pong: warning: run state not written to Redis ({exc})", file=sys.stderr)
-    store.close()
-
-
 def open_metrics(cfg: TrainConfig, run_name: str, actors: list[int]) -> Metrics:
     """The run's exporter; a busy port is a warning (the run goes on without an exporter)."""
     try:
@@ -198,7 +172,8 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         return wall_offset + time.perf_counter() - t0
 
     def checkpoint() -> None:
-        publish_weights(store, learner.num_updates, learner.get_weights)
+        if store is not None:
+            store.offer_weights(learner.num_updates, learner.get_weights)
         save_checkpoint(
             run.checkpoint_path,
             {
@@ -248,8 +223,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                     sample = replay.sample(cfg.batch_size)
                     t_u = time.perf_counter()
                     stats = learner.update(sample)
-                    if cfg.prioritized:  # uniform replay has no priorities to update
-                        replay.update_priorities(sample["indices"], stats["priorities"])
+                    replay.update_priorities(sample["indices"], stats["priorities"])
                     t_e = time.perf_counter()
                     metrics.learner_update(stats["loss"], stats["q_mean"], t_e - t_u, stats["grad_norm"])
                     metrics.replay_sample_seconds(t_u - t_s)
@@ -306,7 +280,8 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     }
     run.write_summary(summary)
     run.close()
-    close_store(store, summary)
+    if store is not None:
+        store.finish(summary)
     metrics.close()
     venv.close()
     return summary
