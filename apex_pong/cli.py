@@ -88,61 +88,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from apex_pong.api import prepare_run, run_training
+
     overrides = {k: v for k, v in vars(args).items() if k in TrainConfig.__dataclass_fields__}
+    if args.resume and args.config:
+        raise CliError("--resume and --config cannot be combined: a resumed run keeps its settings")
     try:
-        cfg, run, payload = _prepare_run(args, overrides)
+        cfg, run, payload = prepare_run(config_file=args.config, resume=args.resume, overrides=overrides)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     print(f"apex-pong: run directory {run.path}", file=sys.stderr)
-    if cfg.num_actors == 0:
-        from apex_pong.training.sequential import train_sequential
-
-        summary = train_sequential(cfg, run, resume=payload)
-    else:
-        from apex_pong.apex.runner import train_distributed
-
-        summary = train_distributed(cfg, run, resume=payload)
+    summary = run_training(cfg, run, payload)
+    summary.pop("run_dir", None)
     print(json.dumps(summary, sort_keys=True))
     return 1 if summary.get("error") else 0
-
-
-def _prepare_run(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[TrainConfig, Any, Any]:
-    """Validated settings, the run directory and (on --resume) the checkpoint payload."""
-    from apex_pong.config import config_from_dict, resolve_config
-    from apex_pong.training.rundir import RunDir
-
-    if args.resume:
-        if args.config:
-            raise CliError("--resume and --config cannot be combined: a resumed run keeps its settings")
-        run, saved, payload = RunDir.open_for_resume(args.resume)
-        cfg = config_from_dict(overrides, config_from_dict(saved)).validate()
-        _check_ray_address(cfg)
-        _check_redis(cfg)
-        cfg.run_dir = str(run.path)
-        run.write_config(cfg)
-    else:
-        cfg = resolve_config(args.config, overrides)
-        payload = None
-        _check_ray_address(cfg)
-        _check_redis(cfg)
-        run = RunDir.create(cfg)
-    return cfg, run, payload
-
-
-def _check_ray_address(cfg: TrainConfig) -> None:
-    """An unreachable --ray-address is bad input: ValueError before anything is written."""
-    if cfg.num_actors >= 1 and cfg.ray_address:
-        from apex_pong.apex.runner import check_ray_address
-
-        check_ray_address(cfg)
-
-
-def _check_redis(cfg: TrainConfig) -> None:
-    """An unreachable --redis-url is bad input: ValueError before anything is written."""
-    if cfg.redis_url:
-        from apex_pong.store import RedisStore
-
-        RedisStore(cfg.redis_url, "check").close()
 
 
 def _eval(args: argparse.Namespace) -> int:
