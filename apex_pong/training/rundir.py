@@ -132,9 +132,32 @@ class RunDir:
             raise ValueError(f"run directory {str(run.path)!r} does not exist")
         payload = load_checkpoint(run.checkpoint_path)
         settings = load_toml(run.config_path) if run.config_path.exists() else dict(payload["config"])
+        counters = payload.get("counters") or {}
+        if "episodes" in counters and run.episodes_path.exists():
+            run._drop_episodes_after(int(counters["episodes"]))
         run._open_episodes(append=True)
         run._reload_recent_rewards()
         return run, settings, payload
+
+    def _drop_episodes_after(self, kept: int) -> None:
+        """Keep the first ``kept`` rows of episodes.csv (the checkpoint's count), drop the rest.
+
+        A run killed after its last checkpoint logged episodes whose env steps the resumed run
+        plays again; keeping them would count those steps twice and break the env-step order.
+        The file is rewritten through a temporary file, so a crash here loses nothing.
+        """
+        with open(self.episodes_path, newline="") as fh:
+            lines = fh.read().splitlines(keepends=True)
+        if len(lines) <= kept + 1:
+            return
+        text = "".join(lines[: kept + 1])
+        dropped = len(lines) - 1 - kept
+        atomic_write_text(self.episodes_path, text)
+        print(
+            f"apex-pong: resume: {dropped} episode row(s) written after the checkpoint dropped "
+            f"(their env steps are played again)",
+            file=sys.stderr,
+        )
 
     def write_config(self, cfg: TrainConfig) -> None:
         atomic_write_text(self.config_path, dump_toml(cfg))

@@ -1,0 +1,152 @@
+"""SIGKILL of the whole trainer, then ``--resume RUN_DIR``: the run continues from its checkpoint.
+
+What continues: env steps, learner updates, the weights version, the exploration schedule
+(read from the resumed run's exporter) and the episode count. ``episodes.csv`` rows written
+after the last checkpoint are dropped at resume (their env steps are played again), so episode
+numbers stay 1..N with no gap and no duplicate. A distributed trainer's local Ray dies with it:
+within 90 s of the kill no process of its tree is left.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import signal
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from apex_pong.apex.actor import actor_epsilon
+from apex_pong.config import TrainConfig
+from apex_pong.training.rundir import load_checkpoint, read_episodes
+from apex_pong.training.sequential import epsilon_at
+
+pytestmark = pytest.mark.integration
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _scrape(port: int) -> dict[tuple[str, str | None], float]:
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as resp:
+        text = resp.read().decode()
+    out = {}
+    for line in text.splitlines():
+        m = re.match(r"^([a-zA-Z_:][a-zA-Z0-9_:]*)(\{[^}]*\})? (\S+)$", line)
+        if m:
+            actor = re.search(r'actor="([^"]*)"', m.group(2) or "")
+            out[(m.group(1), actor.group(1) if actor else None)] = float(m.group(3))
+    return out
+
+
+@pytest.mark.parametrize("num_actors", [0, 2], ids=["sequential", "distributed"])
+def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, faults, tmp_path: Path):
+    run_dir = tmp_path / "run"
+    settings = dict(
+        num_actors=num_actors, env_steps=10_000_000, checkpoint_interval=2000,
+        epsilon_decay_steps=40_000, run_dir=run_dir,
+    )  # fmt: skip
+    if num_actors:
+        settings.update(samples_per_insert=0.0, weight_sync_interval=200, weights_publish_interval=5)
+    first = start_train(*faults.flags(**settings))
+    # Wait for a checkpoint past the start and for episodes logged after it, then kill.
+    faults.wait_for(
+        lambda: first.proc.poll() is not None
+        or ((c := faults.checkpoint_counters(run_dir)) and c["env_steps"] >= 2000
+            and len(faults.episode_rows(run_dir)) > c["episodes"]),
+        300, "a checkpoint and episodes after it",
+    )  # fmt: skip
+    assert first.proc.poll() is None, first.stderr()[-3000:]
+    tree = faults.process_tree(first.pid)
+    first.kill()
+    killed_at = time.monotonic()
+    rows_at_kill = faults.episode_rows(run_dir)
+    ckpt = load_checkpoint(run_dir)["counters"]
+
+    if num_actors:  # the run's local Ray goes down with its driver
+        left = []
+        while time.monotonic() - killed_at < 90:
+            left = faults.still_running(tree)
+            if not left:
+                break
+            time.sleep(0.5)
+        assert not left, f"still running {time.monotonic() - killed_at:.0f}s after the kill: {left}"
+        assert len(tree) > 3, tree  # the tree did hold Ray's processes
+
+    port = _free_port()
+    resumed = start_train("--resume", str(run_dir), "--metrics-port", str(port))
+    cfg = TrainConfig(algo="dqn", epsilon_decay_steps=40_000, num_actors=num_actors)
+
+    def scraped():
+        if resumed.proc.poll() is not None:
+            pytest.fail(f"the resumed run ended early:\n{resumed.stderr()[-3000:]}")
+        try:
+            values = _scrape(port)
+        except OSError:
+            return None
+        ready = all(math.isfinite(values.get(("apex_actor_epsilon", str(i)), math.nan))
+                    for i in range(max(1, num_actors)))  # fmt: skip
+        return values if ready and values.get(("apex_weights_version", None), -1) >= 0 else None
+
+    values = faults.wait_for(scraped, 300, "the resumed run's exporter")
+    # Weights continue from the checkpoint's version, not from 0.
+    assert values[("apex_weights_version", None)] >= ckpt["learner_updates"]
+    if num_actors:  # Ape-X: each actor's fixed epsilon
+        for i in range(num_actors):
+            assert values[("apex_actor_epsilon", str(i))] == pytest.approx(actor_epsilon(cfg, i, num_actors))
+    else:  # the decaying schedule goes on from the checkpoint's env steps
+        eps = values[("apex_actor_epsilon", "0")]
+        assert eps <= epsilon_at(cfg, ckpt["env_steps"]) + 1e-9, (eps, ckpt)
+        assert eps < cfg.epsilon0
+    # Let it play past the point of the kill, then stop it cleanly.
+    faults.wait_for(
+        lambda: resumed.proc.poll() is not None or len(faults.episode_rows(run_dir)) > len(rows_at_kill) + 2,
+        300, "episodes of the resumed run",
+    )  # fmt: skip
+    resumed.proc.send_signal(signal.SIGINT)
+    assert resumed.wait() == 0, resumed.stderr()[-3000:]
+
+    final = load_checkpoint(run_dir)["counters"]
+    assert final["resumes"] == 1
+    assert final["env_steps"] > ckpt["env_steps"] and final["learner_updates"] >= ckpt["learner_updates"]
+    rows = read_episodes(run_dir)
+    assert [r["episode"] for r in rows] == list(range(1, len(rows) + 1))  # no gap, no duplicate
+    assert final["episodes"] == len(rows)
+    kept = ckpt["episodes"]
+    # Rows the first life wrote after its checkpoint are dropped: their env steps were played
+    # again, so the env-step column never goes back.
+    steps = [r["env_steps"] for r in rows]
+    assert steps == sorted(steps), "rows written after the checkpoint were kept"
+    identity = [(r["reward"], r["length"], r["env_steps"], r["wall_time_s"]) for r in rows]
+    dropped = read_episodes_rows(rows_at_kill[kept:])
+    assert dropped or len(rows_at_kill) == kept
+    for r in dropped:
+        assert (r["reward"], r["length"], r["env_steps"], r["wall_time_s"]) not in identity, r
+    # The rows up to the checkpoint are the first life's; the ones it wrote after it are gone.
+    assert [r["episode"] for r in rows_at_kill[:kept]] == [str(i) for i in range(1, kept + 1)]
+    assert rows[:kept] == read_episodes_rows(rows_at_kill[:kept])
+    resumed_rows = rows[kept:]
+    assert resumed_rows, "the resumed run logged no episode"
+    assert all(r["env_steps"] > ckpt["env_steps"] for r in resumed_rows)
+    assert all(r["learner_updates"] >= ckpt["learner_updates"] for r in resumed_rows)
+    assert resumed_rows[0]["wall_time_s"] >= ckpt["wall_time_s"]
+
+
+def read_episodes_rows(raw: list[dict[str, str]]) -> list[dict]:
+    """The typed form of raw csv rows (what read_episodes returns)."""
+    return [
+        {
+            "episode": int(r["episode"]), "actor": int(r["actor"]), "reward": float(r["reward"]),
+            "length": int(r["length"]), "env_steps": int(r["env_steps"]),
+            "learner_updates": int(r["learner_updates"]), "medium_speed": float(r["medium_speed"]),
+            "wall_time_s": float(r["wall_time_s"]),
+        }  # fmt: skip
+        for r in raw
+    ]
