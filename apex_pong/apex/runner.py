@@ -166,6 +166,9 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
         object_store_memory=1 << 30,
         **common,
     )
+    from apex_pong.apex.ray_watchdog import guard_local_ray
+
+    guard_local_ray()  # a SIGKILL of this process takes the local Ray down with it
     return True
 
 
@@ -728,4 +731,7 @@ def train_distributed(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | No
         if started:
             import ray
 
+            from apex_pong.apex.ray_watchdog import release_guard
+
             ray.shutdown()
+            release_guard()  # and whatever ray.shutdown left running is killed

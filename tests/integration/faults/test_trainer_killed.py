@@ -71,8 +71,10 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
     ckpt = load_checkpoint(run_dir)["counters"]
 
     if num_actors:  # the run's local Ray goes down with its driver
+        # The contract is 90 s; without the watchdog (apex_pong.apex.ray_watchdog) Ray's agents
+        # outlived the driver by ~68 s here, with it ~1 s: 30 s still catches a regression.
         left = []
-        while time.monotonic() - killed_at < 90:
+        while time.monotonic() - killed_at < 30:
             left = faults.still_running(tree)
             if not left:
                 break
