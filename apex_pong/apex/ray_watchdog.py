@@ -25,6 +25,7 @@ Linux only (``/proc``); elsewhere :func:`guard_local_ray` does nothing.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -74,17 +75,13 @@ def kill_trees(roots: dict[int, int]) -> int:
         if not new:
             break
         for pid in new:
-            try:
+            with contextlib.suppress(OSError):
                 os.kill(pid, signal.SIGSTOP)
-            except OSError:
-                pass
         stopped |= new
         time.sleep(0.05)
     for pid in stopped:
-        try:
+        with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGKILL)
-        except OSError:
-            pass
     return len(stopped)
 
 

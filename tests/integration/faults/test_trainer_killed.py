@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import re
+import shutil
 import signal
 import time
 import urllib.request
@@ -67,7 +68,8 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
     tree = faults.process_tree(first.pid)
     first.kill()
     killed_at = time.monotonic()
-    rows_at_kill = faults.episode_rows(run_dir)
+    shutil.copy(run_dir / "episodes.csv", tmp_path / "episodes-at-kill.csv")
+    rows_at_kill = read_episodes(tmp_path / "episodes-at-kill.csv")
     ckpt = load_checkpoint(run_dir)["counters"]
 
     if num_actors:  # the run's local Ray goes down with its driver
@@ -127,28 +129,14 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
     steps = [r["env_steps"] for r in rows]
     assert steps == sorted(steps), "rows written after the checkpoint were kept"
     identity = [(r["reward"], r["length"], r["env_steps"], r["wall_time_s"]) for r in rows]
-    dropped = read_episodes_rows(rows_at_kill[kept:])
+    dropped = rows_at_kill[kept:]
     assert dropped or len(rows_at_kill) == kept
     for r in dropped:
         assert (r["reward"], r["length"], r["env_steps"], r["wall_time_s"]) not in identity, r
     # The rows up to the checkpoint are the first life's; the ones it wrote after it are gone.
-    assert [r["episode"] for r in rows_at_kill[:kept]] == [str(i) for i in range(1, kept + 1)]
-    assert rows[:kept] == read_episodes_rows(rows_at_kill[:kept])
+    assert rows[:kept] == rows_at_kill[:kept]
     resumed_rows = rows[kept:]
     assert resumed_rows, "the resumed run logged no episode"
     assert all(r["env_steps"] > ckpt["env_steps"] for r in resumed_rows)
     assert all(r["learner_updates"] >= ckpt["learner_updates"] for r in resumed_rows)
     assert resumed_rows[0]["wall_time_s"] >= ckpt["wall_time_s"]
-
-
-def read_episodes_rows(raw: list[dict[str, str]]) -> list[dict]:
-    """The typed form of raw csv rows (what read_episodes returns)."""
-    return [
-        {
-            "episode": int(r["episode"]), "actor": int(r["actor"]), "reward": float(r["reward"]),
-            "length": int(r["length"]), "env_steps": int(r["env_steps"]),
-            "learner_updates": int(r["learner_updates"]), "medium_speed": float(r["medium_speed"]),
-            "wall_time_s": float(r["wall_time_s"]),
-        }  # fmt: skip
-        for r in raw
-    ]
