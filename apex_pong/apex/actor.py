@@ -80,8 +80,9 @@ def _as_config(cfg: TrainConfig | Mapping[str, Any]) -> TrainConfig:
 class ActorTransport(Protocol):
     """What :class:`ActorCore` needs from the wire (Ray, or a replay shard in the same process)."""
 
-    def send(self, batch: dict[str, np.ndarray]) -> None:
-        """Hand a batch to replay; may block while the replay asks the actor to back off."""
+    def send(self, batch: dict[str, np.ndarray], progress: dict[str, Any] | None = None) -> None:
+        """Hand a batch (and the actor's :meth:`ActorCore.progress`) to replay; may block while
+        the replay asks the actor to back off."""
 
     def ready(self) -> bool:
         """Would :meth:`send` go out at once (fewer than the allowed adds outstanding)?"""
@@ -156,6 +157,9 @@ class ActorCore:
         self.batches_sent = 0
         self._next_sync = 0
         self._newest_seen = -1
+        self._chunk: int | None = None  # the runner's id of the chunk being played
+        self._chunk_start = 0
+        self._chunk_episodes: list[list[float]] = []
 
     # ------------------------------------------------------------------ weights
     def _apply(self, pulled: tuple[Mapping[str, np.ndarray], int, int] | None) -> int:
@@ -169,14 +173,31 @@ class ActorCore:
         return lag
 
     # ------------------------------------------------------------------ sending
+    def open_transitions(self) -> int:
+        """Env steps played whose transitions have not been sent: batched ones and n-step
+        windows still waiting for their future steps (at most ``(n - 1) * envs`` of those)."""
+        return int(self.env_steps - self.transitions_sent)
+
+    def progress(self) -> dict[str, Any]:
+        """The chunk so far, sent with every add: if this process dies, the replay shard still
+        has it, and the runner counts the env steps and episodes that reached replay (and, as
+        dropped, the ``open`` transitions of steps played before this add)."""
+        return {
+            "actor": self.actor_id,
+            "chunk": self._chunk,
+            "steps": int(self.env_steps - self._chunk_start),
+            "episodes": list(self._chunk_episodes),
+            "open": self.open_transitions(),
+        }
+
     def _send(self, transport: ActorTransport) -> None:
         batch = self._pending[0] if len(self._pending) == 1 else concat_batches(self._pending)
         self._pending = []
         self._pending_n = 0
         batch["priority"] = self.policy.initial_priorities(batch)
-        transport.send(batch)
         self.transitions_sent += batch_size(batch)
         self.batches_sent += 1
+        transport.send(batch, self.progress())
 
     def flush(self, transport: ActorTransport) -> None:
         """Send what is batched, however little, and wait for every add."""
@@ -185,14 +206,17 @@ class ActorCore:
         transport.flush()
 
     # ------------------------------------------------------------------ the chunk
-    def run_chunk(self, steps: int, transport: ActorTransport) -> dict[str, Any]:
+    def run_chunk(self, steps: int, transport: ActorTransport, chunk: int | None = None) -> dict[str, Any]:
         """Play at least ``steps`` env steps (whole vector steps); returns episodes and counters.
 
         The result: ``actor``, ``steps`` (this chunk), ``env_steps`` (since the actor started),
         ``episodes`` (``[reward, length, medium_speed]`` per finished game), ``epsilon``,
         ``weights_version``, ``max_weights_lag`` (largest newest-minus-held version seen at a
         pull), ``wall_seconds``, ``ray_seconds``, ``throttled_seconds`` (this chunk's), the
-        cumulative ``transitions_sent`` and ``weight_pulls``.
+        cumulative ``transitions_sent`` and ``weight_pulls``, ``chunk`` (the runner's id, echoed)
+        and ``open`` (:meth:`open_transitions` at the end). The chunk's last transitions are
+        sent before it returns, however few: the end of a chunk (and of a run) leaves nothing
+        batched, only n-step windows still open.
         """
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
             raise ValueError(f"steps={steps!r} is out of range; allowed: an integer >= 1")
@@ -204,6 +228,7 @@ class ActorCore:
         start = self.env_steps
         target = start + int(steps)
         episodes: list[list[float]] = []
+        self._chunk, self._chunk_start, self._chunk_episodes = chunk, start, episodes
         max_lag = 0
         cfg = self.cfg
         k = self.num_envs
@@ -224,6 +249,13 @@ class ActorCore:
             batch = self.adder.add(
                 actions, reward, terminated, truncated, self.obs, info.get("final_obs") if any_done else None
             )
+            if any_done:  # before the send: an add's progress has the episodes of its steps
+                speeds = np.broadcast_to(np.asarray(info.get("medium_speed", 1.0), dtype=np.float64), (k,))
+                for i in np.flatnonzero(done):
+                    episodes.append([float(self.ep_reward[i]), int(self.ep_length[i]), float(speeds[i])])
+                self.ep_reward[done] = 0.0
+                self.ep_length[done] = 0
+                self.episodes += int(done.sum())
             if batch is not None:
                 self._pending.append(batch)
                 self._pending_n += batch_size(batch)
@@ -233,13 +265,8 @@ class ActorCore:
                 n = self._pending_n
                 if n >= self.max_batch or (n >= self.batch_target and transport.ready()):
                     self._send(transport)
-            if any_done:
-                speeds = np.broadcast_to(np.asarray(info.get("medium_speed", 1.0), dtype=np.float64), (k,))
-                for i in np.flatnonzero(done):
-                    episodes.append([float(self.ep_reward[i]), int(self.ep_length[i]), float(speeds[i])])
-                self.ep_reward[done] = 0.0
-                self.ep_length[done] = 0
-                self.episodes += int(done.sum())
+        if self._pending_n:  # nothing stays batched between chunks
+            self._send(transport)
         after = transport.counters()
         wall = time.perf_counter() - t0
         self._adapt_batch(
@@ -266,6 +293,9 @@ class ActorCore:
             "weight_pull_seconds": transport.drain_pull_seconds(),
             "transitions_sent": int(self.transitions_sent),
             "weight_pulls": int(after["weight_pulls"]),
+            "add_errors": int(after.get("add_errors", 0) - before.get("add_errors", 0)),
+            "chunk": chunk,
+            "open": self.open_transitions(),
         }
 
     def _adapt_batch(self, ray_seconds: float, busy_seconds: float) -> None:
@@ -318,6 +348,7 @@ class RayActorTransport:
         self.backoff_s = backoff_s
         self._delay = backoff_s[0]
         self._unanswered: deque[Any] = deque()  # ObjectRefs of adds, oldest first
+        self.add_errors = 0  # adds whose answer was an error (the shard died, or add raised)
         self._weights_request: concurrent.futures.Future | None = None
         self._request_t = 0.0
         self.ray_seconds = 0.0
@@ -339,20 +370,36 @@ class RayActorTransport:
 
     def _throttle(self, parked: int) -> None:
         """Pause until the shard has stored every parked transition."""
+        import ray
+
         while parked > 0:
             time.sleep(self._delay)
             self.throttled_seconds += self._delay
-            parked = self._get(self.replay.parked.remote())
+            try:
+                parked = self._get(self.replay.parked.remote())
+            except ray.exceptions.RayActorError:  # the shard died: what it parked is gone
+                parked = 0
             if parked > 0:
                 self._delay = min(2 * self._delay, self.backoff_s[1])
         # The pause that worked this time may be too long next time.
         self._delay = max(self.backoff_s[0], self._delay / 2)
 
     def _answer(self, upto: int) -> None:
-        """Read the answer of the ``upto``-th oldest add, forget it and the older ones."""
-        parked = self._get(self._unanswered[upto - 1])
+        """Read the answer of the ``upto``-th oldest add, forget it and the older ones.
+
+        An error answer is counted in ``add_errors`` and the actor goes on: the shard died
+        (Ray restarts it, empty; the runner says so) or its ``add`` raised (the shard counts
+        those itself and the runner ends the run if they keep coming)."""
+        import ray
+
+        ref = self._unanswered[upto - 1]
         for _ in range(upto):
             self._unanswered.popleft()
+        try:
+            parked = self._get(ref)
+        except (ray.exceptions.RayActorError, ray.exceptions.RayTaskError):
+            self.add_errors += 1
+            return
         if parked > 0:
             self.refused += 1
             self._throttle(parked)
@@ -360,12 +407,12 @@ class RayActorTransport:
     def ready(self) -> bool:
         return len(self._unanswered) < self.window
 
-    def send(self, batch: dict[str, np.ndarray]) -> None:
+    def send(self, batch: dict[str, np.ndarray], progress: dict[str, Any] | None = None) -> None:
         t = time.perf_counter()
         packed = pack_batch(batch)
         t1 = time.perf_counter()
         self.pack_seconds += t1 - t
-        self._unanswered.append(self.replay.add.remote(packed))
+        self._unanswered.append(self.replay.add.remote(packed, progress))
         dt = time.perf_counter() - t1
         self.ray_seconds += dt
         self.submit_seconds += dt
@@ -426,6 +473,7 @@ class RayActorTransport:
             "throttled_seconds": self.throttled_seconds,
             "refused": self.refused,
             "weight_pulls": self.weight_pulls,
+            "add_errors": self.add_errors,
         }
 
     def drain_pull_seconds(self) -> list[float]:
@@ -472,17 +520,18 @@ class ApexActor:
         self.transport = RayActorTransport(replay, learner)
         self.incarnation = incarnation
 
-    def run_chunk(self, steps: int) -> dict[str, Any]:
+    def run_chunk(self, steps: int, chunk: int | None = None) -> dict[str, Any]:
         cpu = time.process_time()
-        result = self.core.run_chunk(steps, self.transport)
+        result = self.core.run_chunk(steps, self.transport, chunk)
         result["cpu_seconds"] = time.process_time() - cpu  # this process, all its threads
         result["incarnation"] = self.incarnation
         result["pid"] = os.getpid()
         return result
 
     def flush(self) -> int:
+        """Send what is batched and wait for every add; returns :meth:`ActorCore.open_transitions`."""
         self.core.flush(self.transport)
-        return self.core.transitions_sent
+        return self.core.open_transitions()
 
     def ping(self) -> int:
         return os.getpid()

@@ -106,6 +106,11 @@ class LearnerLoop:
         # Priorities computed but not sent yet, by shard: they go with the next request there.
         self._due: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._refusals_in_a_row = 0
+        # Shards whose last call failed (the shard died; Ray restarts it): shard -> when to ask
+        # again. The loop samples only the others meanwhile, and pauses if none is left.
+        self._down: dict[int, float] = {}
+        self._down_delay: dict[int, float] = {}
+        self.shard_outages = 0
         self._last: dict[str, float] = {}
         # Accumulated between stats() calls.
         self._step_seconds = 0.0
@@ -128,15 +133,38 @@ class LearnerLoop:
         return version
 
     # ------------------------------------------------------------------ the loop
-    def _request(self, inflight: list[tuple[int, concurrent.futures.Future]]) -> None:
-        """One more sample request: to a shard whose priorities are due (they ride along), else the
-        next shard in turn."""
-        if self._due:
-            shard, prios = self._due.popitem()
-        else:
-            shard, prios = self._next_shard, None
+    def _request(self, inflight: list[tuple[int, concurrent.futures.Future]]) -> bool:
+        """One more sample request, to the next shard in turn (skipping shards that are down; its
+        due priorities ride along); False if every shard is down."""
+        # Strict turns: choosing a shard because its priorities were due starved the others
+        # (once both requests in flight went to one shard, the other was never asked again, and
+        # its actor, throttled until the learner sampled it, waited for ever).
+        now = time.perf_counter()
+        busy = {sh for sh, _ in inflight}
+        for _ in range(self.transport.num_shards):
+            shard = self._next_shard
             self._next_shard = (shard + 1) % self.transport.num_shards
+            if shard not in self._down or (now >= self._down[shard] and shard not in busy):
+                break
+        else:
+            return False
+        prios = self._due.pop(shard, None)
         inflight.append((shard, self.transport.sample(shard, self.batch_size, self.beta_progress, prios)))
+        return True
+
+    def _shard_lost(self, shard: int) -> None:
+        """A call to ``shard`` failed: ask it again after a growing pause (0.1 s to 2 s)."""
+        if shard not in self._down:
+            self.shard_outages += 1
+        delay = min(2.0, 2 * self._down_delay.get(shard, 0.05))
+        self._down_delay[shard] = delay
+        self._down[shard] = time.perf_counter() + delay
+        self._due.pop(shard, None)  # priorities of transitions the shard no longer has
+
+    @property
+    def paused_shards(self) -> list[int]:
+        """Shards the loop is not sampling now because their last call failed."""
+        return sorted(self._down)
 
     def _flush_priorities(self) -> None:
         while self._due:
@@ -153,8 +181,11 @@ class LearnerLoop:
                 break
             if deadline is not None and time.perf_counter() > deadline:
                 break
-            while len(inflight) < self.prefetch:
-                self._request(inflight)
+            while len(inflight) < self.prefetch and self._request(inflight):
+                pass
+            if not inflight:  # every shard is down: wait for Ray to restart them
+                self.stop_event.wait(0.05)
+                continue
             t_wait = time.perf_counter()
             done, _ = concurrent.futures.wait(
                 [f for _, f in inflight], timeout=0.5, return_when=concurrent.futures.FIRST_COMPLETED
@@ -165,7 +196,16 @@ class LearnerLoop:
             # Oldest first among the finished ones: shards are served in turn.
             idx = next(i for i, (_, f) in enumerate(inflight) if f in done)
             shard, fut = inflight.pop(idx)
-            batch = fut.result()
+            try:
+                batch = fut.result()
+            except Exception as exc:
+                if not getattr(self.transport, "shard_failed", lambda e: False)(exc):
+                    raise
+                self._shard_lost(shard)
+                continue
+            if shard in self._down:  # it answered: back (empty, after a restart)
+                del self._down[shard]
+                self._down_delay.pop(shard, None)
             if batch is None:
                 self.refused_samples += 1
                 self._refusals_in_a_row += 1
@@ -228,6 +268,8 @@ class LearnerLoop:
             "busy_fraction": self._busy_seconds / max(1e-9, time.perf_counter() - self._t_start),
             "error": self.error,
             "running": not self.stop_event.is_set(),
+            "paused_shards": self.paused_shards,
+            "shard_outages": self.shard_outages,
             **self._last,
         }
         self._step_seconds = 0.0
@@ -268,11 +310,25 @@ class RayLearnerTransport:
         indices, prios = priorities if priorities is not None else (None, None)
         return self.shards[shard].sample.remote(batch_size, beta_progress, indices, prios).future()
 
+    def shard_failed(self, exc: BaseException) -> bool:
+        """Is ``exc`` a shard that died (Ray restarts it) rather than a bug?"""
+        import ray
+
+        return isinstance(exc, ray.exceptions.RayActorError)
+
+    def _settle(self, fut: concurrent.futures.Future) -> None:
+        """Wait for a priority update; one lost with a dead shard is dropped (so is its replay)."""
+        try:
+            fut.result()
+        except Exception as exc:
+            if not self.shard_failed(exc):
+                raise
+
     def update_priorities(self, shard: int, indices: np.ndarray, priorities: np.ndarray) -> None:
         while self._updates and self._updates[0].done():
-            self._updates.popleft().result()  # raises if the shard died
+            self._settle(self._updates.popleft())
         if len(self._updates) >= self.max_updates_in_flight:
-            self._updates.popleft().result()
+            self._settle(self._updates.popleft())
         self._updates.append(self.shards[shard].update_priorities.remote(indices, priorities).future())
 
     def publish(self, version: int, weights: Mapping[str, np.ndarray]) -> None:

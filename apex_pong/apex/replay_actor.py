@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -103,6 +104,11 @@ class ReplayShard:
         self.refused_samples = 0
         self._parked: collections.deque[Mapping[str, np.ndarray]] = collections.deque()
         self._parked_n = 0
+        self.add_errors = 0  # adds that raised (counted, never re-raised: see add)
+        self.add_errors_in_a_row = 0
+        self.add_error_transitions = 0
+        self.add_error: str | None = None
+        self._progress: dict[int, dict[str, Any]] = {}  # actor id -> its last progress
 
     def _store_parked(self) -> None:
         replay = self.replay
@@ -111,18 +117,54 @@ class ReplayShard:
             self._parked_n -= transitions_in(batch)
             replay.add(batch)
 
-    def add(self, batch: Mapping[str, np.ndarray] | bytes) -> int:
-        """Store an actor's batch, or park it behind the limiter; returns the transitions parked."""
-        if isinstance(batch, (bytes, bytearray, memoryview)):
-            batch = unpack_batch(batch)
-        self._store_parked()
-        if self._parked or not self.limiter.can_insert(self.replay.inserts, self.replay.samples):
-            self.refused_inserts += 1
-            self._parked.append(batch)
-            self._parked_n += transitions_in(batch)
-        else:
-            self.replay.add(batch)
+    def add(self, batch: Mapping[str, np.ndarray] | bytes, progress: Mapping[str, Any] | None = None) -> int:
+        """Store an actor's batch, or park it behind the limiter; returns the transitions parked.
+
+        ``progress`` (the sending actor's chunk so far, see
+        :meth:`apex_pong.apex.actor.ActorCore.progress`) is kept per actor until the next one:
+        if the actor dies, the runner reads it back with :meth:`actor_progress` and counts the
+        env steps and episodes whose transitions are already here.
+
+        An add that fails (a malformed batch, one the buffer refuses) raises nothing: nobody
+        reads most answers (fire-and-forget), so the failure is counted in ``add_errors``
+        (its transitions, when known, in ``add_error_transitions``), the first message kept
+        in ``add_error``, and the runner reports it from :meth:`stats`.
+        """
+        try:
+            if isinstance(batch, (bytes, bytearray, memoryview)):
+                batch = unpack_batch(batch)
+            n = transitions_in(batch)
+        except Exception as exc:
+            return self._add_failed(exc, 0)
+        try:
+            self._store_parked()
+            if self._parked or not self.limiter.can_insert(self.replay.inserts, self.replay.samples):
+                self.refused_inserts += 1
+                self._parked.append(batch)
+                self._parked_n += n
+            else:
+                self.replay.add(batch)
+        except Exception as exc:
+            return self._add_failed(exc, n)
+        self.add_errors_in_a_row = 0
+        if progress is not None:
+            self._progress[int(progress["actor"])] = dict(progress)
         return self._parked_n
+
+    def _add_failed(self, exc: Exception, transitions: int) -> int:
+        self.add_errors += 1
+        self.add_errors_in_a_row += 1
+        self.add_error_transitions += int(transitions)
+        if self.add_error is None:
+            self.add_error = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+        return self._parked_n
+
+    def actor_progress(self, actor: int, chunk: int) -> dict[str, Any] | None:
+        """The last ``progress`` actor ``actor`` sent during chunk ``chunk`` (None if none came)."""
+        progress = self._progress.get(int(actor))
+        if progress is None or progress.get("chunk") != chunk:
+            return None
+        return progress
 
     def parked(self) -> int:
         """Store what the limiter allows now; returns the transitions still parked."""
@@ -163,17 +205,23 @@ class ReplayShard:
         st = self.replay.state()
         st.update(
             shard=self.shard_id,
+            pid=os.getpid(),
             refused_inserts=self.refused_inserts,
             parked=self._parked_n,
             refused_samples=self.refused_samples,
+            add_errors=self.add_errors,
+            add_errors_in_a_row=self.add_errors_in_a_row,
+            add_error_transitions=self.add_error_transitions,
+            add_error=self.add_error,
             samples_per_insert_target=self.limiter.samples_per_insert,
             min_size=self.limiter.min_size,
             error_buffer=self.limiter.error_buffer,
         )
         return st
 
-    def ping(self) -> bool:
-        return True
+    def ping(self) -> int:
+        """This process's pid (truthy): the shard answers."""
+        return os.getpid()
 
 
 class ReplayShardActor(ReplayShard):
@@ -202,7 +250,8 @@ def replay_shard_actor(node_id: str | None = None) -> Any:
     """The Ray actor class of a shard: no CPU reserved, pinned to ``node_id`` (the learner's node)."""
     import ray
 
-    options: dict[str, Any] = {"num_cpus": 0, "max_restarts": 0}
+    # Ray restarts a shard that dies (it comes back empty); the learner pauses on it meanwhile.
+    options: dict[str, Any] = {"num_cpus": 0, "max_restarts": -1, "max_task_retries": 0}
     if node_id is not None:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 

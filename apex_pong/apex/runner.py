@@ -54,6 +54,10 @@ LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 CHUNK_STEPS = 2000  # env steps per run_chunk call: ~0.1-1 s of an actor's time
 POLL_S = 0.5
 MAX_FAILURES_IN_A_ROW = 20  # an actor that never finishes a chunk again is given up on
+# A shard whose adds keep failing ends the run: this many failed in a row, or this many in all.
+MAX_ADD_ERRORS_IN_A_ROW = 20
+MAX_ADD_ERRORS = 1000
+SHARD_RESTART_TIMEOUT_S = 300.0  # a dead shard that Ray has not brought back by then ends the run
 
 
 class RunFailed(Exception):
@@ -200,6 +204,9 @@ class _ActorSlot:
     throttled_seconds: float = 0.0
     refused: int = 0
     restarts: int = 0
+    dropped: int = 0  # transitions of counted env steps lost with a dead incarnation or at the end
+    chunk: int = -1  # the id of the chunk in flight
+    open: int = 0  # env steps counted whose transitions the actor still holds (n-step windows)
     pulls_before: int = 0
     sent_before: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -217,6 +224,7 @@ class _ActorSlot:
             "throttled_share": self.throttled_seconds / self.wall_seconds if self.wall_seconds else None,
             "refused_adds": self.refused,
             "restarts": self.restarts,
+            "dropped_transitions": self.dropped,
             "alive": self.alive,
         }
 
@@ -244,7 +252,22 @@ class _Runner:
         self.last_loss: float | None = None
         self.replay_totals = {"size": 0, "inserts": 0, "samples": 0}
         self.learner_state: dict[str, Any] | None = resume["learner"] if resume else None
+        self.dropped_transitions = 0  # counted env steps whose transitions never reached replay
+        self._chunks_issued = 0
+        self.shard_down: dict[int, float] = {}  # shard -> when its outage was noticed
+        self.shard_restarts = 0
+        self._add_errors_seen: dict[int, int] = {}
+        self._add_errors_reported = False
+        self._shard_base: dict[int, dict[str, int]] = {}
         self.t0 = time.perf_counter()
+
+    def _say(self, text: str) -> None:
+        """A message for the user: above the progress bar, or on stderr with ``--no-progress``
+        (what happened to an actor, a shard or the run must not depend on the bar)."""
+        if self.progress.enabled:
+            self.progress.write(text)
+        else:
+            print(text, file=sys.stderr, flush=True)
 
     def wall(self) -> float:
         return self.wall_offset + time.perf_counter() - self.t0
@@ -275,6 +298,10 @@ class _Runner:
         one_node = sum(1 for node in ray.nodes() if node.get("Alive")) == 1
         self.cpu_plan = cpu_plan(cfg.pin_cpus, threads, local=cfg.ray_address is None and one_node)
         others = self.cpu_plan["others"] if self.cpu_plan else None
+        self._shard_base = {
+            s: {"inserts": 0, "samples": 0, "add_errors": 0, "add_error_transitions": 0}
+            for s in range(cfg.replay_shards)
+        }
         self.shards = [
             replay_shard_actor(node_id).options(name=name).remote(self.cfg_dict, self.obs_shape, s, others)
             for s, name in enumerate(self.shard_names)
@@ -399,7 +426,7 @@ class _Runner:
         try:
             self.last_eval = fut.result()
         except Exception as exc:  # a failed evaluation is reported, the run goes on
-            self.progress.write(f"apex-pong: warning: evaluation failed: {_first_line(exc)}")
+            self._say(f"apex-pong: warning: evaluation failed: {_first_line(exc)}")
             return
         reward = self.last_eval["mean_reward"]
         at = self.last_eval["env_steps"]
@@ -409,10 +436,13 @@ class _Runner:
     def _issue(self, slot: _ActorSlot, steps: int) -> None:
         k = self.cfg.envs
         slot.steps = max(k, math.ceil(steps / k) * k)
-        slot.ref = slot.handle.run_chunk.remote(slot.steps)
+        self._chunks_issued += 1
+        slot.chunk = self._chunks_issued
+        slot.ref = slot.handle.run_chunk.remote(slot.steps, slot.chunk)
 
     def _on_chunk(self, slot: _ActorSlot) -> int:
-        """Handle a finished chunk; returns the env steps it counted (0 if the actor died)."""
+        """Handle a finished chunk; returns the env steps it counted (if the actor died: those
+        its replay shard received, see :meth:`_salvage`)."""
         import ray
 
         ref, slot.ref = slot.ref, None
@@ -423,7 +453,7 @@ class _Runner:
             raise RunFailed(f"actor {slot.actor_id} failed: {_first_line(exc)}") from None
         except ray.exceptions.RayActorError as exc:
             self._on_actor_death(slot, exc)
-            return 0
+            return self._salvage(slot)
         if slot.restarting:
             slot.pulls_before += slot.weight_pulls
             slot.sent_before += slot.transitions_sent
@@ -431,6 +461,33 @@ class _Runner:
         slot.failures_in_a_row = 0
         self._record(slot, res)
         return int(res["steps"])
+
+    def _salvage(self, slot: _ActorSlot) -> int:
+        """What a dead actor's chunk left in replay: its last add carried the chunk's progress
+        (env steps and finished episodes up to that add, and the transitions of those steps it
+        still held). Those steps are counted and their episodes logged; the rest of the chunk
+        is played again; the held transitions are counted in ``dropped_transitions``."""
+        import ray
+
+        shard = self.shards[slot.actor_id % len(self.shards)]
+        try:
+            progress = ray.get(shard.actor_progress.remote(slot.actor_id, slot.chunk), timeout=60)
+        except Exception:  # the shard is gone too: its replay (and the progress) with it
+            progress = None
+        if progress is None:  # nothing of this chunk reached replay
+            self.dropped_transitions += slot.open
+            slot.dropped += slot.open
+            slot.open = 0
+            return 0
+        res = {
+            "steps": int(progress["steps"]),
+            "episodes": progress["episodes"],
+            "open": 0,
+        }
+        self.dropped_transitions += int(progress["open"])
+        slot.dropped += int(progress["open"])
+        self._record(slot, res)
+        return res["steps"]
 
     def _on_actor_death(self, slot: _ActorSlot, exc: Exception) -> None:
         slot.failures_in_a_row += 1
@@ -440,37 +497,40 @@ class _Runner:
             slot.restarts += 1
             self.actor_restarts += 1
             self.metrics.actor_restart(slot.actor_id)
-            self.progress.write(
+            self._say(
                 f"apex-pong: actor {slot.actor_id} died ({_first_line(exc)}); Ray restarts it"
             )
         if slot.failures_in_a_row >= MAX_FAILURES_IN_A_ROW:
             slot.alive = False
-            self.progress.write(
+            self._say(
                 f"apex-pong: warning: actor {slot.actor_id} keeps failing; going on without it"
             )
             if not any(s.alive for s in self.slots):
                 raise RunFailed("every actor keeps dying")
 
     def _record(self, slot: _ActorSlot, res: dict[str, Any]) -> None:
+        """Count a chunk's env steps and log its episodes (a salvaged chunk has only those)."""
         i = slot.actor_id
         steps = int(res["steps"])
         self.env_steps += steps
         slot.env_steps += steps
-        slot.epsilon = float(res["epsilon"])
-        slot.weights_version = int(res["weights_version"])
-        slot.max_weights_lag = max(slot.max_weights_lag, int(res["max_weights_lag"]))
-        slot.weight_pulls = int(res["weight_pulls"])
-        slot.transitions_sent = int(res["transitions_sent"])
-        slot.wall_seconds += float(res["wall_seconds"])
-        slot.ray_seconds += float(res["ray_seconds"])
-        slot.throttled_seconds += float(res["throttled_seconds"])
-        slot.refused += int(res["refused"])
+        slot.open = int(res.get("open", 0))
         m = self.metrics
         m.actor_steps(i, steps)
-        m.actor_epsilon(i, slot.epsilon)
-        m.actor_weights_lag(i, max(0, self.weights_version - slot.weights_version))
-        for seconds in res["weight_pull_seconds"]:
-            m.weight_pull(i, seconds)
+        if "epsilon" in res:
+            slot.epsilon = float(res["epsilon"])
+            slot.weights_version = int(res["weights_version"])
+            slot.max_weights_lag = max(slot.max_weights_lag, int(res["max_weights_lag"]))
+            slot.weight_pulls = int(res["weight_pulls"])
+            slot.transitions_sent = int(res["transitions_sent"])
+            slot.wall_seconds += float(res["wall_seconds"])
+            slot.ray_seconds += float(res["ray_seconds"])
+            slot.throttled_seconds += float(res["throttled_seconds"])
+            slot.refused += int(res["refused"])
+            m.actor_epsilon(i, slot.epsilon)
+            m.actor_weights_lag(i, max(0, self.weights_version - slot.weights_version))
+            for seconds in res["weight_pull_seconds"]:
+                m.weight_pull(i, seconds)
         speeds = []
         for reward, length, speed in res["episodes"]:
             slot.episodes += 1
@@ -485,7 +545,8 @@ class _Runner:
 
     # ------------------------------------------------------------------ polling
     def _check_infrastructure(self) -> None:
-        """Raise RunFailed naming the learner or a shard that no longer answers."""
+        """Raise RunFailed naming the learner or a shard that no longer answers (a shard that
+        Ray is restarting is not a failure)."""
         import ray
 
         for name, handle in [("learner", self.learner)] + [
@@ -494,7 +555,57 @@ class _Runner:
             try:
                 ray.get(handle.ping.remote(), timeout=30)
             except Exception as exc:
-                raise RunFailed(f"{name} died: {_first_line(exc)}") from None
+                if handle is self.learner or _actor_state(handle) in ("DEAD", None):
+                    raise RunFailed(f"{name} died: {_first_line(exc)}") from None
+
+    def _shard_failed(self, s: int, exc: BaseException) -> None:
+        """A call to shard ``s`` failed: one Ray restarts (it comes back empty) is reported once
+        and waited for (the learner samples the other shards, or pauses); a dead one, or one not
+        back within SHARD_RESTART_TIMEOUT_S, ends the run."""
+        state = _actor_state(self.shards[s])
+        if state == "DEAD":
+            raise RunFailed(f"replay shard {s} died: {_first_line(exc)}")
+        now = time.perf_counter()
+        if s not in self.shard_down:
+            self.shard_down[s] = now
+            self.shard_restarts += 1
+            self._say(
+                f"apex-pong: replay shard {s} died ({_first_line(exc)}); the learner pauses on it "
+                "while Ray restarts it (empty: the transitions it held are lost)"
+            )
+        elif now - self.shard_down[s] > SHARD_RESTART_TIMEOUT_S:
+            raise RunFailed(
+                f"replay shard {s} died and was not restarted within {SHARD_RESTART_TIMEOUT_S:.0f} s"
+            )
+
+    def _shard_answered(self, s: int, stats: dict[str, Any]) -> None:
+        """Fresh stats of shard ``s``: note a restart (its counters start again) and add errors."""
+        previous = self.shard_stats[s] if s < len(self.shard_stats) else None
+        if previous is not None and previous.get("pid") != stats.get("pid"):
+            for key in ("inserts", "samples", "add_errors", "add_error_transitions"):
+                self._shard_base[s][key] += int(previous.get(key, 0))
+            self._add_errors_seen[s] = 0
+            if s not in self.shard_down:  # died and came back between two polls
+                self.shard_restarts += 1
+        if s in self.shard_down:
+            del self.shard_down[s]
+            self._say(f"apex-pong: replay shard {s} is back (empty); learning goes on")
+        errors = int(stats.get("add_errors", 0))
+        if errors > self._add_errors_seen.get(s, 0):
+            if not any(self._add_errors_seen.values()) and not self._add_errors_reported:
+                self._add_errors_reported = True
+                self._say(
+                    f"apex-pong: warning: replay shard {s}: an add failed ({stats.get('add_error')}); "
+                    "failed adds are counted (replay_add_errors) and their transitions dropped"
+                )
+            self.metrics.replay_add_errors(errors - self._add_errors_seen.get(s, 0))
+            self._add_errors_seen[s] = errors
+        total = errors + self._shard_base[s]["add_errors"]
+        if int(stats.get("add_errors_in_a_row", 0)) >= MAX_ADD_ERRORS_IN_A_ROW or total >= MAX_ADD_ERRORS:
+            raise RunFailed(
+                f"replay adds keep failing: shard {s}, {total} failed "
+                f"({stats.get('add_errors_in_a_row', 0)} in a row), first: {stats.get('add_error')}"
+            )
 
     def _poll(self, force: bool = False) -> None:
         import ray
@@ -517,9 +628,13 @@ class _Runner:
         shard_stats = []
         for s, ref in enumerate(refs[1:]):
             try:
-                shard_stats.append(ray.get(ref, timeout=10))
+                stats = ray.get(ref, timeout=10)
             except Exception as exc:
-                raise RunFailed(f"replay shard {s} died: {_first_line(exc)}") from None
+                self._shard_failed(s, exc)
+                stats = self.shard_stats[s] if s < len(self.shard_stats) else {}
+            else:
+                self._shard_answered(s, stats)
+            shard_stats.append(stats)
         if learner_stats.get("error"):
             self._check_infrastructure()  # a dead shard is the usual cause: name it
             raise RunFailed(f"learner failed: {learner_stats['error']}")
@@ -544,7 +659,9 @@ class _Runner:
         self.learner_stats = learner_stats
         self.shard_stats = shard_stats
         self.replay_totals = {
-            key: sum(int(st[key]) for st in shard_stats) for key in ("size", "inserts", "samples")
+            key: sum(int(st.get(key, 0)) + (self._shard_base[s].get(key, 0) if key != "size" else 0)
+                     for s, st in enumerate(shard_stats))
+            for key in ("size", "inserts", "samples")
         }
         m.replay(self.replay_totals["size"], self.replay_totals["inserts"], self.replay_totals["samples"])
         self.progress.update(self.env_steps, self.learner_updates, self.run_dir.avg_reward_10)
@@ -621,6 +738,7 @@ class _Runner:
             ray.get(self.learner.start.remote())
             with _StopFlag() as flag:
                 interrupted = self._drive(flag)
+            self._flush_actors()
             self._poll(force=True)
             self._finish_eval(wait=True)
             ray.get(self.learner.stop.remote(), timeout=120)
@@ -634,11 +752,11 @@ class _Runner:
         except RunFailed as exc:
             self.error = str(exc)
             interrupted = True
-            self.progress.write(f"apex-pong: error: {self.error}")
+            self._say(f"apex-pong: error: {self.error}")
             if not self._fetch_learner_state(timeout_s=20):
                 # Keep the last periodic checkpoint as it is: its counters match its weights.
                 keep_checkpoint = True
-                self.progress.write("apex-pong: the checkpoint on disk is the last periodic one")
+                self._say("apex-pong: the checkpoint on disk is the last periodic one")
         finally:
             if self._eval_future is not None:  # an error ended the run: drop it if not started
                 self._eval_future.cancel()
@@ -655,6 +773,21 @@ class _Runner:
             self.store.finish(summary)
         self.metrics.close()
         return summary
+
+    def _flush_actors(self) -> None:
+        """The end of the run: every live actor sends what it holds and waits for its adds; the
+        n-step windows still open (under ``n_step * envs`` transitions an actor) are counted in
+        ``dropped_transitions``."""
+        import ray
+
+        slots = [s for s in self.slots if s.alive and s.ref is None]
+        refs = [s.handle.flush.remote() for s in slots]
+        for slot, ref in zip(slots, refs):
+            with contextlib.suppress(Exception):  # it died at the very end: what it held is lost
+                slot.open = int(ray.get(ref, timeout=120))
+            self.dropped_transitions += slot.open
+            slot.dropped += slot.open
+            slot.open = 0
 
     def _teardown(self) -> None:
         """Kill this run's actors, learner and shards (a joined cluster outlives the run)."""
@@ -701,8 +834,38 @@ class _Runner:
             },
             "replay_refused_inserts": sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
             "replay_parked": sum(int(st.get("parked", 0)) for st in self.shard_stats),
+            "replay_shard_restarts": self.shard_restarts,
+            "shards": {
+                str(s): {
+                    key: int(st.get(key, 0)) + self._shard_base[s].get(key, 0)
+                    for key in ("inserts", "samples", "add_errors")
+                }
+                | {"size": int(st.get("size", 0)), "parked": int(st.get("parked", 0))}
+                for s, st in enumerate(self.shard_stats)
+            },
+            "replay_add_errors": sum(
+                int(st.get("add_errors", 0)) + self._shard_base[s]["add_errors"]
+                for s, st in enumerate(self.shard_stats)
+            ),
+            # Counted env steps whose transitions never reached replay: open n-step windows of
+            # an actor that died or of the run's end, and the transitions of failed adds.
+            "dropped_transitions": self.dropped_transitions + sum(
+                int(st.get("add_error_transitions", 0)) + self._shard_base[s]["add_error_transitions"]
+                for s, st in enumerate(self.shard_stats)
+            ),
             "error": self.error,
         }
+
+
+def _actor_state(handle: Any) -> str | None:
+    """Ray's state of an actor (ALIVE, RESTARTING, DEAD, ...), None when it cannot be read."""
+    try:
+        import ray
+
+        info = ray._private.state.actors(handle._actor_id.hex())  # GCS's actor table
+        return str(info.get("State")) if info else None
+    except Exception:
+        return None
 
 
 def _first_line(exc: BaseException) -> str:

@@ -142,6 +142,15 @@ METRICS: tuple[MetricSpec, ...] = (
         WEIGHT_PULL_BUCKETS,
     ),
     MetricSpec("apex_actor_restarts_total", "counter", _A, "Times the runner restarted the actor."),
+    # faults
+    MetricSpec(
+        "apex_replay_add_errors_total", "counter", _R,
+        "Replay adds that failed in a shard (counted there; their transitions are dropped).",
+    ),
+    MetricSpec(
+        "apex_store_errors_total", "counter", _R,
+        "Writes to the run's Redis store that failed (the run keeps going and retries).",
+    ),
 )
 
 _SPECS = {spec.name: spec for spec in METRICS}
@@ -414,6 +423,14 @@ class Metrics:
             self._run["apex_replay_samples_per_insert"].set(samples_total / inserts_total)
         if sample_seconds is not None:
             self.replay_sample_seconds(sample_seconds)
+
+    def replay_add_errors(self, n: int = 1) -> None:
+        """``n`` more replay adds failed."""
+        self._run["apex_replay_add_errors_total"].inc(_check_finite_nonneg("n", n))
+
+    def store_error(self, n: int = 1) -> None:
+        """``n`` more writes to the Redis store failed."""
+        self._run["apex_store_errors_total"].inc(_check_finite_nonneg("n", n))
 
     def replay_sample_seconds(self, seconds: float) -> None:
         """Observe one replay sample call's wall time (``apex_replay_sample_seconds``)."""

@@ -52,9 +52,9 @@ class LocalShardTransport:
         self.ready_answer = True  # what ready() says: False mimics adds still in flight
         self._pending: int | None = None
 
-    def send(self, batch):
+    def send(self, batch, progress=None):
         self.sent.append(batch)
-        if self.shard.add(batch) > 0:  # parked: the actor pauses until it is stored
+        if self.shard.add(batch, progress) > 0:  # parked: the actor pauses until it is stored
             self.refused += 1
             while self.shard.parked() > 0:
                 # What the Ray transport's pause waits for: the learner sampling.

@@ -27,14 +27,42 @@ def test_chunk_plays_whole_vector_steps_and_batches(small_cfg):
     assert res["steps"] == 404 and res["env_steps"] == 404
     assert core.policy.version == 0  # the first chunk starts with the learner's weights
     sizes = [len(b["action"]) for b in transport.sent]
-    assert sizes and all(s >= small_cfg.actor_batch for s in sizes)
+    # At least actor_batch per add, but the chunk's last one: nothing stays batched after a chunk.
+    assert sizes and all(s >= small_cfg.actor_batch for s in sizes[:-1])
+    assert core._pending_n == 0
     assert sum(sizes) == shard.replay.inserts == res["transitions_sent"]
     for batch in transport.sent:
         assert batch["priority"].dtype == np.float32 and batch["priority"].shape == batch["action"].shape
         assert np.all(np.isfinite(batch["priority"])) and np.all(batch["priority"] >= 0)
-    # Nothing lost: every step started one transition; the rest is still being batched or
-    # waits for its n-step future.
-    assert sum(sizes) + core._pending_n + small_cfg.n_step * small_cfg.envs >= 404
+    # Nothing lost: every step started one transition; those not sent wait for their n-step
+    # future (``open``: at most n - 1 per game).
+    assert sum(sizes) + res["open"] == 404
+    assert 0 <= res["open"] <= (small_cfg.n_step - 1) * small_cfg.envs
+
+
+def test_every_add_carries_the_chunks_progress_and_the_shard_keeps_the_last(small_cfg):
+    """What the runner reads back from the shard when an actor dies mid-chunk."""
+    core, shard, _, transport = _setup(small_cfg)
+    seen = []
+    real_add = shard.add
+
+    def add(batch, progress=None):
+        seen.append((len(batch["action"]), progress))
+        return real_add(batch, progress)
+
+    shard.add = add
+    res = core.run_chunk(2000, transport, chunk=7)
+    assert res["chunk"] == 7 and seen
+    sent = 0
+    for n, progress in seen:
+        sent += n
+        assert progress["actor"] == 0 and progress["chunk"] == 7
+        # The steps counted by this add = its transitions so far + the open windows.
+        assert progress["steps"] == sent + progress["open"]
+    assert seen[-1][1]["steps"] == res["steps"]
+    assert seen[-1][1]["episodes"] == res["episodes"]
+    assert shard.actor_progress(0, 7) == seen[-1][1]
+    assert shard.actor_progress(0, 6) is None and shard.actor_progress(1, 7) is None
 
 
 def test_initial_priorities_are_the_policys_td(small_cfg):
@@ -121,7 +149,9 @@ def test_batches_grow_while_adds_are_outstanding(small_cfg):
     sizes = [len(b["action"]) for b in transport.sent]
     cap = core.max_batch
     assert cap == 8 * small_cfg.actor_batch
-    assert sizes and all(cap <= s < cap + small_cfg.envs for s in sizes)
+    # Every add but the chunk's last (which sends whatever is left) waits for a full batch.
+    assert sizes and all(cap <= s < cap + small_cfg.envs for s in sizes[:-1])
+    assert sizes[-1] < cap + small_cfg.envs
     assert shard.replay.inserts == sum(sizes)
 
 
@@ -150,5 +180,5 @@ def test_sends_wait_for_the_batch_target(small_cfg):
     core.batch_target = 3 * small_cfg.actor_batch
     res = core.run_chunk(1000, transport)
     sizes = [len(b["action"]) for b in transport.sent]
-    assert sizes and all(s >= 3 * small_cfg.actor_batch for s in sizes)
+    assert sizes and all(s >= 3 * small_cfg.actor_batch for s in sizes[:-1])  # the last: what was left
     assert res["batch_target"] == core.batch_target and res["batches_sent"] == len(sizes)

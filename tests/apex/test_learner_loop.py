@@ -132,3 +132,28 @@ def test_bad_settings(small_cfg, name, kwargs):
     args = {"batch_size": 32, **kwargs}
     with pytest.raises(ValueError, match=f"{name}=0"):
         LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([]), **args)
+
+
+
+def test_a_shard_that_refused_once_is_asked_again(small_cfg):
+    """Shards are asked in strict turns: after shard 1 refused (it was empty), a learner that
+    preferred shards with due priorities sent both requests in flight to shard 0 for ever, and
+    shard 1's actor, throttled until the learner sampled its shard, waited with it."""
+    import dataclasses
+
+    cfg = dataclasses.replace(small_cfg, samples_per_insert=0.0)
+    full, late = _filled_shard(cfg, 500, 0), ReplayShard(cfg, (6,), 1)
+    refill = _filled_shard(cfg, 500, 1, seed=1)
+
+    class FillsLater(LocalLearnerTransport):
+        def sample(self, shard, batch_size, beta_progress, priorities=None):
+            if len(self.requests) == 10:  # shard 1 has refused by now; then its actor adds
+                late.replay, late.limiter = refill.replay, refill.limiter
+            return super().sample(shard, batch_size, beta_progress, priorities)
+
+    transport = FillsLater([full, late])
+    loop = LearnerLoop(make_learner(cfg, (6,), 3), transport, 32, prefetch=2)
+    loop.run(max_updates=60)
+    assert late.refused_samples >= 1
+    asked = transport.requests[10:]
+    assert asked.count(1) >= 10 and late.replay.samples > 0, asked

@@ -94,3 +94,21 @@ def test_packed_and_dict_batches_store_the_same_transitions(small_cfg):
     for key in ("obs", "next_obs", "action", "reward", "discount"):
         np.testing.assert_array_equal(a[key], b[key])
     assert packed.stats()["inserts"] == 40
+
+
+
+def test_a_failing_add_is_counted_not_raised_and_the_shard_goes_on(small_cfg):
+    """Fire-and-forget adds: nobody reads most answers, so the shard counts its failures."""
+    rng = np.random.default_rng(0)
+    shard = ReplayShard(small_cfg, (6,))
+    assert shard.add(b"\x00not msgpack") == 0  # undecodable: counted, no transitions known
+    wrong = _batch(10, rng)
+    wrong["obs"] = np.zeros((10, 3), np.float32)  # another obs shape: the buffer refuses it
+    shard.add(wrong)
+    st = shard.stats()
+    assert st["add_errors"] == 2 and st["add_errors_in_a_row"] == 2
+    assert st["add_error_transitions"] == 10 and st["add_error"]
+    shard.add(_batch(10, rng), {"actor": 1, "chunk": 3, "steps": 12, "episodes": [], "open": 2})
+    st = shard.stats()
+    assert st["inserts"] == 10 and st["add_errors"] == 2 and st["add_errors_in_a_row"] == 0
+    assert shard.actor_progress(1, 3)["steps"] == 12

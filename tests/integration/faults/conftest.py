@@ -210,3 +210,84 @@ class Helpers:
 def faults() -> type[Helpers]:
     """This folder's helpers (a test module cannot import a conftest by name reliably)."""
     return Helpers
+
+
+# ---------------------------------------------------------------------- the run's local Ray
+def ray_token_env() -> dict[str, str]:
+    """Environment for a training run whose local Ray this test may join (a known token)."""
+    import secrets
+
+    return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+
+
+def gcs_address(trainer_pid: int) -> str | None:
+    """The GCS address of the local Ray a trainer started, read from its raylet's command line."""
+    for pid in process_tree(trainer_pid):
+        try:
+            args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if args and args[0].endswith(b"/raylet"):
+            for arg in args:
+                if arg.startswith(b"--gcs-address="):
+                    return arg.split(b"=", 1)[1].decode()
+    return None
+
+
+def join_ray(trainer_pid: int, token_env: dict[str, str], timeout_s: float = 300) -> Any:
+    """Connect this test process to a trainer's local Ray (as a second driver); returns ``ray``."""
+    import ray
+
+    from apex_pong.apex.runner import _loopback_environment
+
+    address = wait_for(lambda: gcs_address(trainer_pid), timeout_s, "the trainer's local Ray")
+    os.environ.update(token_env)
+    _loopback_environment()
+    if ray.is_initialized():
+        ray.shutdown()
+    ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+    return ray
+
+
+def run_actor(ray: Any, run_name: str, role: str, timeout_s: float = 300) -> Any:
+    """The handle of the run's Ray actor ``role`` (``actor-1``, ``replay-0``, ``learner``)."""
+    name = f"apex-pong/{run_name}/{role}"
+
+    def find():
+        for entry in ray.util.list_named_actors(all_namespaces=True):
+            if entry["name"] == name:
+                return ray.get_actor(name, namespace=entry["namespace"])
+        return None
+
+    return wait_for(find, timeout_s, f"Ray actor {name}")
+
+
+def scrape(port: int) -> dict[tuple[str, str | None], float]:
+    """Prometheus text of 127.0.0.1:port -> {(metric name, actor label or None): value}."""
+    import re
+    import urllib.request
+
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as resp:
+        text = resp.read().decode()
+    out = {}
+    for line in text.splitlines():
+        m = re.match(r"^([a-zA-Z_:][a-zA-Z0-9_:]*)(\{[^}]*\})? (\S+)$", line)
+        if m:
+            actor = re.search(r'actor="([^"]*)"', m.group(2) or "")
+            out[(m.group(1), actor.group(1) if actor else None)] = float(m.group(3))
+    return out
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+Helpers.ray_token_env = staticmethod(ray_token_env)
+Helpers.join_ray = staticmethod(join_ray)
+Helpers.run_actor = staticmethod(run_actor)
+Helpers.scrape = staticmethod(scrape)
+Helpers.free_port = staticmethod(free_port)
