@@ -717,7 +717,7 @@ class _Runner:
 
         cfg = self.cfg
         self.metrics = open_metrics(cfg, self.run_dir.path.name, actors=list(range(cfg.num_actors)))
-        self.store = open_store(cfg, self.run_dir.path.name)  # None without --redis-url
+        self.store = open_store(cfg, self.run_dir.path.name, on_error=self.metrics.store_error)
         self.run_dir.store = self.store
         self.progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=self.env_steps)
         self._stats_refs: list[Any] | None = None

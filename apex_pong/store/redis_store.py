@@ -26,6 +26,7 @@ fields through msgpack.
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -94,6 +95,16 @@ class RedisStore:
             raise ValueError(f"redis_url={url!r} could not be reached: {why}") from None
         self._set_if_newer = self.client.register_script(_SET_IF_NEWER)
         self.weights_version = -1  # the newest version this process wrote
+        # A Redis that goes away mid-run (see send_episode): failures counted, one warning per
+        # outage, episodes kept (up to max_backlog) and sent when it answers again.
+        self.errors = 0
+        self.on_error: Callable[[], None] | None = None  # e.g. Metrics.store_error
+        self.max_backlog = 100_000
+        self.backlog_dropped = 0
+        self._backlog: list[Mapping[str, Any]] = []
+        self._outage = False
+        self._retry_at = 0.0
+        self._retry_s = 1.0
 
     def key(self, name: str) -> str:
         return self.prefix + name
@@ -134,13 +145,68 @@ class RedisStore:
         this process wrote (weights are fetched only then); a Redis failure is only a warning."""
         if int(version) <= self.weights_version:
             return
+        if self._outage and time.monotonic() < self._retry_at:
+            return
         try:
             self.publish_weights(version, get_weights())
         except Exception as exc:  # Redis went away: the run goes on with its run directory
-            print(f"apex-pong: warning: weights not written to Redis ({exc})", file=sys.stderr)
+            self._failed(exc)
+        else:
+            self._recovered()
+
+    def send_episode(self, row: Mapping[str, Any]) -> None:
+        """Append one finished game to the stream, never raising: while Redis fails, episodes
+        wait in a backlog (at most ``max_backlog``; older ones beyond are counted in
+        ``backlog_dropped``) and are sent, in order, at the first retry that works."""
+        self._backlog.append(row)
+        if len(self._backlog) > self.max_backlog:
+            del self._backlog[0]
+            self.backlog_dropped += 1
+        if self._outage and time.monotonic() < self._retry_at:
+            return
+        self._send_backlog()
+
+    def _send_backlog(self) -> None:
+        try:
+            self.add_episodes(self._backlog)
+        except Exception as exc:
+            self._failed(exc)
+            return
+        sent, self._backlog = len(self._backlog), []
+        self._recovered(sent)
+
+    def _failed(self, exc: BaseException) -> None:
+        """Count a failed write; warn at the first of an outage; retry after 1 s, 2 s, ... 30 s."""
+        self.errors += 1
+        if self.on_error is not None:
+            self.on_error()
+        if not self._outage:
+            self._outage = True
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            print(
+                f"apex-pong: warning: Redis at {self.url} failed ({why}); the run goes on, keeps "
+                "its episodes for Redis and retries (failures: apex_store_errors_total)",
+                file=sys.stderr,
+                flush=True,
+            )
+        else:
+            self._retry_s = min(30.0, 2 * self._retry_s)
+        self._retry_at = time.monotonic() + self._retry_s
+
+    def _recovered(self, sent: int = 0) -> None:
+        if self._outage:
+            self._outage = False
+            self._retry_s = 1.0
+            print(
+                f"apex-pong: Redis at {self.url} answers again ({sent} waiting episode(s) sent)",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def finish(self, summary: Mapping[str, Any]) -> None:
         """The run's final state from its ``summary``, then the connection closed."""
+        if self._backlog:
+            self._send_backlog()
         try:
             self.write_run(
                 status="interrupted" if summary.get("interrupted") else "finished",
@@ -178,11 +244,13 @@ class RedisStore:
         self.client.close()
 
 
-def open_store(cfg: Any, run_name: str) -> RedisStore | None:
-    """The run's store when ``cfg.redis_url`` is set (its settings written), else None."""
+def open_store(cfg: Any, run_name: str, on_error: Callable[[], None] | None = None) -> RedisStore | None:
+    """The run's store when ``cfg.redis_url`` is set (its settings written), else None.
+    ``on_error`` is called at every failed write (the trainers count them in their metrics)."""
     if not getattr(cfg, "redis_url", None):
         return None
     store = RedisStore(cfg.redis_url, run_name)
+    store.on_error = on_error
     store.write_run(cfg.to_dict(), status="running")
     return store
 

@@ -215,11 +215,9 @@ class RunDir:
                 "medium_speed": float(medium_speed),
                 "wall_time_s": float(wall_time_s),
             }
-            try:
-                self.store.add_episodes([row])
-            except Exception as exc:  # Redis went away: the run goes on with its run directory
-                print(f"apex-pong: warning: episodes no longer go to Redis ({exc})", file=sys.stderr)
-                self.store = None
+            # Never raises: a Redis that went away is counted, warned about once and retried
+            # (the episodes wait for it); the run goes on with its run directory.
+            self.store.send_episode(row)
 
     def flush(self) -> None:
         if self._episodes_fh is not None:

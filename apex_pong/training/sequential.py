@@ -153,7 +153,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     counters = {"resumes": seed_offset}
 
     metrics = open_metrics(cfg, run.path.name, actors=[0])
-    store = open_store(cfg, run.path.name)  # None without --redis-url
+    store = open_store(cfg, run.path.name, on_error=metrics.store_error)  # None without --redis-url
     run.store = store
     progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=env_steps)
     obs, info = venv.reset(seed=cfg.seed + 1000 * seed_offset)
