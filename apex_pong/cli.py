@@ -98,7 +98,18 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     print(f"apex-pong: run directory {run.path}", file=sys.stderr)
-    summary = run_training(cfg, run, payload)
+    try:
+        summary = run_training(cfg, run, payload)
+    except OSError as exc:  # the run directory could not be written (a full disk, ...)
+        where = str(exc.filename or "")
+        if not where.startswith(str(run.path)):
+            raise
+        print(
+            f"apex-pong: error: could not write {where}: {exc.strerror or exc}; the run stopped and "
+            f"its last complete checkpoint is kept (continue with --resume {run.path})",
+            file=sys.stderr,
+        )
+        return 1
     summary.pop("run_dir", None)
     print(json.dumps(summary, sort_keys=True))
     return 1 if summary.get("error") else 0

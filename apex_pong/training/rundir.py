@@ -9,6 +9,7 @@ strings, lists and dicts and are loaded with ``torch.load(..., weights_only=True
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import sys
@@ -43,15 +44,24 @@ def default_run_dir(cfg: TrainConfig) -> Path:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file and a rename."""
+    """Write `data` to `path` through a temporary file and a rename.
+
+    A write that fails part way (a full disk, a file size limit) removes the temporary file,
+    leaves `path` as it was and raises OSError naming `path` (not the temporary file)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -62,16 +72,14 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """torch.save to a temporary file, then rename over `path`."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """torch.save into memory, then :func:`atomic_write_bytes` (temporary file, fsync, rename).
+
+    Serialising first keeps torch's own file writer (whose errors are RuntimeErrors without an
+    errno) off the disk: a full disk is an OSError naming `path`, and the previous checkpoint
+    stays as it was."""
+    buffer = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, **payload}, buffer)
+    atomic_write_bytes(Path(path), buffer.getbuffer().tobytes())
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -190,20 +198,23 @@ class RunDir:
     ) -> None:
         self.num_episodes += 1
         self.recent_rewards.append(float(reward))
-        self._writer.writerow(
-            (
-                self.num_episodes,
-                actor,
-                f"{reward:g}",
-                int(length),
-                int(env_steps),
-                int(learner_updates),
-                f"{medium_speed:.6g}",
-                f"{wall_time_s:.3f}",
+        try:
+            self._writer.writerow(
+                (
+                    self.num_episodes,
+                    actor,
+                    f"{reward:g}",
+                    int(length),
+                    int(env_steps),
+                    int(learner_updates),
+                    f"{medium_speed:.6g}",
+                    f"{wall_time_s:.3f}",
+                )
             )
-        )
-        # Episodes are rare (thousands of steps each): flush each, so `tail -f` and plots see it.
-        self._episodes_fh.flush()
+            # Episodes are rare (thousands of steps each): flush each, so `tail -f` and plots see it.
+            self._episodes_fh.flush()
+        except OSError as exc:  # a full disk: name the file (the CLI reports it in one line)
+            raise OSError(exc.errno, exc.strerror, str(self.episodes_path)) from None
         if self.store is not None:
             row = {
                 "episode": self.num_episodes,
