@@ -85,7 +85,8 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
         assert len(tree) > 3, tree  # the tree did hold Ray's processes
 
     port = _free_port()
-    resumed = start_train("--resume", str(run_dir), "--metrics-port", str(port))
+    token = faults.ray_token_env()
+    resumed = start_train("--resume", str(run_dir), "--metrics-port", str(port), env=token)
     cfg = TrainConfig(algo="dqn", epsilon_decay_steps=40_000, num_actors=num_actors)
 
     def scraped():
@@ -114,10 +115,17 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
         lambda: resumed.proc.poll() is not None or len(faults.episode_rows(run_dir)) > len(rows_at_kill) + 2,
         300, "episodes of the resumed run",
     )  # fmt: skip
-    resumed.proc.send_signal(signal.SIGINT)
-    assert resumed.wait() == 0, resumed.stderr()[-3000:]
+    if not num_actors:
+        resumed.proc.send_signal(signal.SIGINT)
+        assert resumed.wait() == 0, resumed.stderr()[-3000:]
+    else:
+        # The distributed run ends another way: fire-and-forget adds that keep failing (here,
+        # malformed ones sent to its shard) end it with one line and its checkpoint written.
+        _fail_adds_until_the_run_ends(faults, resumed, run_dir, token)
 
     final = load_checkpoint(run_dir)["counters"]
+    if num_actors:
+        assert final["env_steps"] > ckpt["env_steps"]  # the failed run still saved its state
     assert final["resumes"] == 1
     assert final["env_steps"] > ckpt["env_steps"] and final["learner_updates"] >= ckpt["learner_updates"]
     rows = read_episodes(run_dir)
@@ -140,3 +148,34 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
     assert all(r["env_steps"] > ckpt["env_steps"] for r in resumed_rows)
     assert all(r["learner_updates"] >= ckpt["learner_updates"] for r in resumed_rows)
     assert resumed_rows[0]["wall_time_s"] >= ckpt["wall_time_s"]
+
+
+def _fail_adds_until_the_run_ends(faults, resumed, run_dir: Path, token: dict[str, str]) -> None:
+    import os
+
+    saved = {k: os.environ.get(k) for k in token}
+    try:
+        r = faults.join_ray(resumed.pid, token)
+        shard = faults.run_actor(r, run_dir.name, "replay-0")
+        deadline = time.monotonic() + 300
+        while resumed.proc.poll() is None and time.monotonic() < deadline:
+            refs = [shard.add.remote(b"\x93bad") for _ in range(50)]
+            r.wait(refs, num_returns=len(refs), timeout=30)
+    finally:
+        import ray
+
+        if ray.is_initialized():
+            ray.shutdown()
+        for k, v in saved.items():
+            os.environ.pop(k, None) if v is None else os.environ.__setitem__(k, v)
+    assert resumed.wait() == 1, resumed.stderr()[-3000:]
+    err = resumed.stderr()
+    errors = [ln for ln in err.splitlines() if ln.startswith("apex-pong: error")]
+    assert len(errors) == 1 and "replay adds keep failing" in errors[0], err[-3000:]
+    assert err.count("an add failed") == 1  # the warning came once
+    assert "Traceback" not in err
+    import json
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["error"] == errors[0].split("apex-pong: error: ", 1)[1]
+    assert summary["replay_add_errors"] >= 20
