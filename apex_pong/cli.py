@@ -39,6 +39,13 @@ def _parse_hidden(text: str) -> list[int]:
     return sizes
 
 
+def _parse_floats(text: str) -> list[float]:
+    try:
+        return [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid; allowed: comma-separated numbers") from None
+
+
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     groups: dict[str, argparse._ArgumentGroup] = {}
     for f in fields(TrainConfig):
@@ -52,6 +59,8 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
         elif f.name == "hidden":
             group.add_argument(flag, type=_parse_hidden, metavar="N,N", **kw)
+        elif f.name == "layer":
+            group.add_argument(flag, type=_parse_floats, metavar="X0,X1", **kw)
         elif f.type in ("int",):
             group.add_argument(flag, type=int, metavar="N", **kw)
         elif f.type in ("float", "float | None"):

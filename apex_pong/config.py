@@ -16,12 +16,20 @@ from typing import Any
 
 import tomllib
 
+from apex_pong.envs.params import DEFAULTS as ENV_DEFAULTS
+
 ALGOS = ("dqn", "noisy")
 OBS_TYPES = ("state", "pixels")
 EPSILON_SCHEDULES = ("exp", "linear")
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
 PIN_MODES = ("auto", "off")  # apex_pong.apex.placement
+MEDIUM_SYNC = ("none", "shared")  # apex_pong.apex.shared_medium
+#: Older names of TOML tables, still read (settings are flat keys; tables only group them).
+LEGACY_GROUPS = {"environment": "env"}
+
+# The env knobs below start from the env's own defaults (one source of the values).
+_ENV_DEFAULTS = ENV_DEFAULTS
 
 
 def _f(default: Any, help: str, group: str, **kw: Any) -> Any:
@@ -35,7 +43,7 @@ def _f(default: Any, help: str, group: str, **kw: Any) -> Any:
 class TrainConfig:
     """Settings of one training run (sequential with ``num_actors=0``, Ape-X otherwise).
 
-    Groups: algorithm, learning rule, exploration, replay, environment, distributed, run.
+    Groups: algorithm, learning rule, exploration, replay, env, distributed, run.
     Units are in the help texts: "env steps" count agent steps summed over all games.
     """
 
@@ -78,14 +86,26 @@ class TrainConfig:
         0.4, "initial importance-sampling exponent, annealed to 1 (Ape-X: 0.4)", "replay"
     )
     priority_eps: float = _f(1e-6, "added to |TD| before the exponent", "replay")
-    # --- environment
-    obs: str = _f("state", "observation type: state or pixels", "environment")
-    env_preset: str = _f("baseline", "baseline, half-speed, double-speed or changing", "environment")
-    refraction_speed: float | None = _f(None, "override the preset's layer speed ratio (> 0)", "environment")
-    envs: int = _f(8, "games per actor (vector env size K)", "environment")
-    frame_stack: int = _f(4, "frames per pixel observation", "environment")
-    points_to_win: int = _f(20, "an episode ends when either side reaches it (paper: 20)", "environment")
-    max_episode_steps: int = _f(20_000, "truncation, in env steps of one game", "environment")
+    # --- env (written as the [env] table; files with the older [environment] table still load)
+    obs: str = _f("state", "observation type: state or pixels", "env")
+    env_preset: str = _f("baseline", "baseline, half-speed, double-speed or changing", "env")
+    refraction_speed: float | None = _f(None, "override the preset's layer speed ratio (> 0)", "env")
+    envs: int = _f(8, "games per actor (vector env size K)", "env")
+    frame_stack: int = _f(4, "frames per pixel observation", "env")
+    points_to_win: int = _f(20, "an episode ends when either side reaches it (paper: 20)", "env")
+    max_episode_steps: int = _f(20_000, "truncation, in env steps of one game", "env")
+    medium_sigma: float = _f(
+        _ENV_DEFAULTS["medium_sigma"], "std of the random walk's step (changing preset), in [0, 1]", "env"
+    )
+    layer: list = _f(
+        list(_ENV_DEFAULTS["layer"]), "the layer's extent x0,x1 as fractions of the field's width", "env"
+    )
+    opponent_speed: float = _f(
+        _ENV_DEFAULTS["opponent_speed"], "the scripted opponent's paddle speed per step, in (0, 1]", "env"
+    )
+    opponent_noise: float = _f(
+        _ENV_DEFAULTS["opponent_noise"], "std of the opponent's aim in paddle reaches, in [0, 10]", "env"
+    )
     # --- distributed (num_actors >= 1)
     num_actors: int = _f(0, "0: sequential, no Ray; N >= 1: Ape-X with N Ray actors", "distributed")
     replay_shards: int = _f(1, "replay actors (shards) beside the learner", "distributed")
@@ -212,6 +232,9 @@ class TrainConfig:
             check_redis_url(self.redis_url)
         if self.refraction_speed is not None:
             _positive("refraction_speed", self.refraction_speed)
+        if not isinstance(self.layer, (list, tuple)) or len(self.layer) != 2:
+            raise ValueError(f"layer={self.layer!r} is not a pair x0,x1; allowed: 0 <= x0 < x1 <= 1")
+        self.env_kwargs()  # the env's own checks (medium_sigma, layer, opponent_*): one place
         return self
 
     def env_kwargs(self, preset: str | None = None) -> dict[str, Any]:
@@ -223,6 +246,10 @@ class TrainConfig:
             "frame_stack": self.frame_stack,
             "points_to_win": self.points_to_win,
             "max_episode_steps": self.max_episode_steps,
+            "medium_sigma": self.medium_sigma,
+            "layer": tuple(self.layer),
+            "opponent_speed": self.opponent_speed,
+            "opponent_noise": self.opponent_noise,
         }
         if self.refraction_speed is not None and preset is None:
             overrides["refraction_speed"] = self.refraction_speed

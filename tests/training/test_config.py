@@ -84,3 +84,81 @@ def test_redis_urls_that_validate(url):
 def test_redis_urls_that_do_not(url):
     with pytest.raises(ValueError, match=r"redis_url=.*allowed: redis://HOST:PORT/DB"):
         TrainConfig(redis_url=url).validate()
+
+
+# ---------------------------------------------------------------- env knobs (issue 9, 0d)
+def test_env_knobs_are_settings_passed_to_the_env():
+    cfg = TrainConfig(
+        env_preset="changing", medium_sigma=0.05, layer=[0.3, 0.7], opponent_speed=0.02, opponent_noise=0.5
+    ).validate()
+    kwargs = cfg.env_kwargs()
+    assert kwargs["medium_sigma"] == pytest.approx(0.05)
+    assert tuple(kwargs["layer"]) == pytest.approx((0.3, 0.7))
+    assert kwargs["opponent_speed"] == pytest.approx(0.02)
+    assert kwargs["opponent_noise"] == pytest.approx(0.5)
+    # Another preset (e.g. an evaluation elsewhere) keeps the same env knobs.
+    other = cfg.env_kwargs("baseline")
+    assert other["medium_sigma"] == pytest.approx(0.05) and other["medium"] == "static"
+
+
+def test_env_knobs_default_to_the_envs_own_defaults():
+    from apex_pong.envs import DEFAULTS
+
+    kwargs = TrainConfig().env_kwargs()
+    for key in ("medium_sigma", "opponent_speed", "opponent_noise"):
+        assert kwargs[key] == DEFAULTS[key]
+    assert tuple(kwargs["layer"]) == tuple(DEFAULTS["layer"])
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("medium_sigma", 1.5, r"medium_sigma=1.5 .*\[0.0, 1.0\]"),
+        ("medium_sigma", -0.1, r"medium_sigma=-0.1"),
+        ("opponent_speed", 0.0, r"opponent_speed=0.0 .*\(0.0, 1.0\]"),
+        ("opponent_noise", 11.0, r"opponent_noise=11.0 .*\[0.0, 10.0\]"),
+        ("layer", [0.6, 0.4], r"layer=.*x0 >= x1"),
+        ("layer", [0.2], r"layer=\[0.2\].*pair"),
+        ("layer", [-0.1, 0.5], r"layer x0=-0.1"),
+    ],
+)
+def test_bad_env_knobs_name_value_and_range(key, value, message):
+    with pytest.raises(ValueError, match=message):
+        config_from_dict({key: value}).validate()
+
+
+def test_env_group_is_written_as_env_table_and_old_environment_tables_still_load(tmp_path):
+    import tomllib
+
+    cfg = TrainConfig(medium_sigma=0.04, layer=[0.35, 0.65])
+    data = tomllib.loads(dump_toml(cfg))
+    assert "env" in data and "environment" not in data
+    assert data["env"]["medium_sigma"] == pytest.approx(0.04)
+    assert data["env"]["layer"] == pytest.approx([0.35, 0.65])
+    old = tmp_path / "old.toml"
+    old.write_text('[environment]\nobs = "state"\nenv_preset = "half-speed"\nenvs = 4\n')
+    again = resolve_config(old, {})
+    assert again.env_preset == "half-speed" and again.envs == 4
+
+
+def test_env_knobs_are_cli_flags():
+    from apex_pong.cli import build_parser
+
+    args = build_parser().parse_args(
+        ["train", "--medium-sigma", "0.03", "--layer", "0.3,0.6", "--opponent-speed", "0.02",
+         "--opponent-noise", "0.7"]
+    )  # fmt: skip
+    assert args.medium_sigma == pytest.approx(0.03)
+    assert args.layer == pytest.approx([0.3, 0.6])
+    assert args.opponent_speed == pytest.approx(0.02)
+    assert args.opponent_noise == pytest.approx(0.7)
+
+
+def test_layer_flag_that_is_not_two_numbers_exits_2(capsys):
+    from apex_pong.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--layer", "0.3;0.6"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "layer" in err[0]
