@@ -61,8 +61,11 @@ class TrainConfig:
     batch_size: int = _f(64, "learner batch size (transitions)", "learning rule")
     grad_clip: float = _f(10.0, "gradient-norm clip (Ape-X: 40; 10 here, smaller nets)", "learning rule")
     target_update_interval: int = _f(1000, "learner updates between target-network copies", "learning rule")
-    train_freq: float = _f(
-        1.0, "env steps per learner update in the sequential trainer (SB3's train_freq)", "learning rule"
+    samples_per_insert: float = _f(
+        8.0,
+        "replay ratio of both trainers: transitions the learner samples per inserted transition "
+        "(sequential: batch_size/this env steps per update; Ape-X: the rate limiter, 0 turns it off)",
+        "learning rule",
     )
     learning_starts: int = _f(2000, "transitions in replay before the first update", "learning rule")
     # --- exploration (DQN only)
@@ -109,9 +112,6 @@ class TrainConfig:
     # --- distributed (num_actors >= 1)
     num_actors: int = _f(0, "0: sequential, no Ray; N >= 1: Ape-X with N Ray actors", "distributed")
     replay_shards: int = _f(1, "replay actors (shards) beside the learner", "distributed")
-    samples_per_insert: float = _f(
-        8.0, "rate limiter: learner samples per inserted transition (0 turns it off)", "distributed"
-    )
     samples_per_insert_tolerance: float = _f(
         0.5, "rate limiter error buffer, as a fraction of samples_per_insert x min size", "distributed"
     )
@@ -216,13 +216,17 @@ class TrainConfig:
         _positive("lr", self.lr)
         _positive("adam_eps", self.adam_eps)
         _positive("grad_clip", self.grad_clip)
-        _positive("train_freq", self.train_freq)
         _positive("epsilon_decay_steps", self.epsilon_decay_steps)
         _positive("noisy_sigma0", self.noisy_sigma0)
         _positive("priority_eps", self.priority_eps)
         _at_least("priority_alpha", self.priority_alpha, 0.0)
         _at_least("apex_epsilon_alpha", self.apex_epsilon_alpha, 0.0)
         _at_least("samples_per_insert", self.samples_per_insert, 0.0)
+        if self.num_actors == 0 and not self.samples_per_insert > 0:
+            raise ValueError(
+                f"samples_per_insert={self.samples_per_insert!r} is out of range for num_actors=0; "
+                "allowed: a number > 0 (0 turns off only the Ape-X rate limiter)"
+            )
         _at_least("samples_per_insert_tolerance", self.samples_per_insert_tolerance, 0.0)
         _at_least("actor_cpus", self.actor_cpus, 0.0)
         _in_range("actor_ray_budget", self.actor_ray_budget, 0.0, 1.0)
@@ -286,11 +290,24 @@ FIELD_NAMES = tuple(f.name for f in fields(TrainConfig))
 
 def config_from_dict(values: dict[str, Any], base: TrainConfig | None = None) -> TrainConfig:
     """Overlay `values` on `base` (defaults when None); unknown keys raise ValueError."""
+    values = _legacy(values)
     unknown = sorted(set(values) - set(FIELD_NAMES))
     if unknown:
         raise ValueError(f"unknown setting(s) {', '.join(unknown)}; allowed: {', '.join(FIELD_NAMES)}")
     cfg = dataclasses.replace(base or TrainConfig(), **_coerce(values))
     return cfg
+
+
+def _legacy(values: dict[str, Any]) -> dict[str, Any]:
+    """Settings of older runs: ``train_freq`` (env steps per update of the sequential trainer)
+    became ``samples_per_insert`` = batch_size / train_freq; Ape-X runs never used it."""
+    if "train_freq" not in values:
+        return values
+    out = dict(values)
+    train_freq = out.pop("train_freq")
+    if int(out.get("num_actors", 0)) == 0 and isinstance(train_freq, (int, float)) and train_freq > 0:
+        out["samples_per_insert"] = float(out.get("batch_size", TrainConfig.batch_size)) / float(train_freq)
+    return out
 
 
 def _coerce(values: dict[str, Any]) -> dict[str, Any]:

@@ -688,6 +688,7 @@ class _Runner:
             "interrupted": interrupted,
             "replay_inserts": self.replay_totals["inserts"],
             "replay_samples": self.replay_totals["samples"],
+            "samples_per_insert": cfg.samples_per_insert,
             "last_loss": self.last_loss,
             "actor_restarts": self.actor_restarts,
             "actor_cpus": getattr(self, "actor_cpus", None),

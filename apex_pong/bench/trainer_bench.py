@@ -53,7 +53,7 @@ def run_apex_pong(
             envs=envs,
             env_steps=env_steps,
             batch_size=batch_size,
-            train_freq=float(train_freq),
+            samples_per_insert=batch_size / float(train_freq),  # SB3: one update per train_freq steps
             replay_capacity=50_000,
             learning_starts=1000,
             seed=seed,

@@ -1,8 +1,9 @@
 """The sequential trainer (`apex-pong train --num-actors 0`): the paper's "DQN" and "Noisy".
 
 One process, no Ray: a vector env of `envs` games, the n-step adder, a (prioritized) replay and
-the learner core, the very objects the Ape-X actors and learner wrap. Every `train_freq` env steps
-(counted over all games) the learner takes one update; priorities go back to the replay; the
+the learner core, the very objects the Ape-X actors and learner wrap. The learner samples
+`samples_per_insert` transitions per transition inserted (the Ape-X rate limiter's ratio): one
+update of `batch_size` per `batch_size / samples_per_insert` inserts; priorities go back to the replay; the
 target network is copied every `target_update_interval` updates; a greedy evaluation runs every
 `eval_interval` env steps and at the end.
 """
@@ -161,6 +162,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     ep_reward = np.zeros(cfg.envs, dtype=np.float64)
     ep_length = np.zeros(cfg.envs, dtype=np.int64)
     update_credit = 0.0
+    updates_per_insert = cfg.samples_per_insert / cfg.batch_size
     last_eval: dict[str, Any] | None = None
     next_eval = env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
     next_ckpt = env_steps + cfg.checkpoint_interval
@@ -200,8 +202,10 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
             done = terminated | truncated
             final_obs = info.get("final_obs") if done.any() else None
             batch = adder.add(actions, reward, terminated, truncated, obs, final_obs)
+            inserted = 0
             if batch is not None:
-                inserted_total += replay.add(batch)
+                inserted = replay.add(batch)
+                inserted_total += inserted
             metrics.actor_steps(0, cfg.envs)
             if done.any():
                 speeds = np.asarray(info["medium_speed"], dtype=np.float64)
@@ -215,7 +219,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                 ep_length[done] = 0
                 metrics.medium_speed(float(speeds.mean()))
             if len(replay) >= max(cfg.learning_starts, cfg.batch_size):
-                update_credit += cfg.envs / cfg.train_freq
+                update_credit += inserted * updates_per_insert
                 replay.set_beta_progress(env_steps / beta_horizon)
                 while update_credit >= 1.0:
                     update_credit -= 1.0
@@ -276,6 +280,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         else None,
         "interrupted": interrupted,
         "replay_inserts": inserted_total,
+        "samples_per_insert": cfg.samples_per_insert,
         "last_loss": stats.get("loss"),
     }
     run.write_summary(summary)

@@ -86,7 +86,8 @@ def test_cli_with_unreachable_redis_exits_2_with_one_line_and_writes_nothing(tmp
 def test_sequential_run_keeps_weights_and_episodes_in_redis(redis_url: str, tmp_path: Path) -> None:
     cfg = TrainConfig(
         algo="dqn", obs="state", envs=4, env_steps=9_000, points_to_win=2, hidden=[32, 32], batch_size=32,
-        learning_starts=500, train_freq=4.0, eval_interval=0, eval_episodes=1, checkpoint_interval=4_000,
+        learning_starts=500, samples_per_insert=16.0, eval_interval=0, eval_episodes=1,
+        checkpoint_interval=4_000,
         metrics_port=0, progress=False, run_dir=str(tmp_path / "run"), redis_url=redis_url,
     ).validate()
     run = RunDir.create(cfg)
