@@ -64,6 +64,21 @@ def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int)
     )
 
 
+def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Policy:
+    """One process: act with the learner's own online network (no weight copies).
+
+    The acting noise and epsilon draws get a stream of their own, spawned from the run's seed
+    (the learner's noise is seeded ``seed + 1`` by the learner core): acting must not replay the
+    learner's noise draws.
+    """
+    return Policy.sharing(learner.online, seed=acting_seed(cfg.seed))
+
+
+def acting_seed(seed: int) -> int:
+    """The sequential trainer's acting seed: an independent stream of the run's ``seed``."""
+    return int(np.random.SeedSequence([int(seed), 0xAC7]).generate_state(1)[0])
+
+
 def open_metrics(cfg: TrainConfig, run_name: str, actors: list[int]) -> Metrics:
     """The run's exporter; a busy port is a warning (the run goes on without an exporter)."""
     try:
@@ -137,8 +152,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     obs_shape = tuple(venv.single_observation_space.shape)
     num_actions = int(venv.single_action_space.n)
     learner = make_learner(cfg, obs_shape, num_actions)
-    # One process: act with the learner's own online network (no weight copies).
-    policy = Policy.sharing(learner.online, seed=cfg.seed + 1)
+    policy = make_acting_policy(cfg, learner)
     replay = make_run_replay(cfg, obs_shape, seed=cfg.seed)
     beta_horizon = max(1, cfg.env_steps)
     adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)

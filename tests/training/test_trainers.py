@@ -65,3 +65,20 @@ def test_old_sequential_config_with_train_freq_keeps_its_ratio():
     cfg = config_from_dict({"train_freq": 1.0, "num_actors": 2, "samples_per_insert": 8.0})
     assert cfg.samples_per_insert == pytest.approx(8.0)  # Ape-X never used train_freq
 
+
+# ---------------------------------------------------------------- 0c: independent noise streams
+def test_sequential_acting_noise_is_not_the_learners_noise():
+    import torch
+
+    from apex_pong.training.sequential import make_acting_policy, make_learner
+
+    cfg = TrainConfig(algo="noisy", obs="state", hidden=[16], seed=3)
+    learner = make_learner(cfg, (6,), 3)
+    policy = make_acting_policy(cfg, learner)
+    acting = torch.randn(64, generator=policy._torch_gen)
+    learning = torch.randn(64, generator=learner._gen)
+    assert not torch.equal(acting, learning)
+    assert float(torch.corrcoef(torch.stack([acting, learning]))[0, 1]) < 0.5
+    # Still reproducible: the same seed gives the same acting stream.
+    again = make_acting_policy(cfg, make_learner(cfg, (6,), 3))
+    assert torch.equal(torch.randn(64, generator=again._torch_gen), acting)
