@@ -107,13 +107,15 @@ class LearnerLoop:
         self._due: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._refusals_in_a_row = 0
         self._last: dict[str, float] = {}
-        # Accumulated between stats() calls.
+        # Cumulative since the loop was made, changed and read under ``self.lock`` (Ray calls
+        # stats() from other threads while this one learns): consumers compute the deltas.
+        self._updates_total = 0
         self._step_seconds = 0.0
         self._wait_seconds = 0.0
-        # The learner's wait for each batch it learned from (apex_replay_sample_seconds), since
-        # the previous stats() call; bounded in case nobody reads them.
-        self._sample_waits: list[float] = []
-        self._updates_since = 0
+        # The learner's wait for each batch it learned from (apex_replay_sample_seconds): a count
+        # of all of them and the newest ones (bounded in case nobody reads them).
+        self._sample_waits: collections.deque[float] = collections.deque(maxlen=4096)
+        self._sample_waits_total = 0
         self._t_start = time.perf_counter()
         self._busy_seconds = 0.0
 
@@ -159,7 +161,8 @@ class LearnerLoop:
             done, _ = concurrent.futures.wait(
                 [f for _, f in inflight], timeout=0.5, return_when=concurrent.futures.FIRST_COMPLETED
             )
-            self._wait_seconds += time.perf_counter() - t_wait
+            with self.lock:
+                self._wait_seconds += time.perf_counter() - t_wait
             if not done:
                 continue
             # Oldest first among the finished ones: shards are served in turn.
@@ -176,23 +179,24 @@ class LearnerLoop:
                     self.stop_event.wait(pause)
                 continue
             self._refusals_in_a_row = 0
-            if len(self._sample_waits) < 4096:
-                self._sample_waits.append(time.perf_counter() - t_wait)
-            self._learn(shard, batch)
+            self._learn(shard, batch, time.perf_counter() - t_wait)
         self._flush_priorities()
 
-    def _learn(self, shard: int, batch: Mapping[str, np.ndarray]) -> None:
+    def _learn(self, shard: int, batch: Mapping[str, np.ndarray], sample_wait_s: float | None = None) -> None:
         t0 = time.perf_counter()
         with self.lock:
             stats = self.core.update(batch)
-        t1 = time.perf_counter()
+            t1 = time.perf_counter()
+            self._step_seconds += t1 - t0
+            self._busy_seconds += t1 - t0
+            self._updates_total += 1
+            if sample_wait_s is not None:
+                self._sample_waits.append(sample_wait_s)
+                self._sample_waits_total += 1
+            self._last = {"loss": stats["loss"], "q_mean": stats["q_mean"], "grad_norm": stats["grad_norm"]}
         if shard in self._due:  # two batches of one shard in a row: send the older ones now
             self.transport.update_priorities(shard, *self._due.pop(shard))
         self._due[shard] = (batch["indices"], stats["priorities"])
-        self._step_seconds += t1 - t0
-        self._busy_seconds += t1 - t0
-        self._updates_since += 1
-        self._last = {"loss": stats["loss"], "q_mean": stats["q_mean"], "grad_norm": stats["grad_norm"]}
         if self.core.num_updates - max(self.published_version, 0) >= self.publish_interval:
             self.publish()
 
@@ -211,29 +215,29 @@ class LearnerLoop:
 
     # ------------------------------------------------------------------ reading
     def stats(self) -> dict[str, Any]:
-        """Counters since the previous call plus the latest update's figures."""
+        """Cumulative counters (consumers take the deltas) plus the latest update's figures.
+
+        ``updates_total``, ``step_seconds_total``, ``wait_seconds_total`` and
+        ``sample_waits_total`` only grow; ``sample_waits_recent`` holds the newest (up to 4096)
+        sample waits, so a reader that saw ``sample_waits_total = c`` before takes the last
+        ``total - c`` of them. Nothing is reset, so concurrent readers never count an update twice.
+        """
         with self.lock:
-            sigma = self.core.noisy_sigma_mean()
-            updates = self.core.num_updates
-        n = self._updates_since
-        out = {
-            "num_updates": updates,
-            "weights_version": self.published_version,
-            "updates": n,
-            "step_seconds_mean": self._step_seconds / n if n else None,
-            "wait_seconds": self._wait_seconds,
-            "sample_wait_seconds": self._sample_waits,
-            "refused_samples": self.refused_samples,
-            "noisy_sigma": sigma,
-            "busy_fraction": self._busy_seconds / max(1e-9, time.perf_counter() - self._t_start),
-            "error": self.error,
-            "running": not self.stop_event.is_set(),
-            **self._last,
-        }
-        self._step_seconds = 0.0
-        self._wait_seconds = 0.0
-        self._sample_waits = []
-        self._updates_since = 0
+            out = {
+                "num_updates": self.core.num_updates,
+                "weights_version": self.published_version,
+                "updates_total": self._updates_total,
+                "step_seconds_total": self._step_seconds,
+                "wait_seconds_total": self._wait_seconds,
+                "sample_waits_total": self._sample_waits_total,
+                "sample_waits_recent": list(self._sample_waits),
+                "refused_samples": self.refused_samples,
+                "noisy_sigma": self.core.noisy_sigma_mean(),
+                "busy_fraction": self._busy_seconds / max(1e-9, time.perf_counter() - self._t_start),
+                "error": self.error,
+                "running": not self.stop_event.is_set(),
+                **self._last,
+            }
         return out
 
     def state_dict(self) -> dict[str, Any]:

@@ -524,17 +524,24 @@ class _Runner:
         self.learner_updates = int(learner_stats["num_updates"])
         self.weights_version = int(learner_stats["weights_version"])
         self._publish_weights()
-        if learner_stats["updates"]:
+        # The learner's counters are cumulative: this poll reports what changed since the last.
+        seen = self._learner_seen
+        updates = int(learner_stats["updates_total"]) - seen["updates_total"]
+        if updates > 0:
             self.last_loss = learner_stats.get("loss")
             m.learner_update(
                 learner_stats["loss"],
                 learner_stats["q_mean"],
-                learner_stats["step_seconds_mean"],
+                (learner_stats["step_seconds_total"] - seen["step_seconds_total"]) / updates,
                 learner_stats.get("grad_norm"),
-                updates=learner_stats["updates"],
+                updates=updates,
             )
-        for seconds in learner_stats.get("sample_wait_seconds", ()):
+        waits = int(learner_stats["sample_waits_total"]) - seen["sample_waits_total"]
+        recent = learner_stats["sample_waits_recent"]
+        for seconds in recent[max(0, len(recent) - waits) :] if waits > 0 else ():
             m.replay_sample_seconds(seconds)
+        for key in seen:
+            seen[key] = learner_stats[key]
         m.weights(self.weights_version)
         if learner_stats.get("noisy_sigma") is not None:
             m.noisy_sigma(learner_stats["noisy_sigma"])
@@ -601,6 +608,7 @@ class _Runner:
         self.run_dir.store = self.store
         self.progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=self.env_steps)
         self._stats_refs: list[Any] | None = None
+        self._learner_seen = {"updates_total": 0, "step_seconds_total": 0.0, "sample_waits_total": 0}
         self._next_poll = 0.0
         self.learner_stats: dict[str, Any] = {}
         self.shard_stats: list[dict[str, Any]] = []

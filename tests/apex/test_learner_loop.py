@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -47,9 +48,9 @@ def test_updates_send_priorities_and_publish(small_cfg):
         assert shard.replay.samples > 0
         assert shard.replay.tree.total != pytest.approx(500 * (1.0 + small_cfg.priority_eps) ** 0.6)
     stats = loop.stats()
-    assert stats["num_updates"] == 40 and stats["updates"] == 40 and stats["weights_version"] == 40
+    assert stats["num_updates"] == 40 and stats["updates_total"] == 40 and stats["weights_version"] == 40
     assert stats["step_seconds_mean"] > 0 and stats["error"] is None
-    assert loop.stats()["updates"] == 0  # counters restart at every stats()
+    assert loop.stats()["updates_total"] == 40  # cumulative: consumers compute deltas
 
 
 def test_prioritized_sampling_concentrates_on_high_td(small_cfg):
@@ -132,3 +133,65 @@ def test_bad_settings(small_cfg, name, kwargs):
     args = {"batch_size": 32, **kwargs}
     with pytest.raises(ValueError, match=f"{name}=0"):
         LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([]), **args)
+
+
+def test_stats_counters_are_cumulative_and_never_count_twice(small_cfg):
+    """stats() read from another thread while the loop learns: the per-call deltas of the
+    cumulative counters add up to exactly the updates done (apex_learner_updates_total)."""
+    shard = _filled_shard(small_cfg, 500)
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([shard]), 16)
+    thread = threading.Thread(target=loop.run_safely, kwargs={}, daemon=True)
+    readers_seen: list[int] = []
+    stop = threading.Event()
+
+    def reader() -> None:
+        while not stop.is_set():
+            readers_seen.append(loop.stats()["updates_total"])
+
+    readers = [threading.Thread(target=reader, daemon=True) for _ in range(3)]
+    thread.start()
+    for r in readers:
+        r.start()
+    try:
+        deadline = time.monotonic() + 60
+        while loop.stats()["updates_total"] < 150 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        loop.stop_event.set()
+        thread.join(10)
+        stop.set()
+        for r in readers:
+            r.join(10)
+    final = loop.stats()
+    assert final["updates_total"] == loop.core.num_updates >= 150
+    # Cumulative: what each reader saw never goes down, and a second read adds nothing.
+    assert loop.stats()["updates_total"] == final["updates_total"]
+    assert final["step_seconds_total"] > 0 and final["sample_waits_total"] == final["updates_total"]
+
+
+def test_metrics_count_each_update_once_from_cumulative_stats(small_cfg):
+    """Two consumers (as Ray's concurrent calls would be) feed one exporter from the cumulative
+    totals: apex_learner_updates_total equals the updates done, never more."""
+    from apex_pong.telemetry.metrics import Metrics
+
+    shard = _filled_shard(small_cfg, 500)
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([shard]), 16)
+    metrics = Metrics(run="r", algo="dqn", port=0)
+    lock = threading.Lock()
+
+    def consume() -> None:
+        for _ in range(200):
+            with lock:  # the runner reads stats one call at a time
+                metrics.learner_updates_total(loop.stats()["updates_total"])
+
+    worker = threading.Thread(target=loop.run, kwargs={"max_updates": 120}, daemon=True)
+    consumers = [threading.Thread(target=consume, daemon=True) for _ in range(2)]
+    worker.start()
+    for c in consumers:
+        c.start()
+    worker.join(60)
+    for c in consumers:
+        c.join(60)
+    metrics.learner_updates_total(loop.stats()["updates_total"])
+    value = metrics.registry.get_sample_value("apex_learner_updates_total", {"run": "r", "algo": "dqn"})
+    assert value == loop.core.num_updates == 120
