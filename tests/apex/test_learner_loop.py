@@ -49,7 +49,7 @@ def test_updates_send_priorities_and_publish(small_cfg):
         assert shard.replay.tree.total != pytest.approx(500 * (1.0 + small_cfg.priority_eps) ** 0.6)
     stats = loop.stats()
     assert stats["num_updates"] == 40 and stats["updates_total"] == 40 and stats["weights_version"] == 40
-    assert stats["step_seconds_mean"] > 0 and stats["error"] is None
+    assert stats["step_seconds_total"] > 0 and stats["error"] is None
     assert loop.stats()["updates_total"] == 40  # cumulative: consumers compute deltas
 
 
