@@ -92,6 +92,7 @@ class NStepAdder:
         self._cols = np.arange(n_)
         self._env = np.arange(self.num_envs)
         self._obs_shape: tuple[int, ...] | None = None
+        self._next_frame_id = 0  # never restarts (see reset)
         self.transitions = 0  # emitted so far
 
     # ------------------------------------------------------------------------------------------
@@ -115,7 +116,8 @@ class NStepAdder:
             self._window = s + n  # frames a pending transition can need: its obs .. the newest obs
             self._frames = np.zeros((k, self._window, *arr.shape[2:]), dtype=np.uint8)
             self._frame_ids = np.zeros((k, self._window), dtype=np.int64)
-            self._next_frame_id = 0
+            # Frame ids keep counting across resets: with the same stream id, restarting them
+            # would make the replay take a new episode's frames for old ones it still holds.
             self._frames[:, :s] = arr
             self._frame_ids[:, :s] = self._new_ids(k * s).reshape(k, s)
             self._stack = np.arange(s)

@@ -190,3 +190,25 @@ def test_pixel_batch_validation(mutate, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         replay.add(batch)
     assert replay.inserts == 0 and replay.state()["frames_written"] == 0
+
+
+def test_second_reset_never_maps_new_frames_onto_old_ones() -> None:
+    """One adder, reset twice (as an actor does on a restart or a resume): the frames of the new
+    episodes must not reuse the frame ids of the old ones in the same replay."""
+    k, n, s = 2, 2, 3
+    replay = make_replay("pixels", 1000, (s, 5, 6), prioritized=False, seed=0, frame_stack=s)
+    adder = NStepAdder(k, n, 0.9, "pixels", frame_stack=s)
+    truth: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for round_ in range(3):
+        env = FakeVectorEnv(k, True, s, seed=10 + round_, p_end=0.05)
+        adder.reset(env.reset())
+        for _ in range(40):
+            nxt, rew, term, trunc, final = env.step(np.zeros(k))
+            batch = adder.add(np.zeros(k), rew, term, trunc, nxt, final if (term | trunc).any() else None)
+            if batch is None:
+                continue
+            obs, next_obs = decode_pixels(batch)
+            first = replay.inserts
+            replay.add(batch)
+            truth.update({first + i: (obs[i], next_obs[i]) for i in range(len(obs))})
+    assert_live_match(replay, truth)
