@@ -9,6 +9,7 @@ keys are errors. Values that do not come from the paper say where they come from
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -212,6 +213,7 @@ class TrainConfig:
             check_redis_url(self.redis_url)
         if self.refraction_speed is not None:
             _positive("refraction_speed", self.refraction_speed)
+        _replay_fits(self)
         return self
 
     def env_kwargs(self, preset: str | None = None) -> dict[str, Any]:
@@ -254,26 +256,84 @@ def _at_least(name: str, value: Any, low: float) -> None:
         raise ValueError(f"{name}={value!r} is out of range; allowed: a number >= {low}")
 
 
+def _replay_fits(cfg: TrainConfig) -> None:
+    """A replay that can never hold a batch (or ``learning_starts`` transitions) never learns."""
+    need = max(cfg.batch_size, cfg.learning_starts)
+    if cfg.replay_capacity < need:
+        raise ValueError(
+            f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= {need} "
+            f"(batch_size={cfg.batch_size}, learning_starts={cfg.learning_starts}: learning would never start)"
+        )
+    per_shard = math.ceil(cfg.replay_capacity / max(1, cfg.replay_shards))
+    if cfg.num_actors >= 1 and per_shard < cfg.batch_size:
+        raise ValueError(
+            f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= "
+            f"{cfg.batch_size * cfg.replay_shards} (each of the {cfg.replay_shards} replay shards "
+            f"must hold batch_size={cfg.batch_size} transitions)"
+        )
+
+
 FIELD_NAMES = tuple(f.name for f in fields(TrainConfig))
 
 
+def unknown_setting_message(key: str) -> str:
+    """``unknown setting 'lr_rate'; did you mean `lr`?`` (the closest name, difflib), one line."""
+    text = str(key).strip().lower().replace("-", "_")
+    close = difflib.get_close_matches(text, FIELD_NAMES, n=1, cutoff=0.6)
+    if not close:  # a known name as one word of it: lr_rate -> lr
+        close = [name for name in FIELD_NAMES if name in text.split("_")][:1]
+    hint = f"did you mean `{close[0]}`?" if close else "see `apex-pong train --help` for the settings"
+    return f"unknown setting {str(key)!r}; {hint}"
+
+
 def config_from_dict(values: dict[str, Any], base: TrainConfig | None = None) -> TrainConfig:
-    """Overlay `values` on `base` (defaults when None); unknown keys raise ValueError."""
-    unknown = sorted(set(values) - set(FIELD_NAMES))
+    """Overlay `values` on `base` (defaults when None); unknown keys and wrong types raise ValueError."""
+    unknown = sorted(set(values) - set(FIELD_NAMES), key=str)
     if unknown:
-        raise ValueError(f"unknown setting(s) {', '.join(unknown)}; allowed: {', '.join(FIELD_NAMES)}")
+        raise ValueError(unknown_setting_message(unknown[0]))
     cfg = dataclasses.replace(base or TrainConfig(), **_coerce(values))
     return cfg
 
 
+# What a field's declared type accepts from TOML or Python (ints where floats are expected).
+_TYPE_CHECKS: dict[str, tuple[str, Any]] = {
+    "bool": ("true or false", lambda v: isinstance(v, bool)),
+    "int": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "float": ("a number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)),
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "list": ("a list", lambda v: isinstance(v, list)),
+}
+
+
 def _coerce(values: dict[str, Any]) -> dict[str, Any]:
-    """Light type coercion for TOML values (ints where floats are expected)."""
+    """Check each value against its field's type; ints become floats where floats are expected."""
     out = dict(values)
-    types = {f.name: f.type for f in fields(TrainConfig)}
+    types = {f.name: str(f.type) for f in fields(TrainConfig)}
     for key, value in values.items():
-        if types[key] in ("float", "float | None") and isinstance(value, int) and not isinstance(value, bool):
+        declared = types[key]
+        optional = declared.endswith(" | None")
+        base = declared.removesuffix(" | None")
+        if value is None and optional:
+            continue
+        check = _TYPE_CHECKS.get(base)
+        if check is not None and not check[1](value):
+            allowed = check[0] + (" (or unset)" if optional else "")
+            raise ValueError(f"{key}={value!r} has the wrong type; allowed: {allowed}")
+        if base == "float" and isinstance(value, int):
             out[key] = float(value)
     return out
+
+
+# Section names of an older layout still read, old name -> current group (e.g. a renamed group).
+SECTION_ALIASES: dict[str, str] = {}
+
+
+def known_sections() -> frozenset[str]:
+    """TOML section names a settings file may use: the field groups (from the field metadata),
+    with spaces or underscores, plus :data:`SECTION_ALIASES`."""
+    groups = {str(f.metadata["group"]) for f in fields(TrainConfig)}
+    names = groups | {g.replace(" ", "_") for g in groups} | set(SECTION_ALIASES)
+    return frozenset(names)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -286,10 +346,27 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
     flat: dict[str, Any] = {}
+    sections = known_sections()
     for key, value in data.items():
-        if isinstance(value, dict):
-            flat.update(value)
+        if isinstance(value, dict) and key not in FIELD_NAMES:
+            if key not in sections:
+                close = difflib.get_close_matches(key, sorted(sections), n=1, cutoff=0.6)
+                hint = f"did you mean [{close[0]}]?" if close else "allowed: " + ", ".join(
+                    sorted(s for s in sections if " " not in s)
+                )
+                raise ValueError(f"config file {str(path)!r}: unknown section [{key}]; {hint}")
+            for name, inner in value.items():
+                if isinstance(inner, dict):
+                    raise ValueError(
+                        f"config file {str(path)!r}: [{key}.{name}] is a table; allowed: settings "
+                        "directly under a group section"
+                    )
+                if name in flat:
+                    raise ValueError(f"config file {str(path)!r}: setting {name!r} is given twice")
+                flat[name] = inner
         else:
+            if key in flat:
+                raise ValueError(f"config file {str(path)!r}: setting {key!r} is given twice")
             flat[key] = value
     return flat
 

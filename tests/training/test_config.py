@@ -84,3 +84,76 @@ def test_redis_urls_that_validate(url):
 def test_redis_urls_that_do_not(url):
     with pytest.raises(ValueError, match=r"redis_url=.*allowed: redis://HOST:PORT/DB"):
         TrainConfig(redis_url=url).validate()
+
+
+def test_unknown_key_suggests_the_closest_name(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("lr_rate = 0.1\n")
+    with pytest.raises(ValueError, match=r"unknown setting 'lr_rate'; did you mean `lr`\?$") as info:
+        resolve_config(path, {})
+    assert "batch_size" not in str(info.value)  # not the list of every key
+    with pytest.raises(ValueError, match=r"did you mean `batch_size`"):
+        config_from_dict({"batchsize": 3})
+
+
+def test_unknown_toml_section_is_an_error(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[algorthm]\nalgo = 'noisy'\n")
+    with pytest.raises(ValueError, match=r"unknown section \[algorthm\]; did you mean \[algorithm\]\?"):
+        resolve_config(path, {})
+
+
+def test_every_group_of_the_field_metadata_is_a_known_section(tmp_path):
+    """The sections dump_toml writes (one per field group) are read back: derived, not listed."""
+    from dataclasses import fields
+
+    from apex_pong.config import known_sections
+
+    groups = {f.metadata["group"].replace(" ", "_") for f in fields(TrainConfig)}
+    assert groups <= known_sections()
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml(TrainConfig(lr=1e-3)))
+    assert resolve_config(path, {}).lr == 1e-3
+
+
+def test_nested_tables_and_duplicates_are_refused(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[replay.more]\nreplay_capacity = 5000\n")
+    with pytest.raises(ValueError, match=r"\[replay.more\] is a table"):
+        resolve_config(path, {})
+    path.write_text("lr = 0.1\n[learning_rule]\nlr = 0.2\n")
+    with pytest.raises(ValueError, match=r"'lr' is given twice"):
+        resolve_config(path, {})
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("dueling", "yes", r"dueling='yes' has the wrong type; allowed: true or false"),
+        ("envs", 2.5, r"envs=2.5 has the wrong type; allowed: an integer"),
+        ("envs", True, r"envs=True has the wrong type"),
+        ("lr", "fast", r"lr='fast' has the wrong type; allowed: a number"),
+        ("metrics_host", 5, r"metrics_host=5 has the wrong type; allowed: a string"),
+        ("ray_address", 6379, r"ray_address=6379 has the wrong type; allowed: a string \(or unset\)"),
+        ("hidden", 64, r"hidden=64 has the wrong type; allowed: a list"),
+    ],
+)
+def test_wrong_types_are_named(key, value, message):
+    with pytest.raises(ValueError, match=message):
+        config_from_dict({key: value})
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"replay_capacity": 32, "batch_size": 64, "learning_starts": 0}, r"replay_capacity=32 .*>= 64"),
+        ({"replay_capacity": 1000, "learning_starts": 2000}, r"replay_capacity=1000 .*>= 2000"),
+        (
+            {"replay_capacity": 100, "learning_starts": 10, "num_actors": 2, "replay_shards": 4},
+            r"replay_capacity=100 .*>= 256 .*4 replay shards",
+        ),
+    ],
+)
+def test_replay_too_small_to_learn_is_refused(values, message):
+    with pytest.raises(ValueError, match=message):
+        config_from_dict(values).validate()
