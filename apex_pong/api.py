@@ -17,13 +17,21 @@ Bad input raises ``ValueError`` naming the value and the allowed range.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from apex_pong.config import TrainConfig, config_from_dict, resolve_config
 
-__all__ = ["prepare_run", "run_training", "train"]
+__all__ = ["NotStarted", "prepare_run", "run_training", "train"]
+
+
+# Settings that shape the network: a resumed run keeps them (its checkpoint holds that network).
+NETWORK_SETTINGS = ("algo", "obs", "hidden", "dueling", "frame_stack")
+# Local Ray: beyond this many actors per CPU they starve one another and the learner (each actor
+# is a process of its own with torch imported; seen here: 50 actors on 2 cores, 40 never stepped).
+MAX_ACTORS_PER_CPU = 2
 
 
 def prepare_run(
@@ -37,27 +45,90 @@ def prepare_run(
 
     ``cfg`` (or the defaults) < ``config_file`` < ``overrides``. With ``resume`` the run's saved
     settings replace ``cfg`` and ``config_file`` (only ``overrides`` change them).
+
+    Every check comes first (settings, device, a resume's network and budget, the run directory,
+    Ray and Redis, the metrics port, which is bound here); only then is anything written.
     """
     from apex_pong.training.rundir import RunDir
 
     overrides = dict(overrides or {})
+    payload = None
     if resume is not None:
         if config_file is not None:
             raise ValueError("resume and config_file cannot be combined: a resumed run keeps its settings")
-        run, saved, payload = RunDir.open_for_resume(resume)
-        cfg = config_from_dict(overrides, config_from_dict(saved)).validate()
-        check_services(cfg)
+        run, saved, payload = RunDir.read_for_resume(resume)
+        base = config_from_dict(saved)
+        cfg = config_from_dict(overrides, base).validate()
+        check_resume(cfg, base, payload, run.path)
         cfg.run_dir = str(run.path)
-        run.write_config(cfg)
-        return cfg, run, payload
-    if cfg is None:
-        cfg = resolve_config(config_file, overrides)
+        path = run.path
     else:
-        if config_file is not None:
-            raise ValueError("pass either a TrainConfig or a config_file, not both")
-        cfg = config_from_dict(overrides, dataclasses.replace(cfg)).validate()
+        if cfg is None:
+            cfg = resolve_config(config_file, overrides)
+        else:
+            if config_file is not None:
+                raise ValueError("pass either a TrainConfig or a config_file, not both")
+            cfg = config_from_dict(overrides, dataclasses.replace(cfg)).validate()
+        path = RunDir.check_new(cfg)
+        cfg.run_dir = str(path)
+    check_device(cfg)
+    check_actors(cfg)
     check_services(cfg)
-    return cfg, RunDir.create(cfg), None
+    metrics = bind_metrics(cfg, path.name)
+    try:
+        if payload is None:
+            run = RunDir.create(cfg)
+        else:
+            run.write_config(cfg)
+            run.reopen()
+    except BaseException:
+        _release_metrics(metrics, path.name)
+        raise
+    return cfg, run, payload
+
+
+def check_device(cfg: TrainConfig) -> None:
+    """``device=cuda`` without CUDA is a ValueError (``auto`` falls back to the CPU)."""
+    from apex_pong.agents import resolve_device
+
+    resolve_device(cfg.device)
+
+
+def check_actors(cfg: TrainConfig) -> None:
+    """More actors than a local Ray can run is refused; more than its CPUs is a warning."""
+    if cfg.num_actors < 1 or cfg.ray_address:
+        return  # a joined cluster: its CPUs are known only once joined
+    cpus = os.cpu_count() or 1
+    limit = MAX_ACTORS_PER_CPU * cpus
+    if cfg.num_actors > limit:
+        raise ValueError(
+            f"num_actors={cfg.num_actors} is out of range on this machine; allowed: 1..{limit} on a "
+            f"local Ray with {cpus} CPUs (each actor is a process: more starve one another and the "
+            "learner); join a larger cluster with --ray-address for more"
+        )
+    if cfg.num_actors > cpus:
+        print(
+            f"apex-pong: warning: num_actors={cfg.num_actors} is more than the {cpus} CPUs here: "
+            "actors will share cores and each steps slower",
+            file=sys.stderr,
+        )
+
+
+def check_resume(cfg: TrainConfig, saved: TrainConfig, payload: dict[str, Any], path: Path) -> None:
+    """A resume keeps the checkpoint's network and has env steps left to play."""
+    for name in NETWORK_SETTINGS:
+        if getattr(cfg, name) != getattr(saved, name):
+            raise ValueError(
+                f"{name}={getattr(cfg, name)!r} differs from the run's {getattr(saved, name)!r}; allowed: "
+                f"the run's own value (its checkpoint holds that network: {', '.join(NETWORK_SETTINGS)} "
+                "cannot change on --resume; start a new run instead)"
+            )
+    done = int(payload["counters"].get("env_steps", 0))
+    if cfg.env_steps <= done:
+        raise ValueError(
+            f"run {str(path)!r} is already at its budget ({done} of env_steps={cfg.env_steps}); "
+            f"allowed: --env-steps larger than {done} to continue it"
+        )
 
 
 def check_services(cfg: TrainConfig) -> None:
@@ -72,17 +143,63 @@ def check_services(cfg: TrainConfig) -> None:
         RedisStore(cfg.redis_url, "check").close()
 
 
+def bind_metrics(cfg: TrainConfig, run_name: str) -> Any:
+    """Bind the run's exporter now (a busy port is a ValueError before anything is written); the
+    trainer takes it over. None with ``metrics_port=0``."""
+    if not cfg.metrics_port:
+        return None
+    from apex_pong.training.sequential import PREOPENED_METRICS, open_metrics
+
+    stale = PREOPENED_METRICS.pop(run_name, None)
+    if stale is not None:  # a run prepared before and never trained
+        stale.close()
+    metrics = open_metrics(cfg, run_name, actors=[])
+    PREOPENED_METRICS[run_name] = metrics
+    return metrics
+
+
+def _release_metrics(metrics: Any, run_name: str) -> None:
+    if metrics is None:
+        return
+    from apex_pong.training.sequential import PREOPENED_METRICS
+
+    if PREOPENED_METRICS.get(run_name) is metrics:
+        del PREOPENED_METRICS[run_name]
+    metrics.close()
+
+
 def run_training(cfg: TrainConfig, run: Any, payload: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Train a prepared run (see :func:`prepare_run`); returns its summary plus ``run_dir``."""
-    if cfg.num_actors == 0:
-        from apex_pong.training.sequential import train_sequential
+    """Train a prepared run (see :func:`prepare_run`); returns its summary plus ``run_dir``.
 
-        summary = train_sequential(cfg, run, resume=payload)
-    else:
-        from apex_pong.apex.runner import train_distributed
+    A ValueError before any work was done (Ray could not be joined, the metrics port was taken)
+    undoes what :func:`prepare_run` wrote, so the same ``run_dir`` can be used again.
+    """
+    try:
+        if cfg.num_actors == 0:
+            from apex_pong.training.sequential import train_sequential
 
-        summary = train_distributed(cfg, run, resume=payload)
+            summary = train_sequential(cfg, run, resume=payload)
+        else:
+            from apex_pong.apex.runner import train_distributed
+
+            summary = train_distributed(cfg, run, resume=payload)
+    except ValueError as exc:
+        _release_metrics(_preopened(run), run.path.name)
+        if run.holds_no_work():
+            run.discard()
+            raise NotStarted(str(exc)) from None
+        raise
     return {**summary, "run_dir": str(run.path)}
+
+
+class NotStarted(ValueError):
+    """A run that failed before it did any work (what it wrote was undone)."""
+
+
+def _preopened(run: Any) -> Any:
+    from apex_pong.training.sequential import PREOPENED_METRICS
+
+    return PREOPENED_METRICS.get(run.path.name)
 
 
 def train(

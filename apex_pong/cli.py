@@ -9,20 +9,18 @@ flags are the same names (dashes for underscores).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import os
 import sys
 from dataclasses import fields
 from typing import Any
 
+from apex_pong.argparsing import OneLineParser
 from apex_pong.config import TrainConfig
 
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error as one line and exit status 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
+_Parser = OneLineParser  # one line and exit 2 on bad usage; no prefix abbreviations of flags
 
 
 class CliError(Exception):
@@ -88,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from apex_pong.api import prepare_run, run_training
+    from apex_pong.api import NotStarted, prepare_run, run_training
 
     overrides = {k: v for k, v in vars(args).items() if k in TrainConfig.__dataclass_fields__}
     if args.resume and args.config:
@@ -98,10 +96,35 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     print(f"apex-pong: run directory {run.path}", file=sys.stderr)
-    summary = run_training(cfg, run, payload)
+    try:
+        with stdout_to_stderr():  # Ray and its processes print to stdout: keep it for the result
+            summary = run_training(cfg, run, payload)
+    except NotStarted as exc:  # what the run had written was undone
+        raise CliError(str(exc)) from None
     summary.pop("run_dir", None)
     print(json.dumps(summary, sort_keys=True))
     return 1 if summary.get("error") else 0
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Send this process's stdout (file descriptor 1, which Ray's processes inherit, and
+    ``sys.stdout``) to stderr while the block runs; the program's own output comes after."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no file descriptor 1 (embedded interpreters)
+        saved = None
+    if saved is not None:
+        os.dup2(2, 1)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        if saved is not None:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -123,14 +146,19 @@ def _eval(args: argparse.Namespace) -> int:
         device = resolve_device(cfg.device)
         if args.video and not str(args.video).lower().endswith((".gif", ".mp4")):
             raise ValueError(f"--video={args.video!r} has an unsupported suffix; allowed: .gif, .mp4")
+        from apex_pong.envs import RefractivePongEnv
+
+        probe = RefractivePongEnv(**cfg.env_kwargs())
+        learner = make_learner(cfg, tuple(probe.observation_space.shape), int(probe.action_space.n))
+        probe.close()
+        learner.load_state_dict(payload["learner"])
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    from apex_pong.envs import RefractivePongEnv
-
-    probe = RefractivePongEnv(**cfg.env_kwargs())
-    learner = make_learner(cfg, tuple(probe.observation_space.shape), int(probe.action_space.n))
-    probe.close()
-    learner.load_state_dict(payload["learner"])
+    except (KeyError, RuntimeError, TypeError) as exc:  # a state dict of another network or shape
+        raise CliError(
+            f"checkpoint {str(args.checkpoint)!r} does not fit the network its settings describe "
+            f"({_state_dict_reason(exc)})"
+        ) from None
     result = evaluate(learner.online, cfg.env_kwargs(), args.episodes, seed=args.seed, device=device)
     result.update({"checkpoint": str(args.checkpoint), "env_preset": cfg.env_preset, "algo": cfg.algo})
     if args.video:
@@ -145,6 +173,14 @@ def _eval(args: argparse.Namespace) -> int:
             f"{result['episodes']} games {result['rewards']}"
         )
     return 0
+
+
+def _state_dict_reason(exc: BaseException) -> str:
+    """The informative line of a load_state_dict error (PyTorch's text spans several lines)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    detail = next((ln for ln in lines[1:] if ln.startswith(("size mismatch", "Missing", "Unexpected"))), None)
+    text = detail or (lines[0] if lines else type(exc).__name__)
+    return text[:200]
 
 
 def _bench(args: argparse.Namespace) -> int:

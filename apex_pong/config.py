@@ -262,7 +262,8 @@ def _replay_fits(cfg: TrainConfig) -> None:
     if cfg.replay_capacity < need:
         raise ValueError(
             f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= {need} "
-            f"(batch_size={cfg.batch_size}, learning_starts={cfg.learning_starts}: learning would never start)"
+            f"(batch_size={cfg.batch_size}, learning_starts={cfg.learning_starts}: "
+            "learning would never start)"
         )
     per_shard = math.ceil(cfg.replay_capacity / max(1, cfg.replay_shards))
     if cfg.num_actors >= 1 and per_shard < cfg.batch_size:

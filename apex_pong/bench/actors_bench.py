@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from apex_pong.argparsing import OneLineParser
 from apex_pong.config import TrainConfig
 
 __all__ = ["main", "run_actors_benchmark"]
@@ -269,7 +270,7 @@ def run_actors_benchmark(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="apex-pong bench actors", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="apex-pong bench actors", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--num-actors", type=_parse_counts, default=[1, 2, 4], metavar="N,N", help="default 1,2,4"
     )

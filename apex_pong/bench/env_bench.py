@@ -10,7 +10,6 @@ the same run. Steps count env steps (K per vector step); resets on episode end a
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -20,6 +19,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from apex_pong.argparsing import OneLineParser
 
 ROUNDS = 3
 VECTOR_SIZES = (16, 64)
@@ -154,7 +155,7 @@ def run_env_benchmark(seconds_per_case: float = 2.0, include_ale: bool = True) -
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: print the benchmark's JSON to stdout."""
-    parser = argparse.ArgumentParser(prog="env_bench", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="env_bench", description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="seconds per case (default 2)")
     parser.add_argument("--no-ale", action="store_true", help="skip the ALE Pong comparison")
     parser.add_argument("--json", action="store_true", help="accepted for symmetry; output is always JSON")

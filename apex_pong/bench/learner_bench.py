@@ -20,7 +20,6 @@ per-round ratios. Machines are shared and noisy: compare ratios from one run.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import queue
@@ -36,6 +35,7 @@ from torch.nn import functional as F
 
 from apex_pong.agents import DQNLearnerCore, QNetwork
 from apex_pong.agents.learner import PRECISIONS, resolve_device
+from apex_pong.argparsing import OneLineParser
 
 __all__ = ["main", "run_learner_benchmark"]
 
@@ -365,7 +365,7 @@ def run_learner_benchmark(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``apex-pong bench learner``: print the figures (JSON with --json, else a short table)."""
-    parser = argparse.ArgumentParser(prog="apex-pong bench learner", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="apex-pong bench learner", description=__doc__.splitlines()[0])
     parser.add_argument("--obs", choices=OBS_TYPES, default="pixels", help="observation type (network)")
     parser.add_argument("--batch-size", type=int, default=32, help="transitions per update")
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="fp32 or bf16 autocast")

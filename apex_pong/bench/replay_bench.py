@@ -16,7 +16,6 @@ Figures (all per second of wall time, one thread):
 
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import sys
@@ -26,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from apex_pong.argparsing import OneLineParser
 from apex_pong.replay import NStepAdder, ReplayBuffer, make_replay
 
 STATE_DIM = 6
@@ -185,7 +185,7 @@ def run_replay_benchmark(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``apex-pong bench replay``: print the figures (JSON with --json, else a short table)."""
-    parser = argparse.ArgumentParser(prog="apex-pong bench replay", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="apex-pong bench replay", description=__doc__.splitlines()[0])
     parser.add_argument("--capacity", type=int, default=100_000, help="transitions in the full buffer")
     parser.add_argument("--batch-size", type=int, default=512, help="transitions per sample")
     parser.add_argument("--seconds", type=float, default=3.0, help="measuring time of each figure")

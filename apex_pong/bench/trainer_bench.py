@@ -15,13 +15,14 @@ the headline ratio, like for like) and with its own defaults (``defaults``: prio
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import tempfile
 import time
 from collections.abc import Sequence
 from typing import Any
+
+from apex_pong.argparsing import OneLineParser
 
 # What Stable-Baselines3's DQN computes, in apex-pong's settings (its defaults, 2.x docs).
 SB3_ALGORITHM: dict[str, Any] = {"prioritized": False, "n_step": 1, "dueling": False, "double_q": False}
@@ -113,7 +114,7 @@ def run_sb3(env_steps: int, batch_size: int, train_freq: int, seed: int) -> dict
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``apex-pong bench trainer``: env steps/s of both trainers, with the ratio."""
-    parser = argparse.ArgumentParser(prog="apex-pong bench trainer", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="apex-pong bench trainer", description=__doc__.splitlines()[0])
     parser.add_argument("--env-steps", type=int, default=30_000, help="env steps each trainer runs")
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--train-freq", type=int, default=4, help="env steps per gradient step")

@@ -8,9 +8,11 @@ strings, lists and dicts and are loaded with ``torch.load(..., weights_only=True
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
+import pickle
 import sys
 import tempfile
 import time
@@ -83,14 +85,26 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"checkpoint {str(path)!r} does not exist")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        # PyTorch's text here advises loading with weights_only=False, which can run any code the
+        # file holds: never repeat that advice.
+        del exc
+        raise ValueError(
+            f"checkpoint {str(path)!r} is not an apex-pong checkpoint: it holds Python objects "
+            "other than tensors, numbers, strings, lists and dicts, which are never loaded"
+        ) from None
     except Exception as exc:  # torch raises many kinds for a damaged file
         raise ValueError(
-            f"checkpoint {str(path)!r} is corrupt or not an apex-pong checkpoint: {exc}"
+            f"checkpoint {str(path)!r} is corrupt, truncated or not an apex-pong checkpoint "
+            f"({type(exc).__name__})"
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "config" not in payload:
         raise ValueError(
             f"checkpoint {str(path)!r} is not an apex-pong checkpoint (format {CHECKPOINT_FORMAT})"
         )
+    for key, kind in (("config", dict), ("learner", dict), ("counters", dict)):
+        if not isinstance(payload.get(key), kind):
+            raise ValueError(f"checkpoint {str(path)!r} is incomplete: {key!r} is missing or malformed")
     return payload
 
 
@@ -108,33 +122,89 @@ class RunDir:
         self.recent_rewards: deque[float] = deque(maxlen=10)
         self.num_episodes = 0
         self.store: Any = None  # a RedisStore that also gets every episode (``--redis-url``)
+        self._made_dirs: list[Path] = []
+        self._saved_config: bytes | None = None
+        self._checkpoint_mtime: int | None = None
+        self._episodes_at_open = 0
+
+    @classmethod
+    def check_new(cls, cfg: TrainConfig) -> Path:
+        """The folder a new run would use; ValueError if it exists and is not empty (writes nothing)."""
+        path = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
+        if path.exists() and not path.is_dir():
+            raise ValueError(f"run directory {str(path)!r} is a file; allowed: a new or empty folder")
+        if path.is_dir() and any(path.iterdir()):
+            held = sorted(p.name for p in path.iterdir())
+            shown = ", ".join(held[:3]) + (", ..." if len(held) > 3 else "")
+            run_files = {"checkpoint.pt", "episodes.csv", "summary.json"}
+            what = "already holds a run" if run_files & set(held) else "is not empty"
+            raise ValueError(
+                f"run directory {str(path)!r} {what} ({shown}); "
+                "use --resume to continue a run or pick another --run-dir"
+            )
+        return path
 
     @classmethod
     def create(cls, cfg: TrainConfig) -> RunDir:
-        path = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
+        path = cls.check_new(cfg)
         run = cls(path)
-        existing = [p.name for p in (run.checkpoint_path, run.episodes_path, run.summary_path) if p.exists()]
-        if existing:
-            raise ValueError(
-                f"run directory {str(path)!r} already holds a run ({', '.join(existing)}); "
-                "use --resume to continue it or pick another --run-dir"
-            )
+        missing = [p for p in (path, *path.parents) if not p.exists()]
         path.mkdir(parents=True, exist_ok=True)
+        run._made_dirs = missing  # what discard() may remove again (innermost first)
         atomic_write_text(run.config_path, dump_toml(cfg))
         run._open_episodes(append=False)
         return run
 
     @classmethod
-    def open_for_resume(cls, path: str | Path) -> tuple[RunDir, dict[str, Any], dict[str, Any]]:
-        """Returns the run, its saved settings and its checkpoint payload."""
+    def read_for_resume(cls, path: str | Path) -> tuple[RunDir, dict[str, Any], dict[str, Any]]:
+        """The run, its saved settings and its checkpoint payload; reads only (nothing is written)."""
         run = cls(path)
         if not run.path.is_dir():
             raise ValueError(f"run directory {str(run.path)!r} does not exist")
         payload = load_checkpoint(run.checkpoint_path)
         settings = load_toml(run.config_path) if run.config_path.exists() else dict(payload["config"])
-        run._open_episodes(append=True)
-        run._reload_recent_rewards()
         return run, settings, payload
+
+    @classmethod
+    def open_for_resume(cls, path: str | Path) -> tuple[RunDir, dict[str, Any], dict[str, Any]]:
+        """Returns the run, its saved settings and its checkpoint payload, ready to log episodes."""
+        run, settings, payload = cls.read_for_resume(path)
+        run.reopen()
+        return run, settings, payload
+
+    def reopen(self) -> None:
+        """Open a resumed run's episodes.csv for appending (after every check passed)."""
+        if self.config_path.exists():
+            self._saved_config = self.config_path.read_bytes()
+        self._checkpoint_mtime = self.checkpoint_path.stat().st_mtime_ns
+        self._open_episodes(append=True)
+        self._reload_recent_rewards()
+
+    def holds_no_work(self) -> bool:
+        """True while this run wrote no checkpoint (a new run) or kept the old one (a resume)
+        and logged no episode: :meth:`discard` then loses nothing."""
+        if self.num_episodes != self._episodes_at_open:
+            return False
+        if self._checkpoint_mtime is None:
+            return not self.checkpoint_path.exists()
+        path = self.checkpoint_path
+        return path.exists() and path.stat().st_mtime_ns == self._checkpoint_mtime
+
+    def discard(self) -> None:
+        """Undo what this process wrote when a run fails before it starts (e.g. Ray could not be
+        joined): a new run's files and folders go; a resumed run gets its config.toml back."""
+        self.close()
+        if not self.holds_no_work():
+            return
+        if self._checkpoint_mtime is not None:  # a resume: only config.toml was rewritten
+            if self._saved_config is not None:
+                atomic_write_bytes(self.config_path, self._saved_config)
+            return
+        for p in (self.config_path, self.episodes_path):
+            p.unlink(missing_ok=True)
+        for d in self._made_dirs:
+            with contextlib.suppress(OSError):  # not empty: something else lives there
+                d.rmdir()
 
     def write_config(self, cfg: TrainConfig) -> None:
         atomic_write_text(self.config_path, dump_toml(cfg))
@@ -152,6 +222,7 @@ class RunDir:
         with open(self.episodes_path, newline="") as fh:
             rows = list(csv.DictReader(fh))
         self.num_episodes = len(rows)
+        self._episodes_at_open = self.num_episodes
         for row in rows[-10:]:
             self.recent_rewards.append(float(row["reward"]))
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import signal
-import sys
 import time
 from typing import Any
 
@@ -63,18 +62,27 @@ def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int)
     )
 
 
+# Exporters bound by ``api.prepare_run`` before the run directory was written (so a busy port is
+# refused before anything is on disk, and nothing can take the port in between), by run name.
+PREOPENED_METRICS: dict[str, Metrics] = {}
+
+
 def open_metrics(cfg: TrainConfig, run_name: str, actors: list[int]) -> Metrics:
-    """The run's exporter; a busy port is a warning (the run goes on without an exporter)."""
+    """The run's exporter (the one bound while the run was prepared, if any); a busy port is a
+    ValueError: the user asked for metrics."""
+    metrics = PREOPENED_METRICS.pop(run_name, None)
+    if metrics is not None:
+        metrics.register_actors(actors)
+        return metrics
     try:
         return Metrics(
             run=run_name, algo=cfg.algo, port=cfg.metrics_port, host=cfg.metrics_host, actors=actors
         )
     except OSError as exc:
-        print(
-            f"apex-pong: warning: no metrics exporter on {cfg.metrics_host}:{cfg.metrics_port} ({exc})",
-            file=sys.stderr,
-        )
-        return Metrics(run=run_name, algo=cfg.algo, port=0, actors=actors)
+        raise ValueError(
+            f"metrics_port={cfg.metrics_port} on {cfg.metrics_host} cannot be used ({exc.strerror or exc}); "
+            "allowed: a free port, or 0 for no exporter"
+        ) from None
 
 
 def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int | None = None, seed: int = 0):
