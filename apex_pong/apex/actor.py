@@ -471,6 +471,8 @@ class ApexActor:
         self.core = ActorCore(cfg, actor_id, num_actors, incarnation=incarnation)
         self.transport = RayActorTransport(replay, learner)
         self.incarnation = incarnation
+        # Where this incarnation runs: "ADDRESS/NODE_ID" (summary.json, actors.<i>.node).
+        self.node = f"{ray.util.get_node_ip_address()}/{ctx.get_node_id()}"
 
     def run_chunk(self, steps: int) -> dict[str, Any]:
         cpu = time.process_time()
@@ -478,6 +480,7 @@ class ApexActor:
         result["cpu_seconds"] = time.process_time() - cpu  # this process, all its threads
         result["incarnation"] = self.incarnation
         result["pid"] = os.getpid()
+        result["node"] = self.node
         return result
 
     def flush(self) -> int:

@@ -18,14 +18,14 @@ greedy evaluations (``eval_interval``) play in a background thread of this proce
 learner's newest weights, so the actors keep getting chunks meanwhile; the final one runs after
 the last chunk.
 
-Loopback: ``ray.init(_node_ip_address="127.0.0.1")`` alone is not enough in Ray 2.60: it maps
-127.0.0.1 to the host's routable address and the GCS, raylet, workers and agents listen there
-(or on all addresses). With ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` in the environment of the
-driver and of the processes it starts, Ray resolves the node to the loopback address and binds
-every server to 127.0.0.1 (verified with ``ss -ltn`` in tests/integration/test_apex.py).
+Starting or joining Ray (token, loopback, the cluster's versions) is
+:mod:`apex_pong.apex.session`.
 
-Learner threads: ``torch_threads`` when set, else the CPUs not taken by actors (at least 1).
-CPU placement (``pin_cpus``, :mod:`apex_pong.apex.placement`): on a local Ray that many CPUs
+Placement: the learner and the replay shards are pinned to the driver's node (the node where
+``apex-pong train`` runs: the head in the compose cluster); ``summary.json`` names it
+(``learner_node``). Learner threads: ``torch_threads`` when set, else that node's CPUs less
+those its actors can take (:func:`apex_pong.apex.session.learner_threads`). CPU placement
+(``pin_cpus``, :mod:`apex_pong.apex.placement`): on a local Ray that many CPUs
 are kept for the learner and the actors and shards are pinned to the others; the plan is in
 ``summary.json`` (``cpu_plan``).
 """
@@ -35,9 +35,6 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import math
-import os
-import socket
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -47,10 +44,8 @@ import numpy as np
 from apex_pong.config import TrainConfig
 from apex_pong.training.rundir import RunDir, save_checkpoint
 
-__all__ = ["actor_name", "check_ray_address", "start_ray", "train_distributed"]
+__all__ = ["actor_name", "check_ray_address", "ray_temp_dir", "start_ray", "train_distributed"]
 
-LOOPBACK = "127.0.0.1"
-LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 CHUNK_STEPS = 2000  # env steps per run_chunk call: ~0.1-1 s of an actor's time
 POLL_S = 0.5
 MAX_FAILURES_IN_A_ROW = 20  # an actor that never finishes a chunk again is given up on
@@ -61,112 +56,19 @@ class RunFailed(Exception):
 
 
 # ---------------------------------------------------------------------- Ray setup
-def _split_address(address: str) -> tuple[str, int]:
-    text = address.split("://", 1)[-1]
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(
-            f"ray_address={address!r} is invalid; "
-            "allowed: HOST:PORT of a Ray head (e.g. 127.0.0.1:6379) or 'auto'"
-        )
-    return host.strip("[]"), int(port)
-
-
-def check_ray_address(cfg: TrainConfig, timeout_s: float = 3.0) -> None:
-    """Raise ValueError naming ``cfg.ray_address`` when no Ray head answers there (no-op when unset)."""
-    address = cfg.ray_address
-    if not address:
-        return
-    if address == "auto":
-        try:
-            from ray._private.services import canonicalize_bootstrap_address_or_die
-
-            address = canonicalize_bootstrap_address_or_die("auto")
-        except Exception as exc:  # Ray raises ConnectionError and others when no cluster runs here
-            raise ValueError(
-                f"ray_address='auto' found no running Ray cluster on this machine ({exc}".splitlines()[0]
-                + "); allowed: HOST:PORT of a running Ray head, or leave it unset"
-            ) from None
-    host, port = _split_address(address)
-    try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            pass
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise ValueError(
-            f"ray_address={cfg.ray_address!r} is unreachable ({reason}); "
-            "allowed: HOST:PORT of a running Ray head, or leave it unset to start Ray on 127.0.0.1"
-        ) from None
-
-
-def _loopback_environment() -> None:
-    """Make this process and every Ray process it starts resolve the node to 127.0.0.1."""
-    os.environ.update(LOOPBACK_ENV)
-    constants = sys.modules.get("ray._private.ray_constants")
-    if constants is not None:  # ray already imported: its import-time reading of the variable
-        constants.ENABLE_RAY_CLUSTER = False
-
-
-def _run_token() -> None:
-    """Token authentication for a local Ray without touching ``~/.ray``.
-
-    Ray 2.60 turns token auth on for a new local cluster and, with no token in the environment,
-    writes one to ``~/.ray/auth_token``. A token in ``RAY_AUTH_TOKEN`` (inherited by every Ray
-    process this one starts) keeps the protection and writes nothing outside the temp dir. A
-    token or mode the user set is left alone.
-    """
-    if "RAY_AUTH_TOKEN" in os.environ or "RAY_AUTH_MODE" in os.environ:
-        return
-    import secrets
-
-    os.environ["RAY_AUTH_MODE"] = "token"
-    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
-    if "ray._raylet" in sys.modules:  # Ray already read its settings: refresh them, as Ray does
-        from ray._raylet import AuthenticationTokenLoader, Config
-
-        Config.initialize("")
-        AuthenticationTokenLoader.instance().reset_cache()
-
-
-def ray_temp_dir() -> str:
-    """A short temp dir for Ray's sockets (Unix socket paths are limited to ~107 bytes)."""
-    return f"/tmp/apex-ray-{os.getuid()}"
-
-
-def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
-    """Start a local Ray on 127.0.0.1 (or join ``address``); returns True if this call connected.
-
-    Already connected (a test fixture, a notebook): nothing is done and False is returned, so the
-    caller leaves the runtime to whoever started it.
-    """
-    import logging
-
-    if address is None:
-        _loopback_environment()
-        _run_token()
-    import ray
-
-    if ray.is_initialized():
-        return False
-    common: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING}
-    if address is not None:
-        try:
-            ray.init(address=address, **common)
-        except Exception as exc:  # version or token mismatch, a head that is not Ray, ...
-            raise ValueError(
-                f"ray_address={address!r} could not be joined: {str(exc).splitlines()[0]}"
-            ) from None
-        return True
-    ray.init(
-        num_cpus=num_cpus or os.cpu_count() or 1,
-        include_dashboard=False,
-        dashboard_host=LOOPBACK,
-        _node_ip_address=LOOPBACK,
-        _temp_dir=ray_temp_dir(),
-        object_store_memory=1 << 30,
-        **common,
-    )
-    return True
+# Starting or joining Ray (token, loopback, versions) lives in apex_pong.apex.session; these
+# names stay importable from here for existing callers.
+from apex_pong.apex.session import (  # noqa: E402, F401  (re-exported)
+    LOOPBACK,
+    LOOPBACK_ENV,
+    _split_address,
+    check_ray_address,
+    learner_node,
+    learner_threads,
+    ray_temp_dir,
+    start_ray,
+    stop_ray,
+)
 
 
 # ---------------------------------------------------------------------- the run
@@ -215,6 +117,8 @@ class _ActorSlot:
             "refused_adds": self.refused,
             "restarts": self.restarts,
             "alive": self.alive,
+            "node": self.extra.get("node"),
+            "nodes": self.extra.get("nodes", []),
         }
 
 
@@ -267,7 +171,12 @@ class _Runner:
         run_name = self.run_dir.path.name
         self.shard_names = [f"apex-pong/{run_name}/replay-{s}" for s in range(cfg.replay_shards)]
         self.learner_name = f"apex-pong/{run_name}/learner"
-        threads = cfg.torch_threads or max(1, int(os.cpu_count() or 1) - n)
+        learner_cpus = min(1.0, total_cpus)
+        free = max(0.0, total_cpus - learner_cpus)
+        actor_cpus = cfg.actor_cpus or max(0.01, math.floor(min(1.0, free / n) * 1e4) / 1e4)
+        self.learner_node = learner_node(node_id)
+        threads = learner_threads(cfg.torch_threads, self.learner_node["cpus"], n, actor_cpus)
+        self.learner_node["torch_threads"] = threads
         # Actors and shards stay off the learner's cores, on a one-node Ray on this machine only.
         one_node = sum(1 for node in ray.nodes() if node.get("Alive")) == 1
         self.cpu_plan = cpu_plan(cfg.pin_cpus, threads, local=cfg.ray_address is None and one_node)
@@ -276,14 +185,11 @@ class _Runner:
             replay_shard_actor(node_id).options(name=name).remote(self.cfg_dict, self.obs_shape, s, others)
             for s, name in enumerate(self.shard_names)
         ]
-        learner_cpus = min(1.0, total_cpus)
         self.learner = (
             apex_learner_class(learner_cpus, node_id)
             .options(name=self.learner_name)
             .remote(self.cfg_dict, self.obs_shape, self.num_actions, self.shards, self.learner_state, threads)
         )
-        free = max(0.0, total_cpus - learner_cpus)
-        actor_cpus = cfg.actor_cpus or max(0.01, math.floor(min(1.0, free / n) * 1e4) / 1e4)
         self.actor_cpus = actor_cpus
         actor_cls = apex_actor_class(actor_cpus)
         self.slots = [
@@ -462,6 +368,11 @@ class _Runner:
         slot.ray_seconds += float(res["ray_seconds"])
         slot.throttled_seconds += float(res["throttled_seconds"])
         slot.refused += int(res["refused"])
+        node = res.get("node")  # "ADDRESS/NODE_ID" that played this chunk (a restart may move it)
+        if node:
+            slot.extra["node"] = node
+            if node not in slot.extra.setdefault("nodes", []):
+                slot.extra["nodes"].append(node)
         m = self.metrics
         m.actor_steps(i, steps)
         m.actor_epsilon(i, slot.epsilon)
@@ -692,6 +603,7 @@ class _Runner:
             "actor_restarts": self.actor_restarts,
             "actor_cpus": getattr(self, "actor_cpus", None),
             "cpu_plan": getattr(self, "cpu_plan", None),
+            "learner_node": getattr(self, "learner_node", None),
             "actors": {str(s.actor_id): s.report() for s in self.slots},
             "learner": {
                 k: self.learner_stats.get(k) for k in ("busy_fraction", "refused_samples", "noisy_sigma")
@@ -720,12 +632,9 @@ def train_distributed(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | No
     """
     if cfg.num_actors < 1:
         raise ValueError(f"num_actors={cfg.num_actors!r} is out of range; allowed: an integer >= 1 on Ray")
-    check_ray_address(cfg)
-    started = start_ray(address=cfg.ray_address)
+    started = start_ray(address=cfg.ray_address)  # a joined cluster is checked first
     try:
         return _Runner(cfg, run, resume).run()
     finally:
         if started:
-            import ray
-
-            ray.shutdown()
+            stop_ray()

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 import socket
+import threading
+import time
 
 import pytest
 
 from apex_pong.apex.runner import LOOPBACK_ENV, _split_address, check_ray_address
+from apex_pong.apex.session import learner_threads, speaks_grpc, version_mismatches
 from apex_pong.config import TrainConfig
 
 
@@ -34,13 +37,85 @@ def test_malformed_address(address):
         _split_address(address)
 
 
-def test_listening_address_passes():
-    with socket.socket() as server:
-        server.bind(("127.0.0.1", 0))
-        server.listen()
+def _listener(reply: bytes | None):
+    """A TCP server on 127.0.0.1 that answers each connection with ``reply`` (None: silence)."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+
+    def serve():
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            with conn:
+                conn.recv(64)
+                if reply is not None:
+                    conn.sendall(reply)
+                    time.sleep(0.2)
+
+    threading.Thread(target=serve, daemon=True).start()
+    return server
+
+
+def test_an_open_port_that_is_not_ray_is_refused():
+    """Before: any listening port passed the check, and Ray's client then waited ~40 s."""
+    with _listener(None) as server:
         port = server.getsockname()[1]
-        check_ray_address(dataclasses.replace(TrainConfig(), ray_address=f"127.0.0.1:{port}"))
-        check_ray_address(dataclasses.replace(TrainConfig(), ray_address=f"ray://127.0.0.1:{port}"))
+        address = f"127.0.0.1:{port}"
+        t0 = time.monotonic()
+        with pytest.raises(ValueError, match=rf"ray_address='{address}' answers but is not a Ray head"):
+            check_ray_address(dataclasses.replace(TrainConfig(), ray_address=address), timeout_s=1.0)
+        assert time.monotonic() - t0 < 15
+
+
+def test_http_server_is_not_grpc():
+    with _listener(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n") as server:
+        assert not speaks_grpc("127.0.0.1", server.getsockname()[1], timeout_s=1.0)
+
+
+def test_grpc_settings_frame_is_recognised():
+    settings = b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+    with _listener(settings) as server:
+        assert speaks_grpc("127.0.0.1", server.getsockname()[1], timeout_s=1.0)
+
+
+def test_runner_reexports_the_session_functions():
+    from apex_pong.apex import runner, session
+
+    assert runner.check_ray_address is session.check_ray_address
+    assert runner.start_ray is session.start_ray
+
+
+def test_version_mismatches_name_the_node_and_what_differs():
+    here = {"apex-pong": "0.1.0", "ray": "2.61.0", "python": "3.11.7"}
+    nodes = {
+        "10.0.0.2 (id aaa)": dict(here),
+        "10.0.0.3 (id bbb)": {**here, "apex-pong": "0.0.9"},
+        "10.0.0.4 (id ccc)": {**here, "python": "3.11.2", "ray": "2.60.0"},
+    }
+    found = version_mismatches(here, nodes)
+    assert found == [
+        "node 10.0.0.3 (id bbb) runs apex-pong 0.0.9 (here 0.1.0)",
+        "node 10.0.0.4 (id ccc) runs ray 2.60.0 (here 2.61.0), python 3.11.2 (here 3.11.7)",
+    ]
+    assert version_mismatches(here, {"n": dict(here)}) == []
+
+
+@pytest.mark.parametrize(
+    ("torch_threads", "node_cpus", "actors", "actor_cpus", "expected"),
+    [
+        (0, 8, 2, 1.0, 6),  # one node, actors here: the cores the actors leave
+        (0, 8, 20, 0.35, 1),  # more actors than cores: at least one thread
+        (0, 1, 4, 1.0, 1),  # a head with one CPU, actors elsewhere
+        (0, 16, 4, 1.0, 12),
+        (0, 4, 8, 0.5, 1),
+        (3, 16, 4, 1.0, 3),  # set explicitly
+    ],
+)
+def test_learner_threads_come_from_its_node(torch_threads, node_cpus, actors, actor_cpus, expected):
+    assert learner_threads(torch_threads, node_cpus, actors, actor_cpus) == expected
 
 
 def test_loopback_setting_is_the_documented_one():

@@ -1,0 +1,347 @@
+"""The Ray session of a distributed run: start a local Ray, or join a cluster and check it first.
+
+This module owns :func:`start_ray` (a local Ray whose every port is on 127.0.0.1, or joining
+``--ray-address``), :func:`check_ray_address` (joining is checked before anything is written)
+and the version check of a cluster's nodes.
+
+Joining a cluster (``--ray-address HOST:PORT`` or ``auto``) is checked in this order, each
+failure a ValueError naming the address (the CLI prints it as one line and exits 2):
+
+1. the address parses and something listens there (TCP);
+2. it speaks gRPC, as a Ray head's GCS does (an HTTP/2 handshake answered within seconds;
+   otherwise Ray's own client would wait about 40 s before giving up);
+3. the head accepts this process's token (``RAY_AUTH_TOKEN`` or ``RAY_AUTH_TOKEN_PATH``, Ray's
+   token authentication): a wrong or missing token is refused here, saying so;
+4. every live node runs the same apex-pong, Ray and Python versions as this process (a tiny
+   task on each node reports them; Ray compares Python at patch level by default, and so do
+   we). Nodes that join later are not checked.
+
+The connection made by the check is kept, so that :func:`start_ray` with the same address
+reuses it; :func:`joined_here` tells the runner that this process owns it and shuts it down.
+
+Loopback: ``ray.init(_node_ip_address="127.0.0.1")`` alone is not enough in Ray 2.60: it maps
+127.0.0.1 to the host's routable address and the GCS, raylet, workers and agents listen there
+(or on all addresses). With ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` in the environment of the
+driver and of the processes it starts, Ray resolves the node to the loopback address and binds
+every server to 127.0.0.1 (verified with ``ss -ltn`` in tests/integration/test_apex.py).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import socket
+import sys
+from typing import Any
+
+__all__ = [
+    "LOOPBACK",
+    "LOOPBACK_ENV",
+    "check_ray_address",
+    "joined_here",
+    "node_versions",
+    "ray_temp_dir",
+    "start_ray",
+    "version_mismatches",
+    "versions_here",
+]
+
+LOOPBACK = "127.0.0.1"
+LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+GRPC_TIMEOUT_S = 3.0
+PROBE_TIMEOUT_S = 120.0
+
+# The address this process joined through check_ray_address / start_ray (None: not joined).
+_joined: str | None = None
+
+
+def _split_address(address: str) -> tuple[str, int]:
+    text = address.split("://", 1)[-1]
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(
+            f"ray_address={address!r} is invalid; "
+            "allowed: HOST:PORT of a Ray head (e.g. 127.0.0.1:6379) or 'auto'"
+        )
+    return host.strip("[]"), int(port)
+
+
+def _resolve(address: str) -> str:
+    """``auto`` as the address of the Ray cluster running on this machine."""
+    if address != "auto":
+        return address
+    try:
+        from ray._private.services import canonicalize_bootstrap_address_or_die
+
+        return canonicalize_bootstrap_address_or_die("auto")
+    except Exception as exc:  # Ray raises ConnectionError and others when no cluster runs here
+        raise ValueError(
+            f"ray_address='auto' found no running Ray cluster on this machine ({exc}".splitlines()[0]
+            + "); allowed: HOST:PORT of a running Ray head, or leave it unset"
+        ) from None
+
+
+# An HTTP/2 client preface and an empty SETTINGS frame: a gRPC server answers with SETTINGS.
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
+def speaks_grpc(host: str, port: int, timeout_s: float = GRPC_TIMEOUT_S) -> bool:
+    """True if ``host:port`` answers an HTTP/2 handshake with a SETTINGS frame (gRPC does)."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as conn:
+            conn.settimeout(timeout_s)
+            conn.sendall(_H2_PREFACE)
+            head = b""
+            while len(head) < 9:
+                chunk = conn.recv(9 - len(head))
+                if not chunk:
+                    return False
+                head += chunk
+    except OSError:
+        return False
+    return head[3] == 0x04  # frame type SETTINGS
+
+
+def _reachable(address: str, host: str, port: int, timeout_s: float) -> None:
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ValueError(
+            f"ray_address={address!r} is unreachable ({reason}); "
+            "allowed: HOST:PORT of a running Ray head, or leave it unset to start Ray on 127.0.0.1"
+        ) from None
+    if not speaks_grpc(host, port, timeout_s):
+        raise ValueError(
+            f"ray_address={address!r} answers but is not a Ray head (no gRPC handshake within "
+            f"{timeout_s:.0f}s); allowed: HOST:PORT of a running Ray head's GCS (ray start --head --port)"
+        )
+
+
+def versions_here() -> dict[str, str]:
+    """This process's apex-pong, Ray and Python versions."""
+    import ray
+
+    import apex_pong
+
+    return {"apex-pong": apex_pong.__version__, "ray": ray.__version__, "python": platform.python_version()}
+
+
+def version_mismatches(
+    reference: dict[str, str], nodes: dict[str, dict[str, str]]
+) -> list[str]:
+    """One text per node whose versions differ from ``reference`` (empty when all match).
+
+    ``nodes`` maps a node's name (its address and id) to what it reported.
+    """
+    found = []
+    for name, seen in sorted(nodes.items()):
+        differ = [f"{k} {seen.get(k, '?')} (here {v})" for k, v in reference.items() if seen.get(k) != v]
+        if differ:
+            found.append(f"node {name} runs " + ", ".join(differ))
+    return found
+
+
+def _probe() -> dict[str, str]:
+    try:
+        return versions_here()
+    except ImportError as exc:  # a node without apex-pong installed
+        import ray
+
+        found = {"ray": ray.__version__, "python": platform.python_version()}
+        return {"apex-pong": f"missing ({exc.name})", **found}
+
+
+def node_versions(timeout_s: float = PROBE_TIMEOUT_S) -> dict[str, dict[str, str]]:
+    """What every live node of the joined cluster reports: ``{"ADDRESS (id ...)": versions}``.
+
+    One task per node, pinned there, reserving no CPU.
+    """
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    probe = ray.remote(num_cpus=0, max_retries=0)(_probe)
+    refs = {}
+    for node in ray.nodes():
+        if not node.get("Alive"):
+            continue
+        name = f"{node['NodeManagerAddress']} (id {node['NodeID'][:12]})"
+        strategy = NodeAffinitySchedulingStrategy(node_id=node["NodeID"], soft=False)
+        refs[name] = probe.options(scheduling_strategy=strategy).remote()
+    out = {}
+    for name, ref in refs.items():
+        try:
+            out[name] = ray.get(ref, timeout=timeout_s)
+        except Exception as exc:  # the node died meanwhile, or cannot start a worker
+            out[name] = {"apex-pong": f"no answer ({type(exc).__name__})"}
+    return out
+
+
+def _join(address: str) -> None:
+    import logging
+
+    import ray
+
+    try:
+        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+    except Exception as exc:  # a wrong token, a version mismatch, a head that is not Ray, ...
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if type(exc).__name__ == "AuthenticationError":
+            raise ValueError(
+                f"ray_address={address!r} refused this process's token ({first.split('. ')[0]}); "
+                "set RAY_AUTH_TOKEN (or RAY_AUTH_TOKEN_PATH) to the cluster's token"
+            ) from None
+        raise ValueError(f"ray_address={address!r} could not be joined: {first}") from None
+
+
+def check_ray_address(cfg: Any, timeout_s: float = GRPC_TIMEOUT_S) -> None:
+    """Join ``cfg.ray_address`` and check it (see the module docstring); no-op when unset.
+
+    Raises ValueError naming the address. On success this process stays connected.
+    """
+    global _joined
+    address = getattr(cfg, "ray_address", None)
+    if not address:
+        return
+    import ray
+
+    if _joined is not None and ray.is_initialized():
+        return
+    resolved = _resolve(address)
+    host, port = _split_address(resolved)
+    _reachable(address, host, port, timeout_s)
+    if ray.is_initialized():  # connected by someone else (a notebook): leave it to them
+        return
+    _join(resolved)
+    _joined = address
+    try:
+        wrong = version_mismatches(versions_here(), node_versions())
+    except Exception:
+        _disconnect()
+        raise
+    if wrong:
+        _disconnect()
+        here = ", ".join(f"{k} {v}" for k, v in versions_here().items())
+        raise ValueError(
+            f"ray_address={address!r}: {wrong[0]}"
+            + (f" (and {len(wrong) - 1} more)" if len(wrong) > 1 else "")
+            + f"; every node must run what this process runs ({here})"
+        )
+
+
+def _disconnect() -> None:
+    global _joined
+    import ray
+
+    _joined = None
+    ray.shutdown()
+
+
+def joined_here() -> bool:
+    """True while this process is connected to a cluster it joined itself."""
+    import ray
+
+    return _joined is not None and ray.is_initialized()
+
+
+def _loopback_environment() -> None:
+    """Make this process and every Ray process it starts resolve the node to 127.0.0.1."""
+    os.environ.update(LOOPBACK_ENV)
+    constants = sys.modules.get("ray._private.ray_constants")
+    if constants is not None:  # ray already imported: its import-time reading of the variable
+        constants.ENABLE_RAY_CLUSTER = False
+
+
+def _run_token() -> None:
+    """Token authentication for a local Ray without touching ``~/.ray``.
+
+    Ray 2.60 turns token auth on for a new local cluster and, with no token in the environment,
+    writes one to ``~/.ray/auth_token``. A token in ``RAY_AUTH_TOKEN`` (inherited by every Ray
+    process this one starts) keeps the protection and writes nothing outside the temp dir. A
+    token or mode the user set is left alone.
+    """
+    if "RAY_AUTH_TOKEN" in os.environ or "RAY_AUTH_MODE" in os.environ:
+        return
+    import secrets
+
+    os.environ["RAY_AUTH_MODE"] = "token"
+    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+    if "ray._raylet" in sys.modules:  # Ray already read its settings: refresh them, as Ray does
+        from ray._raylet import AuthenticationTokenLoader, Config
+
+        Config.initialize("")
+        AuthenticationTokenLoader.instance().reset_cache()
+
+
+def ray_temp_dir() -> str:
+    """A short temp dir for Ray's sockets (Unix socket paths are limited to ~107 bytes)."""
+    return f"/tmp/apex-ray-{os.getuid()}"
+
+
+def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
+    """Start a local Ray on 127.0.0.1 (or join ``address``); returns True if this process owns
+    the connection (and so shuts it down after the run).
+
+    Already connected (a test fixture, a notebook): nothing is done and False is returned, so the
+    caller leaves the runtime to whoever started it. Joining goes through
+    :func:`check_ray_address` (token and versions) unless that already joined.
+    """
+    import logging
+
+    if address is not None:
+        from types import SimpleNamespace
+
+        check_ray_address(SimpleNamespace(ray_address=address))
+        return joined_here()
+    _loopback_environment()
+    _run_token()
+    import ray
+
+    if ray.is_initialized():
+        return False
+    ray.init(
+        num_cpus=num_cpus or os.cpu_count() or 1,
+        include_dashboard=False,
+        dashboard_host=LOOPBACK,
+        _node_ip_address=LOOPBACK,
+        _temp_dir=ray_temp_dir(),
+        object_store_memory=1 << 30,
+        log_to_driver=False,
+        logging_level=logging.WARNING,
+    )
+    return True
+
+
+def stop_ray() -> None:
+    """Disconnect what :func:`start_ray` connected (a joined cluster keeps running)."""
+    _disconnect()
+
+
+def learner_node(node_id: str) -> dict[str, Any]:
+    """The Ray node ``node_id`` as ``{"id", "address", "cpus"}`` (its logical CPUs)."""
+    import ray
+
+    for node in ray.nodes():
+        if node["NodeID"] == node_id:
+            return {
+                "id": node_id,
+                "address": node["NodeManagerAddress"],
+                "cpus": float(node.get("Resources", {}).get("CPU", 0.0)),
+            }
+    return {"id": node_id, "address": None, "cpus": 0.0}
+
+
+def learner_threads(torch_threads: int, node_cpus: float, num_actors: int, actor_cpus: float) -> int:
+    """Torch threads of the learner: ``torch_threads`` when set, else its node's CPUs less those
+    the actors can take on that node (at least 1).
+
+    The actors' share is at most ``num_actors * actor_cpus`` and at most what is left on the
+    node after the learner's one CPU; on a one-node Ray with one CPU per core this is the
+    machine's cores minus the actors, on a cluster whose actors run elsewhere it is the node.
+    """
+    if torch_threads:
+        return int(torch_threads)
+    cpus = int(node_cpus)
+    actors_here = min(max(0.0, node_cpus - 1.0), num_actors * actor_cpus)
+    return max(1, int(cpus - actors_here))
