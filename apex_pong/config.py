@@ -377,7 +377,7 @@ def known_sections() -> frozenset[str]:
     """TOML section names a settings file may use: the field groups (from the field metadata),
     with spaces or underscores, plus :data:`SECTION_ALIASES`."""
     groups = {str(f.metadata["group"]) for f in fields(TrainConfig)}
-    names = groups | {g.replace(" ", "_") for g in groups} | set(SECTION_ALIASES)
+    names = groups | {g.replace(" ", "_") for g in groups} | set(SECTION_ALIASES) | set(LEGACY_GROUPS)
     return frozenset(names)
 
 

@@ -86,7 +86,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        if "weights only" not in str(exc).lower():
+        # torch wraps every failure of its safe unpickler in "Weights only load failed"; only an
+        # "Unsupported global" means the file is a real pickle of other Python objects.
+        if "unsupported global" not in str(exc).lower():
             raise ValueError(f"checkpoint {str(path)!r} is corrupt or truncated (not a torch file)") from None
         # PyTorch's text here advises loading with weights_only=False, which can run any code the
         # file holds: never repeat that advice.
