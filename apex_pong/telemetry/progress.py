@@ -1,9 +1,11 @@
 """Training progress on the terminal.
 
 `Progress` shows env steps (against the budget), env steps/s, learner updates/s and the mean
-return of the last episodes. On a TTY it redraws one bar in place (at most 10 times a second);
-otherwise (a log file, CI, a container's stdout) it prints a plain line every `interval_s`
-seconds, so logs stay readable and greppable. Rates are measured over the last `rate_window_s`
+return of the last episodes. On a TTY it draws a `tqdm` bar in place (at most 10 times a second)
+that fits the terminal's width as it is now: the ETA always shows, and the rates and reward are
+dropped, last first, when the terminal is too narrow for them. Anywhere else (a log file, CI,
+a container's stdout) it prints a plain line every `interval_s` seconds, so logs stay readable
+and greppable (tqdm would write carriage returns there). Rates are measured over the last `rate_window_s`
 seconds, not since the start, so they follow the current speed.
 
 The trainers feed it absolute totals (`update(env_steps, updates)`) and either finished
@@ -20,7 +22,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import TextIO
+from typing import Any, TextIO
 
 __all__ = ["Progress", "format_duration"]
 
@@ -61,7 +63,6 @@ class Progress:
         clock: monotonic clock in seconds (injectable for tests).
     """
 
-    BAR_WIDTH = 20
     TTY_REFRESH_S = 0.1
 
     def __init__(
@@ -105,7 +106,7 @@ class Progress:
         self.env_steps = int(initial)
         self.updates = 0
         self._last_render = -math.inf
-        self._last_width = 0
+        self._bar: Any = None  # the tqdm bar, made at the first draw on a TTY
         self._closed = False
 
     # ------------------------------------------------------------------ feeding
@@ -139,10 +140,8 @@ class Progress:
         """Print a message on its own line (above the bar on a TTY)."""
         if not self.enabled:
             return
-        if self.tty and self._last_width:
-            self.stream.write("\r" + " " * self._last_width + "\r" + text + "\n")
-            self._last_width = 0
-            self._render(self._clock())
+        if self.tty and self._bar is not None:
+            self._bar.write(text, file=self.stream)
         else:
             self.stream.write(text + "\n")
             self.stream.flush()
@@ -153,9 +152,8 @@ class Progress:
             self._closed = True
             return
         self._render(self._clock())
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
+        if self._bar is not None:
+            self._bar.close()  # ends the bar's line
         self._closed = True
 
     def __enter__(self) -> Progress:
@@ -208,43 +206,91 @@ class Progress:
 
     # ------------------------------------------------------------------ drawing
 
-    def _bar(self) -> str:
-        if not self.total:
-            return ""
-        frac = min(max(self.env_steps / self.total, 0.0), 1.0)
-        filled = round(frac * self.BAR_WIDTH)
-        return "[" + "#" * filled + "." * (self.BAR_WIDTH - filled) + "] "
+    def _tty_parts(self, now: float) -> tuple[str, list[str]]:
+        """The ETA (or elapsed time) that always shows, and the extras in the order they go."""
+        steps_s, updates_s = self.rates()
+        reward = self.mean_reward()
+        if self.total and math.isfinite(steps_s) and steps_s > 0:
+            eta = "eta " + format_duration(max(self.total - self.env_steps, 0) / steps_s)
+        elif self.total:
+            eta = "eta ?"
+        else:
+            eta = "elapsed " + format_duration(now - self._start)
+        extras = [
+            f"{_fmt_rate(steps_s)} steps/s",
+            "reward " + ("-" if math.isnan(reward) else f"{reward:+.2f}"),
+            f"{_fmt_rate(updates_s)} upd/s",
+        ]
+        return eta, extras
 
     def _render(self, now: float) -> None:
         self._last_render = now
         if not self.enabled:
             return
         if self.tty:
-            full = self._tty_text(now)
-            # Pad with spaces to wipe what a longer previous line left behind.
-            pad = " " * max(self._last_width - len(full), 0)
-            self._last_width = len(full)
-            self.stream.write("\r" + full + pad)
+            bar = self._tqdm()
+            width = shutil.get_terminal_size((100, 24)).columns - 1
+            bar.ncols = width
+            bar.bar_format = self.bar_format(width, now)
+            bar.n = self.env_steps
+            bar.refresh()
         else:
             self.stream.write(self.line() + "\n")
-        self.stream.flush()
+            self.stream.flush()
+
+    def _tqdm(self) -> Any:
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(
+                total=self.total or None,
+                initial=self.env_steps,
+                file=self.stream,
+                desc=self.desc,
+                mininterval=0,
+                miniters=0,
+                leave=True,
+                unit=" steps",
+                ascii=None,
+            )
+        return self._bar
+
+    def bar_format(self, width: int, now: float | None = None) -> str:
+        """A tqdm ``bar_format`` whose text fits ``width`` columns with the ETA kept.
+
+        The bar gets the room left (tqdm fills ``{bar}`` to the width); it goes when fewer
+        than 10 columns are left for it, after the extras (upd/s, reward, steps/s) went.
+        """
+        now = self._clock() if now is None else now
+        eta, extras = self._tty_parts(now)
+        if self.total:
+            count = f"{self.env_steps}/{self.total}"
+            head = f"{self.desc} {{percentage:3.0f}}%"
+        else:
+            count = f"{self.env_steps} steps"
+            head = self.desc
+        width = max(int(width), 1)
+        min_bar = 10 if self.total else 0
+        for keep in range(len(extras), -1, -1):
+            tail = " | ".join([f"{count} {eta}", *extras[:keep]])
+            fixed = len(head.replace("{percentage:3.0f}", "100")) + len(tail) + 4  # "|" "| " " "
+            if fixed + min_bar <= width:
+                if self.total:
+                    return f"{head}|{{bar}}| {_escape(tail)}"
+                return f"{head} {_escape(tail)}"
+        # Too narrow for a bar: the ETA first, then what fits of the rest.
+        return _escape(f"{eta} {count}")
 
     def _tty_text(self, now: float) -> str:
-        """A compact one-line bar that fits the terminal (a wrapped line cannot be redrawn)."""
-        steps_s, updates_s = self.rates()
-        reward = self.mean_reward()
-        parts = [self.desc + " " + self._bar().rstrip()]
-        if self.total:
-            parts.append(f"{100.0 * self.env_steps / self.total:5.1f}% {self.env_steps}/{self.total}")
-        else:
-            parts.append(f"{self.env_steps} steps")
-        parts.append(f"{_fmt_rate(steps_s)} steps/s")
-        parts.append(f"{_fmt_rate(updates_s)} upd/s")
-        parts.append("reward " + ("-" if math.isnan(reward) else f"{reward:+.2f}"))
-        if self.total and math.isfinite(steps_s) and steps_s > 0:
-            parts.append("eta " + format_duration(max(self.total - self.env_steps, 0) / steps_s))
-        else:
-            parts.append("elapsed " + format_duration(now - self._start))
-        text = " | ".join(parts)
+        """The bar's current text, as tqdm draws it (for tests and ``line`` readers)."""
+        from tqdm import tqdm
+
         width = shutil.get_terminal_size((100, 24)).columns - 1
-        return text[:width]
+        return tqdm.format_meter(
+            self.env_steps, self.total or None, now - self._start, ncols=width, prefix=self.desc,
+            bar_format=self.bar_format(width, now),
+        )
+
+
+def _escape(text: str) -> str:
+    return text.replace("{", "{{").replace("}", "}}")

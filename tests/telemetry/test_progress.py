@@ -56,8 +56,24 @@ def test_bar_redraws_in_place_on_a_tty() -> None:
     assert text.count("\r") >= 4
     assert "eval: +3.0\n" in text
     assert text.endswith("\n")
-    assert "[####################]" in text  # 200/200
+    assert "100%" in text and "200/200" in text
     assert "reward +2.00" in text
+
+
+@pytest.mark.parametrize("columns", [16, 24, 32, 40, 50, 60, 80, 100, 120, 160, 240])
+def test_bar_fits_the_terminal_and_keeps_the_eta(monkeypatch, columns: int) -> None:
+    monkeypatch.setenv("COLUMNS", str(columns))
+    monkeypatch.setenv("LINES", "24")
+    clock = Clock()
+    p = Progress(2_000_000, stream=FakeTTY(), clock=clock, desc="baseline__noisy-apex2__0")
+    for i in range(1, 6):
+        clock.t += 1
+        p.update(i * 40_000, i * 300, reward=-12.5)
+    text = p._tty_text(clock.t)
+    assert len(text) <= columns - 1
+    assert "eta 45s" in text  # 1.8M steps left at 40k steps/s
+    if columns >= 100:
+        assert "steps/s" in text and "reward -12.50" in text
 
 
 def test_rates_follow_the_recent_speed() -> None:
