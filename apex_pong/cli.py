@@ -1,4 +1,4 @@
-"""`apex-pong`: train, eval, bench.
+"""`apex-pong`: train, eval, export and benchmark Ape-X DQN / noisy-net agents on a refractive Pong.
 
 Bad input (unknown values, negative counts, a missing or corrupt checkpoint, an unreachable Ray
 or Redis address) ends with one line on stderr and exit status 2; nothing on disk is touched.
@@ -15,7 +15,42 @@ import sys
 from dataclasses import fields
 from typing import Any
 
-from apex_pong.config import TrainConfig
+from apex_pong import __version__
+from apex_pong.config import ALGOS, DEVICES, EPSILON_SCHEDULES, OBS_TYPES, PIN_MODES, PRECISIONS, TrainConfig
+
+# Settings with a fixed set of values: --help shows them as {a,b} and argparse refuses others.
+CHOICES: dict[str, tuple[str, ...]] = {
+    "algo": ALGOS,
+    "obs": OBS_TYPES,
+    "epsilon_schedule": EPSILON_SCHEDULES,
+    "device": DEVICES,
+    "precision": PRECISIONS,
+    "pin_cpus": PIN_MODES,
+}
+
+EXAMPLES = {
+    "train": """examples:
+  apex-pong train --algo noisy --num-actors 2 --obs state --env-steps 200000
+  apex-pong train --num-actors 0 --env-preset changing --seed 1 --run-dir runs/mine
+  apex-pong train --config my.toml --lr 3e-4
+  apex-pong train --resume runs/mine --env-steps 400000
+  apex-pong train --json ... > summary.json     # the summary as JSON on stdout""",
+    "eval": """examples:
+  apex-pong eval --checkpoint runs/mine --episodes 10
+  apex-pong eval --checkpoint runs/mine/checkpoint.pt --env-preset changing --json
+  apex-pong eval --checkpoint runs/mine --video game.gif""",
+    "bench": """examples:
+  apex-pong bench env --json
+  apex-pong bench policy --json
+  apex-pong bench learner -- --help""",
+}
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the examples' line breaks; wider option column."""
+
+    def __init__(self, prog: str) -> None:
+        super().__init__(prog, max_help_position=32)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,9 +81,21 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         group = groups.get(group_name) or groups.setdefault(group_name, parser.add_argument_group(group_name))
         flag = "--" + f.name.replace("_", "-")
         shown = f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
-        help_text = f"{f.metadata['help']} (default: {shown})"
+        if isinstance(shown, bool):
+            shown = "on" if shown else "off"
+        elif isinstance(shown, list):
+            shown = ",".join(str(v) for v in shown)
+        help_text = f.metadata["help"]
+        if "default" not in help_text:  # say the default once
+            help_text += f" (default: {'unset' if shown is None else shown})"
         kw: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text}
-        if f.type == "bool":
+        if f.name in CHOICES:
+            group.add_argument(flag, type=str, choices=CHOICES[f.name], **kw)
+        elif f.name == "env_preset":
+            from apex_pong.envs import ENV_PRESETS
+
+            group.add_argument(flag, type=str, choices=tuple(ENV_PRESETS), **kw)
+        elif f.type == "bool":
             group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
         elif f.name == "hidden":
             group.add_argument(flag, type=_parse_hidden, metavar="N,N", **kw)
@@ -61,17 +108,39 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="apex-pong", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="apex-pong",
+        description=__doc__.splitlines()[0].strip("`").replace("apex-pong`: ", ""),
+        epilog="examples:\n  apex-pong train --algo noisy --num-actors 2 --env-steps 200000\n"
+        "  apex-pong eval --checkpoint runs/<run> --video game.gif\n"
+        "  apex-pong export --checkpoint runs/<run> --format onnx --out policy.onnx\n"
+        "  apex-pong <command> --help",
+        formatter_class=_Formatter,
+    )
+    parser.add_argument("--version", action="version", version=f"apex-pong {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     train = sub.add_parser(
-        "train", help="train DQN or noisy-net, sequential (--num-actors 0) or Ape-X on Ray"
+        "train",
+        help="train DQN or noisy-net, sequential (--num-actors 0) or Ape-X on Ray",
+        description="Train one run. Every setting below is also a key of the --config TOML file.",
+        epilog=EXAMPLES["train"],
+        formatter_class=_Formatter,
     )
     train.add_argument("--config", metavar="FILE.toml", help="settings file; CLI flags override it")
     train.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
+    train.add_argument(
+        "--json", action="store_true", help="print the summary as JSON on stdout (default: a short text)"
+    )
     _add_config_flags(train)
 
-    ev = sub.add_parser("eval", help="greedy evaluation of a checkpoint")
+    ev = sub.add_parser(
+        "eval",
+        help="greedy evaluation of a checkpoint",
+        description="Play greedy games with a checkpoint (noisy nets on their mean weights).",
+        epilog=EXAMPLES["eval"],
+        formatter_class=_Formatter,
+    )
     ev.add_argument("--checkpoint", required=True, metavar="PATH", help="checkpoint.pt or a run directory")
     ev.add_argument("--env-preset", default=None, help="evaluate on another preset (default: the run's)")
     ev.add_argument("--refraction-speed", type=float, default=None, help="override the layer speed ratio")
@@ -81,8 +150,17 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", action="store_true", help="print the result as JSON")
     ev.add_argument("--video", metavar="FILE", help="also record one game as GIF or MP4 (by suffix)")
 
-    bench = sub.add_parser("bench", help="benchmarks (JSON figures, each with its same-run baseline)")
-    bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer"])
+    from apex_pong import export
+
+    export.add_parser(sub, formatter_class=_Formatter)
+
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks (JSON figures, each with its same-run baseline)",
+        epilog=EXAMPLES["bench"],
+        formatter_class=_Formatter,
+    )
+    bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer", "policy"])
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
     return parser
 
@@ -100,7 +178,12 @@ def _train(args: argparse.Namespace) -> int:
     print(f"apex-pong: run directory {run.path}", file=sys.stderr)
     summary = run_training(cfg, run, payload)
     summary.pop("run_dir", None)
-    print(json.dumps(summary, sort_keys=True))
+    if args.json:
+        print(json.dumps(summary, sort_keys=True))
+    else:
+        from apex_pong.training.report import summary_text
+
+        print(summary_text(summary, run.path, cfg))
     return 1 if summary.get("error") else 0
 
 
@@ -157,6 +240,8 @@ def _bench(args: argparse.Namespace) -> int:
         from apex_pong.bench.replay_bench import main as bench_main
     elif args.which == "trainer":
         from apex_pong.bench.trainer_bench import main as bench_main
+    elif args.which == "policy":
+        from apex_pong.bench.policy_bench import main as bench_main
     else:
         from apex_pong.bench.actors_bench import main as bench_main
     return int(bench_main(rest) or 0)
@@ -170,6 +255,13 @@ def main(argv: list[str] | None = None) -> int:
             return _train(args)
         if args.command == "eval":
             return _eval(args)
+        if args.command == "export":
+            from apex_pong import export
+
+            try:
+                return export.run(args)
+            except ValueError as exc:
+                raise CliError(str(exc)) from None
         return _bench(args)
     except CliError as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

@@ -141,6 +141,9 @@ class TrainConfig:
     eval_interval: int = _f(50_000, "env steps between greedy evaluations (0: only at the end)", "run")
     eval_episodes: int = _f(5, "games per greedy evaluation", "run")
     checkpoint_interval: int = _f(50_000, "env steps between checkpoints", "run")
+    log_interval: int = _f(
+        5_000, "env steps between rows of metrics.csv and TensorBoard scalars in the run directory", "run"
+    )
     metrics_port: int = _f(8000, "Prometheus exporter port (0: off)", "run")
     metrics_host: str = _f("127.0.0.1", "Prometheus exporter address", "run")
     progress: bool = _f(True, "progress bar on a terminal (a log line otherwise)", "run")
@@ -182,6 +185,7 @@ class TrainConfig:
         _int_at_least("eval_interval", self.eval_interval, 0)
         _int_at_least("eval_episodes", self.eval_episodes, 0)
         _int_at_least("checkpoint_interval", self.checkpoint_interval, 1)
+        _int_at_least("log_interval", self.log_interval, 1)
         _int_at_least("torch_threads", self.torch_threads, 0)
         _int_at_least("seed", self.seed, 0)
         if not isinstance(self.metrics_port, int) or not 0 <= self.metrics_port <= 65535:

@@ -400,6 +400,7 @@ class _Runner:
             return
         reward = self.last_eval["mean_reward"]
         at = self.last_eval["env_steps"]
+        self.run_log.eval(at, self.wall(), self.last_eval, int(self.last_eval["weights_version"]))
         self.progress.write(f"eval at {at} env steps: mean reward {reward:+.2f}")
 
     # ------------------------------------------------------------------ chunks
@@ -544,6 +545,14 @@ class _Runner:
             key: sum(int(st[key]) for st in shard_stats) for key in ("size", "inserts", "samples")
         }
         m.replay(self.replay_totals["size"], self.replay_totals["inserts"], self.replay_totals["samples"])
+        if self.run_log.due(self.env_steps):
+            epsilons = [s.epsilon for s in self.slots if s.env_steps]
+            self.run_log.metrics(
+                self.env_steps, self.wall(), self.learner_updates, loss=learner_stats.get("loss"),
+                q_mean=learner_stats.get("q_mean"), grad_norm=learner_stats.get("grad_norm"),
+                noisy_sigma=learner_stats.get("noisy_sigma"), replay_size=self.replay_totals["size"],
+                epsilon=float(np.mean(epsilons)) if epsilons else None,
+            )  # fmt: skip
         self.progress.update(self.env_steps, self.learner_updates, self.run_dir.avg_reward_10)
 
     # ------------------------------------------------------------------ main loop
@@ -593,6 +602,7 @@ class _Runner:
 
         from apex_pong.store import open_store
         from apex_pong.telemetry.progress import Progress
+        from apex_pong.training.runlog import RunLog
         from apex_pong.training.sequential import _StopFlag, open_metrics
 
         cfg = self.cfg
@@ -600,6 +610,7 @@ class _Runner:
         self.store = open_store(cfg, self.run_dir.path.name)  # None without --redis-url
         self.run_dir.store = self.store
         self.progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=self.env_steps)
+        self.run_log = RunLog.for_run(self.run_dir.path, cfg, self.resume)  # metrics/evals.csv, TensorBoard
         self._stats_refs: list[Any] | None = None
         self._next_poll = 0.0
         self.learner_stats: dict[str, Any] = {}
@@ -628,6 +639,8 @@ class _Runner:
             last = self.last_eval
             if cfg.eval_episodes and (last is None or last.get("env_steps") != self.env_steps):
                 self.last_eval = self._evaluate()
+                if self.last_eval is not None:
+                    self.run_log.eval(self.env_steps, self.wall(), self.last_eval, self.learner_updates)
         except RunFailed as exc:
             self.error = str(exc)
             interrupted = True
@@ -641,6 +654,7 @@ class _Runner:
                 self._eval_future.cancel()
             self._eval_pool.shutdown(wait=True)
             self.progress.close()
+            self.run_log.close()
             self._teardown()
         self.run_dir.flush()
         if not keep_checkpoint:

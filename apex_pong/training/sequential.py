@@ -34,6 +34,7 @@ from apex_pong.telemetry.metrics import Metrics
 from apex_pong.telemetry.progress import Progress
 from apex_pong.training.evaluate import evaluate
 from apex_pong.training.rundir import RunDir, save_checkpoint
+from apex_pong.training.runlog import RunLog
 
 
 def learner_threads(cfg: TrainConfig) -> int:
@@ -156,6 +157,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     store = open_store(cfg, run.path.name)  # None without --redis-url
     run.store = store
     progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=env_steps)
+    run_log = RunLog.for_run(run.path, cfg, resume)  # metrics.csv, evals.csv, TensorBoard
     obs, info = venv.reset(seed=cfg.seed + 1000 * seed_offset)
     adder.reset(obs)
     ep_reward = np.zeros(cfg.envs, dtype=np.float64)
@@ -234,6 +236,12 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                 if cfg.algo == "noisy":
                     metrics.noisy_sigma(learner.noisy_sigma_mean())
                 progress.update(env_steps, learner.num_updates, run.avg_reward_10)
+            if run_log.due(env_steps):
+                run_log.metrics(
+                    env_steps, wall(), learner.num_updates, loss=stats.get("loss"),
+                    q_mean=stats.get("q_mean"), grad_norm=stats.get("grad_norm"),
+                    noisy_sigma=learner.noisy_sigma_mean(), epsilon=epsilon, replay_size=len(replay),
+                )  # fmt: skip
             if env_steps >= next_eval:
                 next_eval += cfg.eval_interval
                 last_eval = evaluate(
@@ -244,6 +252,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                     device=learner.device,
                 )
                 last_eval["env_steps"] = env_steps
+                run_log.eval(env_steps, wall(), last_eval, learner.num_updates)
                 progress.write(f"eval at {env_steps} env steps: mean reward {last_eval['mean_reward']:+.2f}")
             if env_steps >= next_ckpt:
                 next_ckpt += cfg.checkpoint_interval
@@ -256,6 +265,8 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         last_eval = evaluate(
             learner.online, env_kwargs, cfg.eval_episodes, seed=cfg.seed + 10_000, device=learner.device
         )
+        run_log.eval(env_steps, wall(), last_eval, learner.num_updates)
+    run_log.close()
     run.flush()
     checkpoint()
     summary = {

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
 import pytest
 
+import apex_pong
 from apex_pong.cli import main
 from apex_pong.training.rundir import load_checkpoint, read_episodes
 
@@ -31,7 +33,8 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 def test_train_tiny_writes_the_run_directory(tmp_path, capsys, algo, obs):
     run_dir = tmp_path / "run"
     extra = ["--max-episode-steps", "150"] if obs == "pixels" else []
-    assert main(["train", "--algo", algo, "--obs", obs, "--run-dir", str(run_dir), *TINY, *extra]) == 0
+    argv = ["train", "--algo", algo, "--obs", obs, "--run-dir", str(run_dir), "--json", *TINY, *extra]
+    assert main(argv) == 0
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary == json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["env_steps"] >= 400 and summary["learner_updates"] > 0
@@ -84,7 +87,8 @@ def test_eval_json_and_video(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["train", "--algo", "ppo"], "algo='ppo'"),
+        (["train", "--algo", "ppo"], "invalid choice: 'ppo'"),
+        (["train", "--env-preset", "fast"], "invalid choice: 'fast'"),
         (["train", "--env-steps", "-5"], "env_steps=-5"),
         (["train", "--refraction-speed", "0"], "refraction_speed=0.0"),
         (["train", "--envs", "zero"], "invalid int value"),
@@ -112,3 +116,38 @@ def test_corrupt_checkpoint_and_existing_run_dir(tmp_path):
     proc = run_cli("train", "--run-dir", str(run_dir), *TINY)
     assert proc.returncode == 2 and "already holds a run" in proc.stderr
     assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before
+
+
+def test_train_prints_a_short_summary_for_people(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run_dir), *TINY]) == 0
+    out = capsys.readouterr().out
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert not out.lstrip().startswith("{")
+    lines = out.strip().splitlines()
+    assert 5 <= len(lines) <= 10
+    text = "\n".join(lines)
+    assert f"{summary['env_steps']:,}" in text
+    assert f"{summary['eval']['mean_reward']:+.2f} mean reward over 1 greedy game" in text
+    assert "with exploration (final_avg_reward_10)" in text
+    assert str(run_dir) in text and "episodes.csv" in text and "checkpoint.pt" in text
+
+
+def test_help_shows_choices_defaults_once_an_example_and_the_version(capsys):
+    for command in ("train", "eval", "bench", "export"):
+        with pytest.raises(SystemExit) as exit_info:
+            main([command, "--help"])
+        assert exit_info.value.code == 0
+        text = capsys.readouterr().out
+        assert "examples:\n  apex-pong " + command in text, command
+        if command == "train":
+            assert "--algo {dqn,noisy}" in text
+            assert "--env-preset {baseline,half-speed,double-speed,changing}" in text
+            assert "--obs {state,pixels}" in text
+            options = re.split(r"\n  (?=--)", text)
+            assert all(chunk.count("default") <= 1 for chunk in options)
+            assert "(default: on)" in text and "(default: 256,256)" in text
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"apex-pong {apex_pong.__version__}"

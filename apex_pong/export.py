@@ -1,0 +1,183 @@
+"""`apex-pong export`: a run's greedy policy as one ONNX or TorchScript file, plus its contract.
+
+The exported graph is the plain network of :func:`apex_pong.inference.greedy_network` (noisy
+layers on their mean weights) followed by the argmax: input ``obs`` (a batch, any size), outputs
+``action`` (int64, ``[batch]``) and ``q_values`` (float32, ``[batch, 3]``). Beside ``FILE`` goes
+``FILE.json``: the observation contract (obs type, shape, dtype, scaling, frame stack, action
+meanings, the agent's paddle) and the export's provenance. Both files are written to temporary
+files and renamed; an existing ``FILE`` needs ``--force``.
+
+ONNX goes through ``torch.onnx.export(..., dynamo=True)`` (needs the ``onnx`` and ``onnxscript``
+packages: ``pip install "apex-pong[export]"``); run it with onnxruntime. TorchScript is a
+``torch.jit.trace`` of the same module, loaded with ``torch.jit.load``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMATS = ("onnx", "torchscript")
+EXAMPLES = """examples:
+  apex-pong export --checkpoint runs/mine --format onnx --out policy.onnx
+  apex-pong export --checkpoint runs/mine/checkpoint.pt --format torchscript --out policy.pt
+  python -c "import onnxruntime as ort, numpy as np; s = ort.InferenceSession('policy.onnx'); \\
+      print(s.run(['action'], {'obs': np.zeros((1, 6), np.float32)}))\""""
+
+
+class GreedyModule(torch.nn.Module):
+    """``obs -> (action, q_values)``: the greedy policy as one module (what is exported)."""
+
+    def __init__(self, network: torch.nn.Module) -> None:
+        super().__init__()
+        self.network = network
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        q = self.network(obs)
+        return q.argmax(dim=1), q
+
+
+def _example(policy: Any, batch: int = 2) -> torch.Tensor:
+    dtype = torch.uint8 if policy.obs_type == "pixels" else torch.float32
+    return torch.zeros((batch, *policy.obs_shape), dtype=dtype)
+
+
+@contextlib.contextmanager
+def _quiet_exporter():
+    """The exporters' advice and progress lines are not for this command's users."""
+    names = ("torch.onnx", "torch.export", "torch._dynamo", "onnxscript")
+    loggers = [logging.getLogger(name) for name in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+def _write_onnx(module: GreedyModule, example: torch.Tensor, path: Path) -> None:
+    try:
+        import onnx  # noqa: F401
+        import onnxscript  # noqa: F401
+    except ImportError:
+        raise ValueError(
+            "--format onnx needs the onnx and onnxscript packages; allowed: pip install 'apex-pong[export]'"
+            ", or --format torchscript"
+        ) from None
+    batch = torch.export.Dim("batch", min=1)
+    with _quiet_exporter():
+        program = torch.onnx.export(
+            module,
+            (example,),
+            input_names=["obs"],
+            output_names=["action", "q_values"],
+            dynamic_shapes={"obs": {0: batch}},
+            dynamo=True,
+            external_data=False,
+            verbose=False,
+        )
+        program.save(str(path), external_data=False)
+
+
+def _write_torchscript(module: GreedyModule, example: torch.Tensor, path: Path) -> None:
+    with _quiet_exporter():
+        traced = torch.jit.trace(module, (example,), check_inputs=[(example[:1],)])
+    traced.save(str(path))
+
+
+def export_policy(
+    checkpoint: str | Path, out: str | Path, fmt: str, force: bool = False
+) -> dict[str, Any]:
+    """Write the greedy policy of ``checkpoint`` to ``out`` (and its contract to ``out.json``).
+
+    Returns the contract. Bad input (format, a missing or foreign checkpoint, an existing ``out``
+    without ``force``, a missing output folder) raises ValueError before anything is written.
+    """
+    from apex_pong import __version__
+    from apex_pong.inference import load_policy
+
+    if fmt not in FORMATS:
+        raise ValueError(f"format={fmt!r} is not allowed; allowed: {', '.join(FORMATS)}")
+    out = Path(out)
+    contract_path = out.with_name(out.name + ".json")
+    if not out.parent.is_dir():
+        raise ValueError(f"--out={str(out)!r}: folder {str(out.parent)!r} does not exist")
+    if out.is_dir():
+        raise ValueError(f"--out={str(out)!r} is a folder; allowed: a file name")
+    if out.exists() and not force:
+        raise ValueError(f"--out={str(out)!r} already exists; pass --force to replace it")
+    policy = load_policy(checkpoint, device="cpu")
+    module = GreedyModule(policy.network).eval()
+    module.requires_grad_(False)  # an inference graph: outputs need no autograd history
+    example = _example(policy)
+    contract = {
+        **policy.contract,
+        "format": fmt,
+        "file": out.name,
+        "exported_from": str(checkpoint),
+        "apex_pong_version": __version__,
+        "torch_version": torch.__version__,
+    }
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with torch.no_grad():
+            if fmt == "onnx":
+                _write_onnx(module, example, Path(tmp))
+            else:
+                _write_torchscript(module, example, Path(tmp))
+        from apex_pong.training.rundir import atomic_write_text
+
+        atomic_write_text(contract_path, json.dumps(contract, indent=2, sort_keys=True) + "\n")
+        os.replace(tmp, out)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return contract
+
+
+def add_parser(subparsers: Any, formatter_class: Any = None) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "export",
+        help="write a run's greedy policy as ONNX or TorchScript, with its observation contract",
+        description="Write the greedy policy of a checkpoint (noisy nets on their mean weights) as one "
+        "file, and FILE.json with the observation contract.",
+        epilog=EXAMPLES,
+        **({"formatter_class": formatter_class} if formatter_class else {}),
+    )
+    parser.add_argument(
+        "--checkpoint", required=True, metavar="RUN", help="a run directory or its checkpoint.pt"
+    )
+    parser.add_argument("--format", required=True, choices=FORMATS, help="file format")
+    parser.add_argument(
+        "--out", required=True, metavar="FILE", help="the file to write (FILE.json beside it)"
+    )
+    parser.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    parser.add_argument("--json", action="store_true", help="print the contract as JSON")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """The command; ValueError is the caller's one-line error (exit 2)."""
+    contract = export_policy(args.checkpoint, args.out, args.format, force=args.force)
+    if args.json:
+        print(json.dumps(contract, sort_keys=True))
+    else:
+        size = Path(args.out).stat().st_size
+        print(
+            f"apex-pong: wrote {args.out} ({args.format}, {size / 1024:.0f} KiB; {contract['obs_type']} "
+            f"observations {contract['input_shape']} {contract['dtype']}) and {args.out}.json (its contract)"
+        )
+    return 0

@@ -1,0 +1,180 @@
+"""A trained run's greedy policy, without the trainer: ``load_policy``, its observation contract.
+
+``load_policy("runs/<run>")`` (or a ``checkpoint.pt``) gives a :class:`GreedyPolicy` whose
+``act(obs)`` returns the action with the highest Q-value: one int for one observation, an int64
+array for a batch. It is what ``apex-pong eval`` plays and what ``apex-pong export`` writes out.
+
+Noisy nets act on their mean weights (the noise is for exploration during training; Fortunato et
+al. 2017 evaluate the same way). The policy holds a plain :class:`QNetwork` whose linear layers
+carry the noisy layers' ``mu`` (``weight_mu`` -> ``weight``): the same function as the noisy net
+in eval mode, with half the parameters and no noise buffers, so an exported file is small.
+
+The observation contract (:func:`observation_contract`) is what a receiver must feed: obs type,
+shape, dtype, scaling, the state vector's layout, the frame stack's order, the action meanings and
+which paddle the policy moves (the right one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from apex_pong.agents.networks import QNetwork
+
+__all__ = ["ACTION_MEANINGS", "GreedyPolicy", "load_policy", "observation_contract"]
+
+ACTION_MEANINGS = ("NOOP", "UP", "DOWN")  # apex_pong.envs.pong: NOOP, UP, DOWN = 0, 1, 2
+CONTRACT_VERSION = 1
+
+
+def _mean_weights(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A noisy net's online state dict as a plain net's: ``*_mu`` kept and renamed, sigmas dropped."""
+    out = {}
+    for key, value in state.items():
+        if key.endswith(("_sigma", ".eps_in", ".eps_out")):
+            continue
+        out[key.removesuffix("_mu")] = value
+    return out
+
+
+def greedy_network(learner_state: Mapping[str, Any]) -> QNetwork:
+    """A plain QNetwork (eval mode, CPU) computing the checkpoint's greedy Q-values."""
+    kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in learner_state["network"].items()}
+    kwargs["noisy"] = False
+    net = QNetwork(**kwargs)
+    net.load_state_dict(_mean_weights(learner_state["online"]))
+    return net.eval()
+
+
+def observation_contract(config: Mapping[str, Any], obs_shape: tuple[int, ...]) -> dict[str, Any]:
+    """What a consumer of the policy must feed it and what its outputs mean (a JSON-able dict)."""
+    from apex_pong.envs.pong import STATE_LAYOUT
+
+    obs_type = str(config.get("obs", "state"))
+    contract: dict[str, Any] = {
+        "contract_version": CONTRACT_VERSION,
+        "env_id": "apex_pong/RefractivePong-v0",
+        "obs_type": obs_type,
+        "input_name": "obs",
+        "input_shape": ["batch", *[int(d) for d in obs_shape]],
+        "outputs": {
+            "action": "int64 [batch]: argmax of q_values",
+            "q_values": f"float32 [batch, {len(ACTION_MEANINGS)}]",
+        },
+        "action_meanings": list(ACTION_MEANINGS),
+        "agent_paddle": "right",
+        "greedy": True,
+        "algo": config.get("algo"),
+        "trained_on": {
+            "env_preset": config.get("env_preset"),
+            "points_to_win": config.get("points_to_win"),
+            "refraction_speed": config.get("refraction_speed"),
+        },
+    }
+    if obs_type == "pixels":
+        contract.update(
+            dtype="uint8",
+            scaling="raw 0..255 grey levels; the network divides by 255 itself",
+            frame_stack=int(obs_shape[0]),
+            frame_order="oldest frame first",
+            frame_size=[int(obs_shape[1]), int(obs_shape[2])],
+            frame_content="ball 255, both paddles 170, black background; the layer is not drawn",
+        )
+    else:
+        contract.update(
+            dtype="float32",
+            scaling=(
+                "positions 2x-1 and 2y/aspect_ratio-1 (about [-1, 1]); velocities per step "
+                "divided by max_ball_speed, as the env returns them"
+            ),
+            state_layout=list(STATE_LAYOUT),
+            frame_stack=1,
+        )
+    return contract
+
+
+class GreedyPolicy:
+    """Greedy actions of a trained Q-network (``act``), its Q-values (``q_values``) and contract."""
+
+    def __init__(
+        self,
+        network: QNetwork,
+        config: Mapping[str, Any],
+        device: str | torch.device = "cpu",
+        source: str = "",
+    ) -> None:
+        self.device = torch.device(device)
+        self.network = network.to(self.device).eval()
+        self.config = dict(config)
+        self.obs_shape = tuple(int(d) for d in network.obs_shape)
+        self.num_actions = int(network.num_actions)
+        self.obs_type = "pixels" if network.pixels else "state"
+        self.dtype = np.uint8 if network.pixels else np.float32
+        self.source = source
+        self.contract = observation_contract(self.config, self.obs_shape)
+
+    def _batch(self, obs: Any) -> tuple[torch.Tensor, bool]:
+        arr = np.asarray(obs)
+        if arr.shape == self.obs_shape:
+            arr, single = arr[None], True
+        elif arr.ndim == len(self.obs_shape) + 1 and arr.shape[1:] == self.obs_shape:
+            single = False
+        else:
+            raise ValueError(
+                f"obs shape {arr.shape} is invalid; allowed: {self.obs_shape} (one observation) "
+                f"or (N, {', '.join(str(d) for d in self.obs_shape)}) (a batch)"
+            )
+        if arr.dtype != self.dtype:
+            if self.dtype == np.uint8 and not np.issubdtype(arr.dtype, np.integer):
+                raise ValueError(f"obs dtype {arr.dtype} is invalid; allowed: uint8 pixels (0..255)")
+            arr = arr.astype(self.dtype)
+        return torch.as_tensor(np.ascontiguousarray(arr), device=self.device), single
+
+    @torch.inference_mode()
+    def q_values(self, obs: Any) -> np.ndarray:
+        """Q-values, ``(num_actions,)`` for one observation or ``(N, num_actions)`` for a batch."""
+        x, single = self._batch(obs)
+        q = self.network(x).float().cpu().numpy()
+        return q[0] if single else q
+
+    @torch.inference_mode()
+    def act(self, obs: Any) -> int | np.ndarray:
+        """The greedy action: an int for one observation, an int64 array ``(N,)`` for a batch."""
+        x, single = self._batch(obs)
+        actions = self.network(x).argmax(dim=1).cpu().numpy().astype(np.int64)
+        return int(actions[0]) if single else actions
+
+    def __call__(self, obs: Any) -> int | np.ndarray:
+        return self.act(obs)
+
+    def __repr__(self) -> str:
+        return (
+            f"GreedyPolicy(algo={self.config.get('algo')!r}, obs_type={self.obs_type!r}, "
+            f"obs_shape={self.obs_shape}, source={self.source!r})"
+        )
+
+
+def load_policy(run_dir_or_checkpoint: str | Path, device: str = "cpu") -> GreedyPolicy:
+    """The greedy policy of a run directory or ``checkpoint.pt`` (loaded with ``weights_only=True``).
+
+    ``device``: ``cpu`` (default), ``cuda`` or ``auto``. A missing or foreign file, or a device
+    that is not there, raises ValueError.
+    """
+    from apex_pong.agents import resolve_device
+    from apex_pong.training.rundir import load_checkpoint
+
+    where = resolve_device(device)  # a bad or absent device: ValueError before any file is read
+    payload = load_checkpoint(run_dir_or_checkpoint)
+    try:
+        network = greedy_network(payload["learner"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise ValueError(
+            f"checkpoint {str(run_dir_or_checkpoint)!r} holds no usable network: {str(exc).splitlines()[0]}"
+        ) from None
+    return GreedyPolicy(
+        network, payload["config"], device=where, source=str(run_dir_or_checkpoint)
+    )
