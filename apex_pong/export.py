@@ -98,6 +98,22 @@ def _write_torchscript(module: GreedyModule, example: torch.Tensor, path: Path) 
     traced.save(str(path))
 
 
+def export_policy_module(module: GreedyModule, policy: Any, out: Path, fmt: str) -> None:
+    """Write ``module`` (a :class:`GreedyModule` of ``policy``'s network) as ``fmt`` to ``out``
+    through a temporary file and a rename."""
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with torch.no_grad():
+            if fmt == "onnx":
+                _write_onnx(module, _example(policy), Path(tmp))
+            else:
+                _write_torchscript(module, _example(policy), Path(tmp))
+        os.replace(tmp, out)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
 def export_policy(
     checkpoint: str | Path, out: str | Path, fmt: str, force: bool = False
 ) -> dict[str, Any]:
@@ -108,6 +124,7 @@ def export_policy(
     """
     from apex_pong import __version__
     from apex_pong.inference import load_policy
+    from apex_pong.training.rundir import atomic_write_text
 
     if fmt not in FORMATS:
         raise ValueError(f"format={fmt!r} is not allowed; allowed: {', '.join(FORMATS)}")
@@ -122,7 +139,6 @@ def export_policy(
     policy = load_policy(checkpoint, device="cpu")
     module = GreedyModule(policy.network).eval()
     module.requires_grad_(False)  # an inference graph: outputs need no autograd history
-    example = _example(policy)
     contract = {
         **policy.contract,
         "format": fmt,
@@ -131,20 +147,8 @@ def export_policy(
         "apex_pong_version": __version__,
         "torch_version": torch.__version__,
     }
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with torch.no_grad():
-            if fmt == "onnx":
-                _write_onnx(module, example, Path(tmp))
-            else:
-                _write_torchscript(module, example, Path(tmp))
-        from apex_pong.training.rundir import atomic_write_text
-
-        atomic_write_text(contract_path, json.dumps(contract, indent=2, sort_keys=True) + "\n")
-        os.replace(tmp, out)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    export_policy_module(module, policy, out, fmt)
+    atomic_write_text(contract_path, json.dumps(contract, indent=2, sort_keys=True) + "\n")
     return contract
 
 

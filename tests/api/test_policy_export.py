@@ -182,3 +182,27 @@ def test_the_env_is_registered_on_import():
     env = gym.make("apex_pong/RefractivePong-v0", obs_type="state")
     assert env.observation_space.shape == (6,) and env.action_space.n == 3
     env.close()
+
+
+def test_bench_policy_reports_batch_1_latency_beside_pytorch(noisy_state_run, capsys):
+    from apex_pong.bench.policy_bench import main as bench_main
+
+    assert bench_main(["--checkpoint", noisy_state_run, "--repeats", "20", "--warmup", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["benchmark"] == "policy_latency" and result["batch"] == 1 and result["threads"] == 1
+    state = result["state"]
+    for name in ("torch_module", "load_policy_act", "torchscript", "onnxruntime"):
+        assert 0 < state[name]["min_us"] <= state[name]["median_us"] <= state[name]["p90_us"]
+    assert state["target_us"] == 50.0 and isinstance(state["meets_target"], bool)
+    assert "pixels" not in result
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [(["--repeats", "0"], "repeats=0"), (["--cpu", "4096"], "cpu=4096"), (["--obs", "rgb"], "invalid choice"),
+     (["--checkpoint", "/nonexistent/run"], "does not exist")],
+)  # fmt: skip
+def test_bench_policy_bad_input(capsys, args, message):
+    code, err = run_in_process(capsys, "bench", "policy", *args)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and message in lines[0], err
