@@ -108,23 +108,52 @@ def double_q_loss(
     return LossOutput(loss=loss, td_abs=delta.detach().abs(), q_mean=q_sa.detach().mean())
 
 
+def _rebuild_stacks(
+    batch: Mapping[str, np.ndarray], device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(obs, next_obs)`` uint8 stacks on ``device`` from a batch that carries each frame once.
+
+    On CPU numpy puts the rows back and gathers the stacks (faster than torch's indexing there);
+    on CUDA only the distinct rows travel to the device and are placed there.
+    """
+    from apex_pong.replay.batches import decode_frames
+
+    idx = np.concatenate([np.asarray(batch["obs_idx"]), np.asarray(batch["next_obs_idx"])])
+    b = np.shape(batch["obs_idx"])[0]
+    if device.type == "cuda" and "row_mask" in batch:
+        mask = torch.from_numpy(np.ascontiguousarray(batch["row_mask"], dtype=bool))
+        mask = mask.to(device, non_blocking=True)
+        rows = torch.from_numpy(np.array(batch["frame_rows"], dtype=np.uint8)).to(device, non_blocking=True)
+        frames = torch.zeros((mask.numel(), rows.shape[1]), dtype=torch.uint8, device=device)
+        frames[mask.view(-1)] = rows
+        frames = frames.view(*mask.shape, rows.shape[1])
+        stacks = frames[torch.from_numpy(idx.astype(np.int64)).to(device, non_blocking=True)]
+    else:
+        frames = decode_frames(batch)
+        stacks = torch.from_numpy(frames[idx]).to(device, non_blocking=device.type == "cuda")
+    return stacks[:b], stacks[b:]
+
+
 def batch_tensors(
     batch: Mapping[str, np.ndarray], device: torch.device | str = "cpu"
 ) -> dict[str, torch.Tensor]:
     """Torch views of a batch: ``obs``, ``next_obs`` (uint8 pixels stay uint8), ``action``, ``reward``,
     ``discount`` and, if present, ``weights``. Accepts the sampled format (full ``obs``/``next_obs``)
     or the replay wire format for pixels (``frames`` + ``obs_idx``/``next_obs_idx``)."""
-    if "obs" in batch:
-        obs, next_obs = batch["obs"], batch["next_obs"]
-    elif "frames" in batch:
-        frames = batch["frames"]
-        obs, next_obs = frames[batch["obs_idx"]], frames[batch["next_obs_idx"]]
-    else:
-        raise ValueError(
-            f"batch keys {sorted(batch)} are invalid; allowed: 'obs'/'next_obs' or 'frames'/'obs_idx'"
-        )
     device = torch.device(device)
     nb = device.type == "cuda"
+    stacks: tuple[torch.Tensor, torch.Tensor] | None = None
+    if "obs" in batch:
+        obs, next_obs = batch["obs"], batch["next_obs"]
+    elif "frames" in batch or "row_mask" in batch:
+        # Each distinct frame once: the stacks are rebuilt here, on the learner's device.
+        stacks = _rebuild_stacks(batch, device)
+        obs = next_obs = None
+    else:
+        raise ValueError(
+            f"batch keys {sorted(batch)} are invalid; allowed: 'obs'/'next_obs', 'frames'/'obs_idx' "
+            "or 'frame_rows'/'row_mask'/'obs_idx'"
+        )
 
     def tensor(a: np.ndarray, dtype: type | None = None) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a, dtype=dtype)).to(device, non_blocking=nb)
@@ -135,8 +164,8 @@ def batch_tensors(
         if read_only:  # replay and msgpack hand out read-only arrays; the learner only reads them
             warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
         out = {
-            "obs": tensor(obs),
-            "next_obs": tensor(next_obs),
+            "obs": tensor(obs) if stacks is None else stacks[0],
+            "next_obs": tensor(next_obs) if stacks is None else stacks[1],
             "action": tensor(batch["action"], np.int64),
             "reward": tensor(batch["reward"], np.float32),
             "discount": tensor(batch["discount"], np.float32),

@@ -46,6 +46,7 @@ import torch
 from apex_pong.agents import Policy, apex_epsilons
 from apex_pong.config import TrainConfig, config_from_dict
 from apex_pong.replay import NStepAdder, batch_size, concat_batches
+from apex_pong.replay.batches import FrameSender
 from apex_pong.replay.wire import pack_batch
 
 __all__ = [
@@ -147,6 +148,8 @@ class ActorCore:
         self.ep_reward = np.zeros(self.num_envs, dtype=np.float64)
         self.ep_length = np.zeros(self.num_envs, dtype=np.int64)
         self._pending: list[dict[str, np.ndarray]] = []
+        # Pixels: each frame goes to the shard once; later batches name it by id.
+        self.frame_sender = FrameSender()
         self._pending_n = 0
         self.max_batch = MAX_BATCH_FACTOR * cfg.actor_batch
         self.batch_target = int(cfg.actor_batch)  # grows and shrinks with the Ray share
@@ -174,8 +177,10 @@ class ActorCore:
         self._pending = []
         self._pending_n = 0
         batch["priority"] = self.policy.initial_priorities(batch)
+        n = batch_size(batch)
+        batch = self.frame_sender.strip(batch)  # after the priorities: they need every frame
         transport.send(batch)
-        self.transitions_sent += batch_size(batch)
+        self.transitions_sent += n
         self.batches_sent += 1
 
     def flush(self, transport: ActorTransport) -> None:

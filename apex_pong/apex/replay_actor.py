@@ -16,14 +16,15 @@ Calls (all return at once; nothing here blocks):
   so an actor need not wait for each answer: it reads one in a while (Ray's per-call cost falls
   by half when the results of most calls are never fetched, measured on this machine).
 - ``parked() -> int``: stores what the limiter now allows; returns the transitions still parked.
-- ``sample(batch_size, beta_progress, indices, priorities) -> dict | None``: a sampled batch,
-  or None while the replay is below its minimum size or the learner is too far ahead (the
+- ``sample(batch_size, beta_progress, indices, priorities) -> dict | None``: a sampled batch
+  (pixels: the sampled frames format, each distinct frame once, as non-zero rows), or None
+  while the replay is below its minimum size or the learner is too far ahead (the
   learner asks again); the learner's previous priorities for this shard ride along.
 - ``update_priorities(indices, priorities) -> int``: new |TD| of sampled transitions; updates
   for transitions evicted since they were sampled are dropped by the buffer (insert ids).
 - ``stats() -> dict``: the buffer's counters plus the limiter's refusals.
 
-A sample's arrays are the buffer's preallocated ones (overwritten by the next sample); Ray
+A state sample's arrays are the buffer's preallocated ones (overwritten by the next sample); Ray
 serialises a method's return value before it runs the next call of this (single-threaded)
 actor, so no copy is made here.
 """
@@ -99,6 +100,7 @@ class ReplayShard:
             frame_stack=cfg.frame_stack,
         )
         self.limiter = make_shard_limiter(cfg)
+        self._pixels = cfg.obs == "pixels"
         self.refused_inserts = 0  # adds that had to be parked
         self.refused_samples = 0
         self._parked: collections.deque[Mapping[str, np.ndarray]] = collections.deque()
@@ -150,7 +152,8 @@ class ReplayShard:
             return None
         if beta_progress is not None:
             self.replay.set_beta_progress(beta_progress)
-        out = self.replay.sample(batch_size)
+        # Pixels go in the frames format (each distinct frame once); the learner rebuilds the stacks.
+        out = self.replay.sample_frames(batch_size) if self._pixels else self.replay.sample(batch_size)
         self._store_parked()  # the samples just taken may let parked batches in
         return out
 

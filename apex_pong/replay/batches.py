@@ -2,7 +2,8 @@
 
 This module owns operations on batches outside a buffer: merging the per-step batches of an
 :class:`~apex_pong.replay.NStepAdder` into one call's worth (Ape-X actors send ~50 transitions
-at a time), and decoding pixel batches into full stacks.
+at a time), decoding pixel batches into full stacks, and :class:`FrameSender`, which lets an
+actor send each new frame once (later batches name the frames it sent before by id).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["batch_size", "concat_batches", "decode_pixels"]
+__all__ = ["FrameSender", "batch_size", "concat_batches", "decode_frames", "decode_pixels"]
 
 
 def batch_size(batch: Mapping[str, np.ndarray]) -> int:
@@ -63,7 +64,82 @@ def concat_batches(batches: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.
     return out
 
 
-def decode_pixels(batch: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Full ``(obs, next_obs)`` stacks ``(B, S, H, W)`` of a pixel wire batch."""
+def decode_frames(batch: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The frames ``(F, H, W)`` uint8 of a pixel batch: ``frames`` of the wire format, or the rows
+    of the sampled frames format (``frame_rows`` + ``row_mask``) put back in place."""
+    if "row_mask" in batch:
+        mask = np.asarray(batch["row_mask"], dtype=bool)
+        rows = np.asarray(batch["frame_rows"])
+        if rows.ndim != 2 or rows.shape[0] != int(mask.sum()):
+            raise ValueError(
+                f"batch['frame_rows'] has shape {rows.shape}; allowed: ({int(mask.sum())}, W), one row per "
+                "True of row_mask"
+            )
+        frames = np.zeros((mask.size, rows.shape[1]), dtype=np.uint8)
+        frames[mask.reshape(-1)] = rows
+        return frames.reshape(*mask.shape, rows.shape[1])
     frames = np.asarray(batch["frames"])
+    if "frame_ids" in batch and np.shape(batch["frame_ids"])[0] != frames.shape[0]:
+        raise ValueError(
+            "the batch names frames sent in earlier batches (frame_ids longer than frames)"
+            "; allowed: a self-contained batch (only a replay storage holding its stream decodes it)"
+        )
+    return frames
+
+
+def decode_pixels(batch: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Full ``(obs, next_obs)`` stacks ``(B, S, H, W)`` of a pixel batch (wire or sampled frames format)."""
+    frames = decode_frames(batch)
     return frames[np.asarray(batch["obs_idx"])], frames[np.asarray(batch["next_obs_idx"])]
+
+
+class FrameSender:
+    """Strips from a producer's pixel batches the frames it already sent (one replay, in order).
+
+    ``strip(batch)`` keeps the frames whose ``frame_ids`` were not sent before in ``frames`` (first)
+    and lists the others after them in ``frame_ids`` only (references); ``obs_idx`` /
+    ``next_obs_idx`` are renumbered to match. The receiving storage looks references up in its
+    table of the stream (:class:`~apex_pong.replay.storage.PixelStorage`) and drops a transition
+    whose referenced frame it no longer holds (counted in ``transitions_dropped``), so a wrong
+    guess here costs data, never correctness. A new ``stream`` forgets what was sent.
+
+    ``window`` must not exceed the storage's ``stream_window`` (both 16384 by default).
+    """
+
+    def __init__(self, window: int = 16384) -> None:
+        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+            raise ValueError(f"window={window!r} is out of range; allowed: an integer >= 1")
+        self.window = window
+        self._sent = np.full(window, -1, dtype=np.int64)
+        self._stream: int | None = None
+        self.frames_carried = 0
+        self.frames_referenced = 0
+
+    def strip(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if "frames" not in batch or "frame_ids" not in batch or "stream" not in batch:
+            return batch
+        ids = np.asarray(batch["frame_ids"], dtype=np.int64)
+        frames = np.asarray(batch["frames"])
+        if ids.shape[0] != frames.shape[0]:
+            return batch  # already stripped
+        stream = int(np.asarray(batch["stream"]).reshape(-1)[0])
+        if stream != self._stream:
+            self._sent.fill(-1)
+            self._stream = stream
+        pos = ids % self.window
+        known = self._sent[pos] == ids
+        self._sent[pos] = ids
+        n_new = int(ids.size - known.sum())
+        self.frames_carried += n_new
+        self.frames_referenced += int(ids.size) - n_new
+        if n_new == ids.size:
+            return batch
+        order = np.concatenate([np.flatnonzero(~known), np.flatnonzero(known)])
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        out = dict(batch)
+        out["frames"] = frames[order[:n_new]]
+        out["frame_ids"] = ids[order]
+        out["obs_idx"] = rank[np.asarray(batch["obs_idx"])].astype(np.int32)
+        out["next_obs_idx"] = rank[np.asarray(batch["next_obs_idx"])].astype(np.int32)
+        return out

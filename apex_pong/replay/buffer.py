@@ -113,6 +113,7 @@ class ReplayBuffer(abc.ABC):
         keeps only its last ``capacity`` rows (the others would be evicted at once).
         """
         size = self.storage.check(batch)
+        batch, size = self.storage.prepare(batch, size)
         priorities = None
         if "priority" in batch:
             priorities = np.asarray(batch["priority"], dtype=np.float64)
@@ -169,6 +170,32 @@ class ReplayBuffer(abc.ABC):
             )
         slots = self._choose(batch_size, out["weights"])
         self.storage.gather(slots, out)
+        np.take(self._ids, slots, out=out["indices"], mode="clip")
+        self._samples += batch_size
+        self._sample_calls += 1
+        return out
+
+    def sample_frames(self, batch_size: int) -> dict[str, np.ndarray]:
+        """Like :meth:`sample`, pixels only, in the sampled *frames* format of docs/internals.md:
+        each distinct frame once (``frame_rows``, ``row_mask``, ``obs_idx``, ``next_obs_idx``)
+        instead of full ``obs`` / ``next_obs`` stacks; fresh arrays every call. What a replay shard
+        sends the Ape-X learner (about a quarter of the bytes of two stacks for Pong frames)."""
+        batch_size = _check_batch_size(batch_size)
+        if not isinstance(self.storage, PixelStorage):
+            raise ValueError(
+                "sample_frames() needs a pixel replay; allowed: obs_type='pixels' (else sample())"
+            )
+        if self._num_live == 0:
+            raise ValueError("cannot sample from an empty replay; allowed: after add() stored transitions")
+        out: dict[str, np.ndarray] = {
+            "action": np.empty(batch_size, dtype=np.int64),
+            "reward": np.empty(batch_size, dtype=np.float32),
+            "discount": np.empty(batch_size, dtype=np.float32),
+            "weights": np.empty(batch_size, dtype=np.float32),
+            "indices": np.empty(batch_size, dtype=np.int64),
+        }
+        slots = self._choose(batch_size, out["weights"])
+        self.storage.gather_frames(slots, out)
         np.take(self._ids, slots, out=out["indices"], mode="clip")
         self._samples += batch_size
         self._sample_calls += 1
@@ -262,6 +289,7 @@ class ReplayBuffer(abc.ABC):
             st["frame_capacity"] = self.storage.frame_capacity
             st["frames_written"] = self.storage.frames_written
             st["frames_reused"] = self.storage.frames_reused
+            st["transitions_dropped"] = self.storage.transitions_dropped
         return st
 
     def __repr__(self) -> str:

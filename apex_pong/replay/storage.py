@@ -77,6 +77,10 @@ class TransitionStorage:
             _column(batch, key, size)
         return size
 
+    def prepare(self, batch: Mapping[str, np.ndarray], size: int) -> tuple[Mapping[str, np.ndarray], int]:
+        """The batch (and its size) as it will be stored: rows it cannot store dropped (none here)."""
+        return batch, size
+
     def write(self, slots: np.ndarray, batch: Mapping[str, np.ndarray], rows: slice) -> None:
         """Store rows ``rows`` of a batch that passed :meth:`check` at ``slots``."""
         for key, dtype in _SCALARS.items():
@@ -182,6 +186,10 @@ class PixelStorage(TransitionStorage):
         self.stream_window = _positive_int("stream_window", stream_window)
         self.max_streams = _positive_int("max_streams", max_streams)
         self.frames = np.zeros((self.frame_capacity, *self.frame_shape), dtype=np.uint8)
+        # Which rows of each stored frame hold a non-zero pixel: a learner batch of frames
+        # (gather_frames) carries only those rows (Pong frames are mostly black).
+        self.row_nz = np.zeros((self.frame_capacity, self.frame_shape[0]), dtype=bool)
+        self.transitions_dropped = 0  # rows of batches whose referenced frames were gone
         # Frame sequence numbers (monotone over the buffer's life); slot = seq % frame_capacity.
         self.obs_seq = np.zeros((self.capacity, self.frame_stack), dtype=np.int64)
         self.next_seq = np.zeros((self.capacity, self.frame_stack), dtype=np.int64)
@@ -227,6 +235,15 @@ class PixelStorage(TransitionStorage):
         num = frames.shape[0]
         if num > self.frame_capacity:
             raise ValueError(f"batch has {num} frames; allowed: at most frame_capacity={self.frame_capacity}")
+        # With references (frame_ids longer than frames) rows may name frames sent earlier.
+        total = num
+        if "frame_ids" in batch:
+            total = int(np.shape(batch["frame_ids"])[0]) if np.ndim(batch["frame_ids"]) == 1 else -1
+            if total < num:
+                ids = np.asarray(batch["frame_ids"])
+                raise ValueError(
+                    f"batch['frame_ids'] is {ids.dtype} {ids.shape}; allowed: integer (F,) with F >= {num}"
+                )
         for key in ("obs_idx", "next_obs_idx"):
             if key not in batch:
                 raise ValueError(
@@ -238,34 +255,73 @@ class PixelStorage(TransitionStorage):
                     f"batch[{key!r}] is {idx.dtype} {idx.shape}"
                     f"; allowed: integer ({size}, {self.frame_stack})"
                 )
-            if idx.size and (idx.min() < 0 or idx.max() >= num):
+            if idx.size and (idx.min() < 0 or idx.max() >= total):
                 raise ValueError(
-                    f"batch[{key!r}] holds rows outside the batch's frames; allowed: 0..{num - 1}"
+                    f"batch[{key!r}] holds rows outside the batch's frames; allowed: 0..{total - 1}"
                 )
         if "frame_ids" in batch:
             ids = np.asarray(batch["frame_ids"])
-            if ids.shape != (num,) or not np.issubdtype(ids.dtype, np.integer):
-                raise ValueError(f"batch['frame_ids'] is {ids.dtype} {ids.shape}; allowed: integer ({num},)")
+            if ids.shape != (total,) or not np.issubdtype(ids.dtype, np.integer):
+                raise ValueError(
+                    f"batch['frame_ids'] is {ids.dtype} {ids.shape}; allowed: integer (F,) with F >= {num}"
+                )
             if ids.size and ids.min() < 0:
                 raise ValueError(f"batch['frame_ids'] holds {int(ids.min())}; allowed: ids >= 0")
         return size
 
+    def _known(self, batch: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, tuple] | None:
+        """For a batch with frame ids: (ids, seq of each id this storage holds (-1: not held), table).
+
+        A held frame counts only if it survives this batch's own appends (at most its carried frames).
+        """
+        if "frame_ids" not in batch:
+            return None
+        ids = np.asarray(batch["frame_ids"], dtype=np.int64)
+        stream = int(np.asarray(batch.get("stream", 0)).reshape(-1)[0])
+        table = self._stream_table(stream)
+        known_id, known_seq = table
+        pos = ids % self.stream_window
+        cand = known_seq[pos]
+        carried = int(np.shape(batch["frames"])[0])
+        held = (known_id[pos] == ids) & (cand >= self.frames_written + carried - self.frame_capacity)
+        return ids, np.where(held, cand, -1), table
+
+    def prepare(self, batch: Mapping[str, np.ndarray], size: int) -> tuple[Mapping[str, np.ndarray], int]:
+        """Drop the rows of a batch with references that name frames this storage no longer holds
+        (an evicted stream table or frame); counted in ``transitions_dropped``."""
+        num = int(np.shape(batch["frames"])[0])
+        if "frame_ids" not in batch or np.shape(batch["frame_ids"])[0] == num:
+            return batch, size
+        ids, seq, _ = self._known(batch)
+        missing = np.zeros(ids.shape[0], dtype=bool)
+        missing[num:] = seq[num:] < 0
+        if not missing.any():
+            return batch, size
+        obs_idx, next_idx = np.asarray(batch["obs_idx"]), np.asarray(batch["next_obs_idx"])
+        keep = ~(missing[obs_idx].any(axis=1) | missing[next_idx].any(axis=1))
+        self.transitions_dropped += int(size - keep.sum())
+        out = dict(batch)
+        for key, value in batch.items():
+            if np.ndim(value) and np.shape(value)[0] == size and key not in ("frames", "frame_ids", "stream"):
+                out[key] = np.asarray(value)[keep]
+        return out, int(keep.sum())
+
     def _store_frames(self, batch: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Put the batch's frames into the ring (skipping known ones); their seq numbers ``(F,)``."""
+        """Put the batch's frames into the ring (skipping known ones); the seq numbers ``(F,)`` of
+        every frame its rows name (carried ones, then references)."""
         frames = np.asarray(batch["frames"])
         num = frames.shape[0]
         seq = np.empty(num, dtype=np.int64)
         new = np.ones(num, dtype=bool)
         table = None
-        if "frame_ids" in batch:
-            ids = np.asarray(batch["frame_ids"], dtype=np.int64)
-            stream = int(np.asarray(batch.get("stream", 0)).reshape(-1)[0])
-            table = self._stream_table(stream)
-            known_id, known_seq = table
-            pos = ids % self.stream_window
-            cand = known_seq[pos]
-            # Reuse only frames that survive this batch's own appends (at most `num` of them).
-            new = (known_id[pos] != ids) | (cand < self.frames_written + num - self.frame_capacity)
+        known = self._known(batch)
+        ref_seq = None
+        if known is not None:
+            all_ids, held_seq, table = known
+            ids = all_ids[:num]
+            ref_seq = held_seq[num:]  # prepare() dropped the rows of references not held
+            cand = held_seq[:num]
+            new = cand < 0
             seq[~new] = cand[~new]
         num_new = int(new.sum())
         start = self.frames_written
@@ -278,6 +334,7 @@ class PixelStorage(TransitionStorage):
             self.frames[ring[0] : ring[0] + first] = src[:first]
             if num_new > first:
                 self.frames[: num_new - first] = src[first:]
+            self.row_nz[ring] = src.any(axis=2)
         self.frames_written += num_new
         self.frames_reused += num - num_new
         if table is not None:
@@ -285,6 +342,9 @@ class PixelStorage(TransitionStorage):
             pos = ids[new] % self.stream_window
             known_id[pos] = ids[new]
             known_seq[pos] = seq[new]
+        if ref_seq is not None and ref_seq.size:
+            self.frames_reused += int(ref_seq.size)
+            seq = np.concatenate([seq, ref_seq])
         return seq
 
     def write(self, slots: np.ndarray, batch: Mapping[str, np.ndarray], rows: slice) -> None:
@@ -311,6 +371,28 @@ class PixelStorage(TransitionStorage):
         still = live & ~dead
         self._lowest_live_seq = int(self.min_seq[still].min()) if still.any() else np.inf
         return np.flatnonzero(dead)
+
+    def gather_frames(self, slots: np.ndarray, out: dict[str, np.ndarray]) -> None:
+        """The sampled *frames* format (docs/internals.md): each distinct frame of the transitions at
+        ``slots`` once, as its non-zero rows: ``frame_rows`` uint8 ``(R, W)``, ``row_mask`` bool
+        ``(F, H)`` (which rows of each frame ``frame_rows`` holds, in order; the others are zero),
+        ``obs_idx`` / ``next_obs_idx`` int32 ``(B, S)`` (frame numbers). :func:`decode_frames`
+        rebuilds the frames."""
+        s = self.frame_stack
+        keys = np.empty((slots.shape[0], 2 * s), dtype=np.int64)
+        np.take(self.obs_seq, slots, axis=0, out=keys[:, :s], mode="clip")
+        np.take(self.next_seq, slots, axis=0, out=keys[:, s:], mode="clip")
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        inverse = inverse.reshape(keys.shape).astype(np.int32)
+        ring = uniq % self.frame_capacity
+        mask = self.row_nz[ring]
+        h, w = self.frame_shape
+        rows = (ring[:, None] * h + np.arange(h))[mask]
+        out["frame_rows"] = self.frames.reshape(-1, w)[rows]
+        out["row_mask"] = mask
+        out["obs_idx"] = np.ascontiguousarray(inverse[:, :s])
+        out["next_obs_idx"] = np.ascontiguousarray(inverse[:, s:])
+        TransitionStorage.gather(self, slots, out)
 
     def gather(self, slots: np.ndarray, out: dict[str, np.ndarray]) -> None:
         if self._seq_buf.shape[0] != slots.shape[0]:
