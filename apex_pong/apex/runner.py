@@ -698,6 +698,10 @@ class _Runner:
             },
             "replay_refused_inserts": sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
             "replay_parked": sum(int(st.get("parked", 0)) for st in self.shard_stats),
+            "replay_frames_written": sum(int(st.get("frames_written", 0)) for st in self.shard_stats),
+            "replay_transitions_dropped": sum(
+                int(st.get("transitions_dropped", 0)) for st in self.shard_stats
+            ),
             "error": self.error,
         }
 
