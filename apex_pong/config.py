@@ -135,6 +135,9 @@ class TrainConfig:
         None, "keep the run's newest weights and episode stream in this Redis (redis://HOST:PORT/DB)", "run"
     )
     precision: str = _f("fp32", "fp32 or bf16 (autocast; channels-last CNN)", "run")
+    compile_learner: bool = _f(
+        False, "torch.compile the learner's networks (autograd path: CNN, bf16); see benchmarks", "run"
+    )
     torch_threads: int = _f(
         0, "torch threads of the learner (0: auto, 1 for state observations, all cores for pixels)", "run"
     )

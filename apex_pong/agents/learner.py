@@ -85,6 +85,8 @@ class DQNLearnerCore:
             (False: always autograd).
         device: 'auto', 'cpu' or 'cuda'.
         precision: 'fp32' or 'bf16'.
+        compile: run the autograd update's forwards through ``torch.compile`` (the networks
+            compiled once, on the first update; the fused MLP path is not affected).
         seed: seeds the network init and the noise (None: torch's global RNG).
     """
 
@@ -106,6 +108,7 @@ class DQNLearnerCore:
         fused_mlp: bool = True,
         device: str = "auto",
         precision: str = "fp32",
+        compile: bool = False,
         seed: int | None = None,
     ) -> None:
         for name, value in (
@@ -164,6 +167,13 @@ class DQNLearnerCore:
             self._fused = FusedMLPUpdate(
                 self.online, self.target, self.optimizer, self.grad_clip, self.huber_delta, self.double_q
             )
+        # torch.compile'd views of the networks (same parameters) for the autograd update.
+        self._fwd_online: torch.nn.Module = self.online
+        self._fwd_target: torch.nn.Module = self.target
+        self.compiled = bool(compile) and self._fused is None
+        if self.compiled:
+            self._fwd_online = torch.compile(self.online, dynamic=False)
+            self._fwd_target = torch.compile(self.target, dynamic=False)
         self.num_updates = 0
         self._weights_cache: tuple[int, dict[str, np.ndarray]] | None = None
 
@@ -216,8 +226,8 @@ class DQNLearnerCore:
         """Loss, backward, clipping and Adam with autograd: ``(loss, q_mean, grad_norm, td_abs)``."""
         with self._autocast():
             out = double_q_loss(
-                self.online,
-                self.target,
+                self._fwd_online,
+                self._fwd_target,
                 t["obs"],
                 t["action"],
                 t["reward"],

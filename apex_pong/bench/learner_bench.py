@@ -16,6 +16,12 @@ in one process and interleaved in rounds (so both see the same machine noise):
 
 Figures are samples (transitions) per second; ``ratio_real_over_bare`` is the median of the
 per-round ratios. Machines are shared and noisy: compare ratios from one run.
+
+``--sweep`` (``run_precision_sweep``) runs, per batch size (32, 64, 256 by default), the bare
+step and the real learner update in fp32 and in bf16 (channels-last CNN, AMX on CPUs that have
+it), all four interleaved in rounds, and reports bf16 over fp32 for both; with ``--compile`` a
+fifth contestant, the bf16 update with ``torch.compile`` (``compile_learner``). The real update
+there learns from the shards' batch format (each distinct frame once, rebuilt by the learner).
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ from torch.nn import functional as F
 from apex_pong.agents import DQNLearnerCore, QNetwork
 from apex_pong.agents.learner import PRECISIONS, resolve_device
 
-__all__ = ["main", "run_learner_benchmark"]
+__all__ = ["main", "run_learner_benchmark", "run_precision_sweep"]
 
 OBS_TYPES = ("pixels", "state")
 NUM_ACTIONS = 3  # Pong: no-op, up, down
@@ -363,6 +369,100 @@ def run_learner_benchmark(
     return result
 
 
+def _median_ratio(a: list[float], b: list[float]) -> float:
+    return round(float(np.median(np.array(a) / np.array(b))), 3)
+
+
+def run_precision_sweep(
+    obs: str = "pixels",
+    batch_sizes: Sequence[int] = (32, 64, 256),
+    seconds: float = 4.0,
+    device: str = "cpu",
+    *,
+    dueling: bool = True,
+    noisy: bool = False,
+    rounds: int = 4,
+    compile: bool = False,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """fp32 against bf16, bare step and real update, interleaved per batch size (see module doc).
+
+    ``seconds`` is each contestant's measuring time per batch size, spread over ``rounds``.
+    """
+    if obs not in OBS_TYPES:
+        raise ValueError(f"obs={obs!r} is invalid; allowed: {', '.join(OBS_TYPES)}")
+    if not batch_sizes or any(int(b) != b or b < 1 for b in batch_sizes):
+        raise ValueError(f"batch_sizes={list(batch_sizes)!r} is invalid; allowed: integers >= 1")
+    if not seconds > 0 or int(rounds) != rounds or rounds < 1:
+        raise ValueError(f"seconds={seconds}, rounds={rounds} are invalid; allowed: > 0 and an integer >= 1")
+    dev = resolve_device(device)
+    shape = _obs_shape(obs)
+    replay = _make_filled_replay(obs, _default_capacity(obs), seed)
+    rng = np.random.default_rng(seed)
+    out: dict[str, Any] = {
+        "benchmark": "learner_sweep",
+        "obs": obs,
+        "device": str(dev),
+        "dueling": dueling,
+        "noisy": noisy,
+        "torch_threads": torch.get_num_threads(),
+        "torch_version": torch.__version__,
+        "rounds": int(rounds),
+        "seconds_each": float(seconds),
+        "batches": {},
+    }
+    for b in batch_sizes:
+        b = int(b)
+        fixed = _random_sampled_batch(obs, b, rng)
+        fns: dict[str, Callable[[], None]] = {}
+        for precision in ("fp32", "bf16"):
+            torch.manual_seed(seed)
+            net = QNetwork(shape, NUM_ACTIONS, noisy=noisy, dueling=dueling).to(dev)
+            if precision == "bf16" and dev.type == "cpu":
+                net.to_channels_last()
+            fns[f"bare_{precision}"] = _bare_step_fn(net, fixed, dev, precision, double_q=False)
+            variants = [(f"real_{precision}", False)]
+            if compile and precision == "bf16":
+                variants.append(("real_bf16_compiled", True))
+            for name, compiled in variants:
+                core = DQNLearnerCore(
+                    shape, NUM_ACTIONS, noisy=noisy, dueling=dueling, device=str(dev),
+                    precision=precision, compile=compiled, seed=seed,
+                )
+
+                def real(core: DQNLearnerCore = core, b: int = b) -> None:
+                    batch = replay.sample_frames(b) if obs == "pixels" else replay.sample(b)
+                    res = core.update(batch)
+                    replay.update_priorities(batch["indices"], res["priorities"])
+
+                fns[name] = real
+        warm_t0 = time.perf_counter()
+        for fn in fns.values():  # warm-up (and compilation) not counted
+            for _ in range(3):
+                fn()
+        warm_s = time.perf_counter() - warm_t0
+        per_round: dict[str, list[float]] = {k: [] for k in fns}
+        for _ in range(int(rounds)):
+            for name, fn in fns.items():
+                steps, elapsed = _time_steps(fn, seconds / rounds, dev)
+                per_round[name].append(steps * b / elapsed)
+        entry: dict[str, Any] = {
+            name: round(float(np.median(v)), 1) for name, v in per_round.items()
+        }
+        entry["warmup_s"] = round(warm_s, 1)
+        entry["bf16_over_fp32_real"] = _median_ratio(per_round["real_bf16"], per_round["real_fp32"])
+        entry["bf16_over_fp32_bare"] = _median_ratio(per_round["bare_bf16"], per_round["bare_fp32"])
+        entry["real_over_bare_fp32"] = _median_ratio(per_round["real_fp32"], per_round["bare_fp32"])
+        entry["real_over_bare_bf16"] = _median_ratio(per_round["real_bf16"], per_round["bare_bf16"])
+        if "real_bf16_compiled" in per_round:
+            entry["compiled_over_eager_bf16"] = _median_ratio(
+                per_round["real_bf16_compiled"], per_round["real_bf16"]
+            )
+        entry["per_round_samples_per_s"] = {k: [round(x, 1) for x in v] for k, v in per_round.items()}
+        out["batches"][str(b)] = entry
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``apex-pong bench learner``: print the figures (JSON with --json, else a short table)."""
     parser = argparse.ArgumentParser(prog="apex-pong bench learner", description=__doc__.splitlines()[0])
@@ -383,8 +483,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--prefetch", action="store_true", help="also time the real path with replay sampling on a thread"
     )
+    parser.add_argument(
+        "--sweep", action="store_true", help="fp32 vs bf16 (bare and real) at --batch-sizes, interleaved"
+    )
+    parser.add_argument("--batch-sizes", default="32,64,256", help="batch sizes of --sweep (comma list)")
+    parser.add_argument("--compile", action="store_true", help="--sweep: also the compiled bf16 update")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
+    if args.sweep:
+        return _main_sweep(args)
     try:
         if args.threads is not None:
             if args.threads < 1:
@@ -435,6 +542,44 @@ def main(argv: Sequence[str] | None = None) -> int:
                 else ""
             )
         )
+    return 0
+
+
+def _main_sweep(args: argparse.Namespace) -> int:
+    try:
+        if args.threads is not None:
+            if args.threads < 1:
+                raise ValueError(f"threads={args.threads} is invalid; allowed: >= 1")
+            torch.set_num_threads(args.threads)
+        try:
+            sizes = [int(x) for x in str(args.batch_sizes).split(",") if x.strip()]
+        except ValueError:
+            raise ValueError(
+                f"batch_sizes={args.batch_sizes!r} is invalid; allowed: e.g. 32,64,256"
+            ) from None
+        from apex_pong.agents import flush_denormals
+
+        flush_denormals()
+        result = run_precision_sweep(
+            obs=args.obs, batch_sizes=sizes, seconds=args.seconds, device=args.device,
+            dueling=args.dueling, noisy=args.noisy, rounds=args.rounds, compile=args.compile,
+        )
+    except ValueError as err:
+        print(f"apex-pong bench learner: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"learner sweep {result['obs']} on {result['device']}, {result['torch_threads']} torch threads")
+    for b, e in result["batches"].items():
+        line = (
+            f"  batch {b:>4}: bare fp32 {e['bare_fp32']:8.1f} bf16 {e['bare_bf16']:8.1f} | "
+            f"real fp32 {e['real_fp32']:8.1f} bf16 {e['real_bf16']:8.1f} samples/s | "
+            f"bf16/fp32 real {e['bf16_over_fp32_real']:.2f} bare {e['bf16_over_fp32_bare']:.2f}"
+        )
+        if "compiled_over_eager_bf16" in e:
+            line += f" | compiled/eager {e['compiled_over_eager_bf16']:.2f}"
+        print(line)
     return 0
 
 

@@ -59,6 +59,7 @@ def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int)
         double_q=cfg.double_q,
         device=str(resolve_device(cfg.device)),
         precision=cfg.precision,
+        compile=cfg.compile_learner,
         seed=cfg.seed,
     )
 
