@@ -106,10 +106,32 @@ class NoisyLinear(nn.Module):
 
 
 def reset_noise(module: nn.Module, generator: torch.Generator | None = None) -> None:
-    """Resample the noise of every :class:`NoisyLinear` inside ``module`` (a no-op if there is none)."""
-    for m in module.modules():
-        if isinstance(m, NoisyLinear):
-            m.reset_noise(generator)
+    """Resample the noise of every :class:`NoisyLinear` inside ``module`` (a no-op if there is none).
+
+    One draw for all layers (``eps_in``, ``eps_out`` of each layer in module order, from one
+    ``randn`` of their total size), ``f`` applied once and the slices copied into the buffers in
+    one foreach copy: about 6 small torch ops per network instead of 6 per layer. Acting resamples
+    the noise at every vector step, so this was most of a noisy actor's extra time over DQN's.
+    """
+    cached = module.__dict__.get("_noisy_buffers")
+    if cached is None:
+        layers = [m for m in module.modules() if isinstance(m, NoisyLinear)]
+        buffers = [b for m in layers for b in (m.eps_in, m.eps_out)]
+        cached = (layers, buffers, [b.numel() for b in buffers])
+        module.__dict__["_noisy_buffers"] = cached
+    layers, buffers, sizes = cached
+    if not buffers:
+        return
+    if buffers[0] is not layers[0].eps_in:  # .to() replaced the buffers: look them up again
+        module.__dict__.pop("_noisy_buffers")
+        reset_noise(module, generator)
+        return
+    with torch.no_grad():
+        flat = torch.randn(sum(sizes), device=buffers[0].device, generator=generator)
+        sign = flat.sign()
+        flat.abs_().sqrt_().mul_(sign)
+        torch._foreach_copy_(buffers, list(flat.split(sizes)))
+
 
 
 def noisy_sigma_mean(module: nn.Module) -> float | None:
