@@ -26,6 +26,7 @@ there learns from the shards' batch format (each distinct frame once, rebuilt by
 
 from __future__ import annotations
 
+import argparse
 import copy
 import json
 import queue
