@@ -86,7 +86,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        if "weights only" not in str(exc).lower():
+        if "unsupported global" not in str(exc).lower():
             raise ValueError(f"checkpoint {str(path)!r} is corrupt or truncated (not a torch file)") from None
         # PyTorch's text here advises loading with weights_only=False, which can run any code the
         # file holds: never repeat that advice.
