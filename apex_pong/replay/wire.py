@@ -22,9 +22,14 @@ from typing import Any
 import msgpack
 import numpy as np
 
-__all__ = ["WIRE_VERSION", "pack_batch", "unpack_batch"]
+__all__ = ["MAX_PACKED_BYTES", "WIRE_VERSION", "pack_batch", "unpack_batch"]
 
 WIRE_VERSION = 1
+# Largest packed batch (or weights document) accepted: far above any real one (a 50-transition
+# pixel batch is about 1 MB; the CNN's weights about 7 MB), far below what would exhaust memory.
+MAX_PACKED_BYTES = 256 << 20
+MAX_ARRAYS = 64
+MAX_DIMS = 8
 _KINDS = frozenset("biuf")  # bool, signed, unsigned, float: nothing that needs pickle
 
 
@@ -51,14 +56,21 @@ def unpack_batch(data: bytes | bytearray | memoryview) -> dict[str, np.ndarray]:
     Raises ValueError on anything else (another version, a dtype that needs pickle, sizes that
     do not match the shapes).
     """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ValueError(f"a packed batch is {type(data).__name__}; allowed: bytes")
+    if len(data) > MAX_PACKED_BYTES:
+        raise ValueError(f"a packed batch of {len(data)} bytes is too large; allowed: <= {MAX_PACKED_BYTES}")
     try:
-        doc = msgpack.unpackb(data, raw=False, use_list=True)
-    except Exception as exc:  # msgpack raises several types for garbage
-        raise ValueError(f"not a packed batch ({type(exc).__name__}: {exc})") from None
+        doc = msgpack.unpackb(data, raw=False, use_list=True, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types for garbage or a truncated document
+        raise ValueError(f"not a packed batch ({type(exc).__name__}: {str(exc)[:100]})") from None
     if not (isinstance(doc, list) and len(doc) == 2 and isinstance(doc[1], list)):
         raise ValueError("not a packed batch; allowed: what pack_batch writes")
-    if doc[0] != WIRE_VERSION:
-        raise ValueError(f"wire version {doc[0]!r} is not supported; allowed: {WIRE_VERSION}")
+    if type(doc[0]) is not int or doc[0] != WIRE_VERSION:
+        shown = doc[0] if type(doc[0]) is int else repr(str(doc[0])[:40])
+        raise ValueError(f"wire version {shown} is not supported; allowed: {WIRE_VERSION}")
+    if len(doc[1]) > MAX_ARRAYS:
+        raise ValueError(f"a packed batch holds {len(doc[1])} arrays; allowed: <= {MAX_ARRAYS}")
     out: dict[str, np.ndarray] = {}
     for entry in doc[1]:
         if not (isinstance(entry, list) and len(entry) == 4):
@@ -66,13 +78,24 @@ def unpack_batch(data: bytes | bytearray | memoryview) -> dict[str, np.ndarray]:
         name, dtype_str, shape, raw = entry
         if not isinstance(name, str) or not isinstance(dtype_str, str) or not isinstance(raw, bytes):
             raise ValueError("a packed array is malformed; allowed: [name, dtype, shape, bytes]")
+        name = name[:100]
         try:
-            dtype = np.dtype(dtype_str)
-        except TypeError:
-            raise ValueError(f"batch[{name!r}] has dtype {dtype_str!r}; allowed: a numpy dtype") from None
+            dtype = np.dtype(dtype_str[:16])
+        except Exception:  # numpy raises TypeError, ValueError and others for a bad dtype text
+            shown = dtype_str[:16]
+            raise ValueError(f"batch[{name!r}] has dtype {shown!r}; allowed: a numpy dtype") from None
         _check_dtype(name, dtype)
-        if not (isinstance(shape, list) and all(isinstance(d, int) and d >= 0 for d in shape)):
-            raise ValueError(f"batch[{name!r}] has shape {shape!r}; allowed: non-negative integers")
+        if not (
+            isinstance(shape, list)
+            and len(shape) <= MAX_DIMS
+            and all(type(d) is int and 0 <= d <= MAX_PACKED_BYTES for d in shape)
+        ):
+            raise ValueError(
+                f"batch[{name!r}] has shape {str(shape)[:60]}; "
+                f"allowed: up to {MAX_DIMS} non-negative integers"
+            )
+        if name in out:
+            raise ValueError(f"batch[{name!r}] is given twice; allowed: each array once")
         count = math.prod(shape)
         if count * dtype.itemsize != len(raw):
             raise ValueError(

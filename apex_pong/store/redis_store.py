@@ -110,7 +110,7 @@ class RedisStore:
     def read_run(self) -> dict[str, Any]:
         """What :meth:`write_run` stored (an empty dict for an unknown run)."""
         raw = self.client.hgetall(self.key("run"))
-        return {k.decode(): msgpack.unpackb(v, raw=False) for k, v in raw.items()}
+        return {_decode_key(k): decode_value(v) for k, v in raw.items()}
 
     # ------------------------------------------------------------------ weights
     def publish_weights(self, version: int, weights: Mapping[str, np.ndarray]) -> bool:
@@ -127,7 +127,7 @@ class RedisStore:
         version, data = self.client.hmget(self.key("weights"), ["version", "data"])
         if version is None or data is None:
             return None
-        return int(version), unpack_batch(data)
+        return decode_weights(version, data)
 
     def offer_weights(self, version: int, get_weights: Callable[[], Mapping[str, np.ndarray]]) -> None:
         """:meth:`publish_weights` of ``get_weights()`` if ``version`` is newer than the last one
@@ -170,7 +170,7 @@ class RedisStore:
         start = after if after == "-" else f"({after}"
         entries = self.client.xrange(self.key("episodes"), min=start, max="+", count=count)
         return [
-            (eid.decode(), {k.decode(): msgpack.unpackb(v, raw=False) for k, v in fields.items()})
+            (_decode_key(eid), {_decode_key(k): decode_value(v) for k, v in fields.items()})
             for eid, fields in entries
         ]
 
@@ -185,6 +185,45 @@ def open_store(cfg: Any, run_name: str) -> RedisStore | None:
     store = RedisStore(cfg.redis_url, run_name)
     store.write_run(cfg.to_dict(), status="running")
     return store
+
+
+MAX_VALUE_BYTES = 1 << 20  # a run's settings or one episode field: a few hundred bytes
+
+
+def decode_value(raw: Any) -> Any:
+    """One msgpack value read from Redis (a setting, a state field, an episode field).
+
+    Plain data only (msgpack has no code objects); garbage, a truncated or an oversized value is
+    a ValueError.
+    """
+    if not isinstance(raw, (bytes, bytearray, memoryview)):
+        raise ValueError(f"a stored value is {type(raw).__name__}; allowed: msgpack bytes")
+    if len(raw) > MAX_VALUE_BYTES:
+        raise ValueError(f"a stored value of {len(raw)} bytes is too large; allowed: <= {MAX_VALUE_BYTES}")
+    try:
+        return msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types for garbage
+        raise ValueError(f"a stored value is not msgpack ({type(exc).__name__})") from None
+
+
+def decode_weights(version: Any, data: Any) -> tuple[int, dict[str, np.ndarray]]:
+    """``(version, weights)`` from the ``weights`` hash's two fields; ValueError for anything else."""
+    try:
+        text = version.decode("ascii") if isinstance(version, (bytes, bytearray)) else str(version)
+        number = int(text)
+    except (UnicodeDecodeError, ValueError):
+        shown = str(version)[:40]
+        raise ValueError(f"stored weights version {shown!r} is invalid; allowed: an integer") from None
+    if number < 0:
+        raise ValueError(f"stored weights version {number} is invalid; allowed: an integer >= 0")
+    return number, unpack_batch(data)
+
+
+def _decode_key(raw: Any) -> str:
+    try:
+        return raw.decode() if isinstance(raw, (bytes, bytearray)) else str(raw)
+    except UnicodeDecodeError:
+        raise ValueError("a stored field name is not UTF-8") from None
 
 
 def _plain(value: Any) -> Any:
