@@ -79,8 +79,8 @@ def prepare_run(
         if payload is None:
             run = RunDir.create(cfg)
         else:
+            run.reopen()  # keeps config.toml's bytes, for discard()
             run.write_config(cfg)
-            run.reopen()
     except BaseException:
         _release_metrics(metrics, path.name)
         raise

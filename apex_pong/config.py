@@ -370,7 +370,7 @@ def _coerce(values: dict[str, Any]) -> dict[str, Any]:
 
 
 # Section names of an older layout still read, old name -> current group (e.g. a renamed group).
-SECTION_ALIASES: dict[str, str] = {}
+SECTION_ALIASES: dict[str, str] = LEGACY_GROUPS
 
 
 def known_sections() -> frozenset[str]:
