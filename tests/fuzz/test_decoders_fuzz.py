@@ -35,9 +35,10 @@ def _decodes_or_value_error(fn, *args) -> None:
         fn(*args)
 
 
+# No subnormal floats: the learner tests turn on flush-to-zero in this process (flush_denormals).
 msgpack_leaf = st.one_of(
-    st.none(), st.booleans(), st.integers(-(2**63), 2**64 - 1), st.floats(), st.text(max_size=20),
-    st.binary(max_size=64),
+    st.none(), st.booleans(), st.integers(-(2**63), 2**64 - 1), st.floats(allow_subnormal=False),
+    st.text(max_size=20), st.binary(max_size=64),
 )  # fmt: skip
 msgpack_doc = st.recursive(
     msgpack_leaf,
