@@ -62,14 +62,14 @@ def prepare_run(
 
 def check_services(cfg: TrainConfig) -> None:
     """An unreachable ``ray_address`` or ``redis_url`` is a ValueError, before anything is written."""
-    if cfg.num_actors >= 1 and cfg.ray_address:
-        from apex_pong.apex.runner import check_ray_address
-
-        check_ray_address(cfg)
     if cfg.redis_url:
         from apex_pong.store import RedisStore
 
         RedisStore(cfg.redis_url, "check").close()
+    if cfg.num_actors >= 1 and cfg.ray_address:  # last: it joins the cluster (and stays joined)
+        from apex_pong.apex.session import check_ray_address
+
+        check_ray_address(cfg)
 
 
 def run_training(cfg: TrainConfig, run: Any, payload: dict[str, Any] | None = None) -> dict[str, Any]:

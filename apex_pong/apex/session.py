@@ -345,3 +345,54 @@ def learner_threads(torch_threads: int, node_cpus: float, num_actors: int, actor
     cpus = int(node_cpus)
     actors_here = min(max(0.0, node_cpus - 1.0), num_actors * actor_cpus)
     return max(1, int(cpus - actors_here))
+
+
+def wait_for_nodes(address: str, count: int, timeout_s: float = 300.0) -> int:
+    """Wait until ``count`` nodes of the cluster at ``address`` are alive (asks the GCS only; the
+    token comes from the environment as for any Ray client); returns how many are.
+
+    Raises ValueError naming the address when they are not all there within ``timeout_s``.
+    """
+    import time
+
+    from ray._raylet import GcsClient
+
+    address = _resolve(address)
+    deadline = time.monotonic() + timeout_s
+    alive = 0
+    while True:
+        try:
+            nodes = GcsClient(address=address).get_all_node_info(timeout=10)
+            alive = sum(1 for info in nodes.values() if info.state == 0)  # GcsNodeInfo.ALIVE
+        except Exception:  # the head is still starting
+            alive = 0
+        if alive >= count:
+            return alive
+        if time.monotonic() >= deadline:
+            raise ValueError(
+                f"ray_address={address!r} has {alive} live nodes after {timeout_s:.0f}s; waited for {count}"
+            )
+        time.sleep(2.0)
+
+
+def _main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m apex_pong.apex.session")
+    sub = parser.add_subparsers(dest="command", required=True)
+    wait = sub.add_parser("wait-nodes", help="wait until N nodes of a cluster are alive")
+    wait.add_argument("address")
+    wait.add_argument("count", type=int)
+    wait.add_argument("--timeout", type=float, default=300.0)
+    args = parser.parse_args(argv)
+    try:
+        alive = wait_for_nodes(args.address, args.count, args.timeout)
+    except ValueError as exc:
+        print(f"apex-pong: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"apex-pong: {alive} Ray nodes are up", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main())

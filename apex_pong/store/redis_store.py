@@ -14,6 +14,10 @@ the prefix ``apex-pong:<run name>:``:
   :meth:`RedisStore.episodes` (or ``XRANGE`` / ``XREAD`` from any client: plots, dashboards).
 - ``run``: a hash with the run's settings (msgpack of ``TrainConfig.to_dict()``) and its state.
 
+A server with a password (``requirepass``, as the compose cluster's): the password comes from the
+URL (``redis://:PASSWORD@HOST:PORT/DB``) or, when the URL has none, from ``REDIS_PASSWORD`` in
+the environment. Messages show the URL with its password as ``***``.
+
 Without ``--redis-url`` a run keeps the same records in its run directory (``episodes.csv``,
 ``checkpoint.pt``, ``config.toml``). The medium shared by every actor of a changing environment,
 which DESIGN.md also places here, is not built yet.
@@ -25,6 +29,8 @@ fields through msgpack.
 
 from __future__ import annotations
 
+import os
+import re
 import sys
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
@@ -34,7 +40,7 @@ import numpy as np
 
 from apex_pong.replay.wire import pack_batch, unpack_batch
 
-__all__ = ["EPISODE_FIELDS", "RedisStore", "check_redis_url", "open_store"]
+__all__ = ["EPISODE_FIELDS", "RedisStore", "check_redis_url", "open_store", "redact_url"]
 
 EPISODE_FIELDS = (
     "episode", "actor", "reward", "length", "env_steps", "learner_updates", "medium_speed", "wall_time_s"
@@ -50,11 +56,28 @@ return 1
 """
 
 
+def redact_url(url: str) -> str:
+    """``url`` with any password replaced by ``***`` (for messages: a password is never printed)."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        return url
+    auth, at, host = rest.rpartition("@")
+    if at and ":" in auth:
+        auth = auth.split(":", 1)[0] + ":***"
+    elif at and auth:
+        auth = "***"
+    text = f"{scheme}://{auth}{at}{host}"
+    if "password=" in text:  # unix://PATH?password=...
+        text = re.sub(r"password=[^&]*", "password=***", text)
+    return text
+
+
 def check_redis_url(url: object) -> str:
     """``url`` if it names a Redis server (``redis://``, ``rediss://`` or ``unix://``), else ValueError."""
     if not isinstance(url, str) or not url.startswith(_SCHEMES):
+        shown = redact_url(url) if isinstance(url, str) else url
         raise ValueError(
-            f"redis_url={url!r} is invalid; allowed: redis://HOST:PORT/DB, rediss://... or unix://PATH"
+            f"redis_url={shown!r} is invalid; allowed: redis://HOST:PORT/DB, rediss://... or unix://PATH"
         )
     return url
 
@@ -81,17 +104,27 @@ class RedisStore:
         if isinstance(max_episodes, bool) or not isinstance(max_episodes, int) or max_episodes < 1:
             raise ValueError(f"max_episodes={max_episodes!r} is out of range; allowed: an integer >= 1")
         self.url = url
+        self.shown_url = redact_url(url)
         self.run_name = run_name
         self.prefix = f"apex-pong:{run_name}:"
         self.max_episodes = max_episodes
+        # The password: the URL's (redis://:PASSWORD@HOST...) or else REDIS_PASSWORD's.
+        extra: dict[str, Any] = {}
+        env_password = os.environ.get("REDIS_PASSWORD")
+        if env_password and redis.connection.parse_url(url).get("password") is None:
+            extra["password"] = env_password
         try:
             self.client = redis.Redis.from_url(
-                url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s
+                url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s, **extra
             )
             self.client.ping()
         except (redis.RedisError, OSError, ValueError) as exc:
             why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise ValueError(f"redis_url={url!r} could not be reached: {why}") from None
+            if isinstance(exc, redis.AuthenticationError) or "NOAUTH" in why or "WRONGPASS" in why:
+                why += " (the password comes from the URL, redis://:PASSWORD@HOST:PORT/DB, or REDIS_PASSWORD)"
+            for secret in filter(None, (env_password, redis.connection.parse_url(url).get("password"))):
+                why = why.replace(secret, "***")
+            raise ValueError(f"redis_url={self.shown_url!r} could not be reached: {why}") from None
         self._set_if_newer = self.client.register_script(_SET_IF_NEWER)
         self.weights_version = -1  # the newest version this process wrote
 

@@ -32,6 +32,7 @@ exec "$RAY_BIN" start \
     --address="$RAY_HEAD_ADDRESS" \
     --node-ip-address="$RAY_NODE_IP" \
     --metrics-export-port="$RAY_METRICS_EXPORT_PORT" \
+    --temp-dir="$RAY_TEMP_DIR" \
     --disable-usage-stats \
     --block \
     $(num_cpus_flag) ${RAY_WORKER_ARGS:-}

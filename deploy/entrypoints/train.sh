@@ -12,6 +12,9 @@
 #   APEX_RUN_DIR              run directory (unset: runs/<preset>__<algo>__<seed>__<time>)
 #   APEX_REDIS_URL            keep the run's weights and episode stream there (compose: redis://redis:6379/0)
 #   APEX_TRAIN_ARGS           more flags, word-split (e.g. "--obs state --env-preset changing")
+#   APEX_WAIT_WORKERS=0       wait until this many worker nodes joined before training, so that
+#                             the actors are placed on them (compose: the number of workers)
+#   APEX_WAIT_S=300           how long to wait for them
 set -euo pipefail
 
 APEX_BIN="${APEX_BIN:-$(command -v apex-pong || true)}"
@@ -35,6 +38,12 @@ if [ -n "${APEX_RUN_DIR:-}" ]; then
 fi
 if [ -n "${APEX_REDIS_URL:-}" ]; then
     args+=(--redis-url "$APEX_REDIS_URL")
+fi
+if [ "$num_actors" != "0" ] && [ "${APEX_WAIT_WORKERS:-0}" != "0" ]; then
+    python_bin="$(dirname "$APEX_BIN")/python"
+    [ -x "$python_bin" ] || python_bin="$(command -v python3)"
+    "$python_bin" -m apex_pong.apex.session wait-nodes "${RAY_ADDRESS:-auto}" \
+        "$(( APEX_WAIT_WORKERS + 1 ))" --timeout "${APEX_WAIT_S:-300}"
 fi
 # shellcheck disable=SC2206
 extra=(${APEX_TRAIN_ARGS:-})
