@@ -84,6 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks (JSON figures, each with its same-run baseline)")
     bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer"])
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
+    from apex_pong import cluster
+
+    cluster.add_parser(sub)
     return parser
 
 
@@ -170,6 +173,10 @@ def main(argv: list[str] | None = None) -> int:
             return _train(args)
         if args.command == "eval":
             return _eval(args)
+        if args.command == "cluster":
+            from apex_pong import cluster
+
+            return cluster.run(args)
         return _bench(args)
     except CliError as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

@@ -1,8 +1,10 @@
 # One image for the ray-head (replay + learner + exporter) and ray-worker (actors) services.
 #   docker build -f deploy/Dockerfile -t apex-pong:latest .
 # CPU-only PyTorch by default; pass --build-arg TORCH_INDEX_URL=https://download.pytorch.org/whl/cu124
-# (and run with a GPU runtime) for a CUDA learner.
-FROM python:3.11-slim-bookworm
+# (and run with a GPU runtime) for a CUDA learner. BASE_IMAGE: another Debian-based Python 3.11
+# image (e.g. a mirror's copy of the official one). Without any registry: deploy/offline/.
+ARG BASE_IMAGE=python:3.11-slim-bookworm
+FROM ${BASE_IMAGE}
 
 ARG TORCH_VERSION=2.13.0
 ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
@@ -12,9 +14,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
-# procps/iproute2: `ps` and `ss` for debugging a node; tini reaps Ray's many child processes.
+# procps/iproute2: `ps` and `ss` for debugging a node; tini reaps Ray's many child processes;
+# wget: the health checks.
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends procps iproute2 tini \
+    && apt-get install -y --no-install-recommends procps iproute2 tini wget \
     && rm -rf /var/lib/apt/lists/*
 
 RUN useradd --create-home --uid 1000 apex

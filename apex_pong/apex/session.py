@@ -128,9 +128,7 @@ def versions_here() -> dict[str, str]:
     return {"apex-pong": apex_pong.__version__, "ray": ray.__version__, "python": platform.python_version()}
 
 
-def version_mismatches(
-    reference: dict[str, str], nodes: dict[str, dict[str, str]]
-) -> list[str]:
+def version_mismatches(reference: dict[str, str], nodes: dict[str, dict[str, str]]) -> list[str]:
     """One text per node whose versions differ from ``reference`` (empty when all match).
 
     ``nodes`` maps a node's name (its address and id) to what it reported.
