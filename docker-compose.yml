@@ -81,10 +81,11 @@ services:
       - "${APEX_PUBLISH_HOST:-127.0.0.1}:${APEX_METRICS_PUBLISH_PORT:-8000}:8000"   # the trainer's /metrics
     healthcheck:
       test: ["CMD-SHELL", "ray health-check --address \"$$(hostname -i | awk '{print $$1}'):6379\""]
-      interval: 5s
-      timeout: 10s
+      # `ray health-check` imports Ray: seconds on a busy machine.
+      interval: 10s
+      timeout: 60s
       retries: 30
-      start_period: 10s
+      start_period: 30s
     depends_on:
       redis:
         condition: service_healthy

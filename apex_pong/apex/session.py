@@ -28,10 +28,13 @@ every server to 127.0.0.1 (verified with ``ss -ltn`` in tests/integration/test_a
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import socket
 import sys
+import tempfile
+from collections.abc import Iterator
 from typing import Any
 
 __all__ = [
@@ -176,13 +179,29 @@ def node_versions(timeout_s: float = PROBE_TIMEOUT_S) -> dict[str, dict[str, str
     return out
 
 
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """File descriptor 2 goes to a temporary file meanwhile (Ray's C++ core writes there)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
 def _join(address: str) -> None:
     import logging
 
     import ray
 
     try:
-        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        with _quiet_stderr():  # Ray's core logs a refused join itself; ours is the one line
+            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
     except Exception as exc:  # a wrong token, a version mismatch, a head that is not Ray, ...
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         if type(exc).__name__ == "AuthenticationError":
