@@ -7,6 +7,7 @@
 #   RAY_NODE_IP=127.0.0.1            this node's address ("auto": the container's address)
 #   RAY_WAIT_S=120                   how long to wait for the head
 #   RAY_WORKER_ARGS                  more flags for `ray start`, word-split
+#   RAY_JOIN_TRIES=3                 how many times `ray start` is tried
 #   RAY_NUM_CPUS, RAY_METRICS_EXPORT_PORT, RAY_TEMP_DIR, RAY_AUTH_MODE, RAY_AUTH_TOKEN: see common.sh
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -26,13 +27,35 @@ until "$RAY_BIN" health-check --address "$RAY_HEAD_ADDRESS" >/dev/null 2>&1; do
     sleep 2
 done
 
-log "joining $RAY_HEAD_ADDRESS as $RAY_NODE_IP"
-# shellcheck disable=SC2046,SC2086
-exec "$RAY_BIN" start \
-    --address="$RAY_HEAD_ADDRESS" \
-    --node-ip-address="$RAY_NODE_IP" \
-    --metrics-export-port="$RAY_METRICS_EXPORT_PORT" \
-    --temp-dir="$RAY_TEMP_DIR" \
-    --disable-usage-stats \
-    --block \
-    $(num_cpus_flag) ${RAY_WORKER_ARGS:-}
+# On a busy machine the raylet may miss Ray's fixed 30 s registration window; try again a few
+# times (RAY_JOIN_TRIES) before giving up. SIGTERM/SIGINT stop the node and end the loop.
+ray_pid=""
+stopping=0
+stop() {
+    stopping=1
+    if [ -n "$ray_pid" ]; then kill -TERM "$ray_pid" 2>/dev/null || true; fi
+}
+trap stop TERM INT
+tries=0
+while :; do
+    log "joining $RAY_HEAD_ADDRESS as $RAY_NODE_IP"
+    # shellcheck disable=SC2046,SC2086
+    "$RAY_BIN" start \
+        --address="$RAY_HEAD_ADDRESS" \
+        --node-ip-address="$RAY_NODE_IP" \
+        --metrics-export-port="$RAY_METRICS_EXPORT_PORT" \
+        --temp-dir="$RAY_TEMP_DIR" \
+        --disable-usage-stats \
+        --block \
+        $(num_cpus_flag) ${RAY_WORKER_ARGS:-} &
+    ray_pid=$!
+    status=0
+    wait "$ray_pid" || status=$?
+    while kill -0 "$ray_pid" 2>/dev/null; do wait "$ray_pid" || status=$?; done
+    tries=$((tries + 1))
+    if [ "$stopping" = 1 ] || [ "$status" = 0 ] || [ "$tries" -ge "${RAY_JOIN_TRIES:-3}" ]; then
+        exit "$status"
+    fi
+    log "ray start exited with $status; trying again ($tries of ${RAY_JOIN_TRIES:-3})"
+    sleep 5
+done
