@@ -169,6 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer", "policy"])
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
+    from apex_pong import cluster
+
+    cluster.add_parser(sub)
     return parser
 
 
@@ -307,6 +310,10 @@ def main(argv: list[str] | None = None) -> int:
                 return export.run(args)
             except ValueError as exc:
                 raise CliError(str(exc)) from None
+        if args.command == "cluster":
+            from apex_pong import cluster
+
+            return cluster.run(args)
         return _bench(args)
     except CliError as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

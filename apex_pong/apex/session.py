@@ -28,10 +28,13 @@ every server to 127.0.0.1 (verified with ``ss -ltn`` in tests/integration/test_a
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import socket
 import sys
+import tempfile
+from collections.abc import Iterator
 from typing import Any
 
 __all__ = [
@@ -128,9 +131,7 @@ def versions_here() -> dict[str, str]:
     return {"apex-pong": apex_pong.__version__, "ray": ray.__version__, "python": platform.python_version()}
 
 
-def version_mismatches(
-    reference: dict[str, str], nodes: dict[str, dict[str, str]]
-) -> list[str]:
+def version_mismatches(reference: dict[str, str], nodes: dict[str, dict[str, str]]) -> list[str]:
     """One text per node whose versions differ from ``reference`` (empty when all match).
 
     ``nodes`` maps a node's name (its address and id) to what it reported.
@@ -178,13 +179,29 @@ def node_versions(timeout_s: float = PROBE_TIMEOUT_S) -> dict[str, dict[str, str
     return out
 
 
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """File descriptor 2 goes to a temporary file meanwhile (Ray's C++ core writes there)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
 def _join(address: str) -> None:
     import logging
 
     import ray
 
     try:
-        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        with _quiet_stderr():  # Ray's core logs a refused join itself; ours is the one line
+            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
     except Exception as exc:  # a wrong token, a version mismatch, a head that is not Ray, ...
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         if type(exc).__name__ == "AuthenticationError":
@@ -345,3 +362,54 @@ def learner_threads(torch_threads: int, node_cpus: float, num_actors: int, actor
     cpus = int(node_cpus)
     actors_here = min(max(0.0, node_cpus - 1.0), num_actors * actor_cpus)
     return max(1, int(cpus - actors_here))
+
+
+def wait_for_nodes(address: str, count: int, timeout_s: float = 300.0) -> int:
+    """Wait until ``count`` nodes of the cluster at ``address`` are alive (asks the GCS only; the
+    token comes from the environment as for any Ray client); returns how many are.
+
+    Raises ValueError naming the address when they are not all there within ``timeout_s``.
+    """
+    import time
+
+    from ray._raylet import GcsClient
+
+    address = _resolve(address)
+    deadline = time.monotonic() + timeout_s
+    alive = 0
+    while True:
+        try:
+            nodes = GcsClient(address=address).get_all_node_info(timeout=10)
+            alive = sum(1 for info in nodes.values() if info.state == 0)  # GcsNodeInfo.ALIVE
+        except Exception:  # the head is still starting
+            alive = 0
+        if alive >= count:
+            return alive
+        if time.monotonic() >= deadline:
+            raise ValueError(
+                f"ray_address={address!r} has {alive} live nodes after {timeout_s:.0f}s; waited for {count}"
+            )
+        time.sleep(2.0)
+
+
+def _main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m apex_pong.apex.session")
+    sub = parser.add_subparsers(dest="command", required=True)
+    wait = sub.add_parser("wait-nodes", help="wait until N nodes of a cluster are alive")
+    wait.add_argument("address")
+    wait.add_argument("count", type=int)
+    wait.add_argument("--timeout", type=float, default=300.0)
+    args = parser.parse_args(argv)
+    try:
+        alive = wait_for_nodes(args.address, args.count, args.timeout)
+    except ValueError as exc:
+        print(f"apex-pong: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"apex-pong: {alive} Ray nodes are up", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main())
