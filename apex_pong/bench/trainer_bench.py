@@ -34,6 +34,11 @@ def run_apex_pong(
     envs: int,
     seed: int,
     same_algorithm_as_sb3: bool = True,
+    *,
+    obs: str = "state",
+    algo: str = "dqn",
+    num_actors: int = 0,
+    precision: str = "fp32",
 ) -> dict[str, Any]:
     import torch
 
@@ -46,15 +51,20 @@ def run_apex_pong(
     if same_algorithm_as_sb3:  # SB3 copies its target every 10,000 env steps
         algorithm["target_update_interval"] = max(1, 10_000 // train_freq)
     with tempfile.TemporaryDirectory(prefix="apex-bench-") as tmp:
+        extra: dict[str, Any] = {}
+        if num_actors:  # the same replay ratio: batch / train_freq samples per inserted transition
+            extra = {"num_actors": num_actors, "samples_per_insert": batch_size / train_freq}
         cfg = TrainConfig(
             **algorithm,
-            algo="dqn",
-            obs="state",
+            **extra,
+            algo=algo,
+            obs=obs,
+            precision=precision,
             envs=envs,
             env_steps=env_steps,
             batch_size=batch_size,
             train_freq=float(train_freq),
-            replay_capacity=50_000,
+            replay_capacity=50_000 if obs == "state" else 20_000,
             learning_starts=1000,
             seed=seed,
             run_dir=f"{tmp}/run",
@@ -66,12 +76,22 @@ def run_apex_pong(
         ).validate()
         run = RunDir.create(cfg)
         t0 = time.perf_counter()
-        summary = train_sequential(cfg, run)
+        if num_actors:
+            from apex_pong.apex.runner import train_distributed
+
+            summary = train_distributed(cfg, run)
+        else:
+            summary = train_sequential(cfg, run)
         seconds = time.perf_counter() - t0
     torch.set_num_threads(threads)
     return {
+        "algo": algo,
+        "obs": obs,
+        "num_actors": num_actors,
+        "precision": precision,
         "env_steps": summary["env_steps"],
         "learner_updates": summary["learner_updates"],
+        "learner_busy_fraction": (summary.get("learner") or {}).get("busy_fraction"),
         "seconds": seconds,
         "env_steps_per_s": summary["env_steps"] / seconds,
         "envs": envs,
@@ -79,7 +99,9 @@ def run_apex_pong(
     }
 
 
-def run_sb3(env_steps: int, batch_size: int, train_freq: int, seed: int) -> dict[str, Any] | None:
+def run_sb3(
+    env_steps: int, batch_size: int, train_freq: int, seed: int, obs: str = "state"
+) -> dict[str, Any] | None:
     try:
         from stable_baselines3 import DQN
     except ImportError:
@@ -91,15 +113,15 @@ def run_sb3(env_steps: int, batch_size: int, train_freq: int, seed: int) -> dict
     # SB3's own default is all cores; the same single thread as our state learner, for fairness.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    env = RefractivePongEnv(obs_type="state")
+    env = RefractivePongEnv(obs_type=obs)
     model = DQN(
-        "MlpPolicy",
+        "MlpPolicy" if obs == "state" else "CnnPolicy",
         env,
-        buffer_size=50_000,
+        buffer_size=50_000 if obs == "state" else 20_000,
         learning_starts=1000,
         train_freq=train_freq,
         batch_size=batch_size,
-        policy_kwargs={"net_arch": [256, 256]},
+        policy_kwargs={"net_arch": [256, 256]} if obs == "state" else None,
         device="cpu",
         seed=seed,
         verbose=0,
@@ -111,6 +133,40 @@ def run_sb3(env_steps: int, batch_size: int, train_freq: int, seed: int) -> dict
     return {"env_steps": env_steps, "seconds": seconds, "env_steps_per_s": env_steps / seconds}
 
 
+def run_noisy_vs_dqn(
+    env_steps: int,
+    batch_size: int,
+    train_freq: int,
+    envs: int,
+    seed: int,
+    rounds: int = 2,
+    num_actors: int = 0,
+) -> dict[str, Any]:
+    """apex-pong's defaults with ``--algo dqn`` and ``--algo noisy`` (state), alternating runs of
+    the same settings: env steps/s of each and noisy over DQN (median of the per-round ratios)."""
+    runs: dict[str, list[dict[str, Any]]] = {"dqn": [], "noisy": []}
+    for _ in range(rounds):
+        for algo in ("dqn", "noisy"):
+            runs[algo].append(
+                run_apex_pong(
+                    env_steps, batch_size, train_freq, envs, seed, same_algorithm_as_sb3=False,
+                    algo=algo, num_actors=num_actors,
+                )
+            )
+    ratios = [n["env_steps_per_s"] / d["env_steps_per_s"] for d, n in zip(runs["dqn"], runs["noisy"])]
+    return {
+        "benchmark": "noisy_vs_dqn",
+        "num_actors": num_actors,
+        "settings": {
+            "batch_size": batch_size, "train_freq": train_freq, "env_steps": env_steps, "envs": envs
+        },
+        "dqn_env_steps_per_s": [round(r["env_steps_per_s"], 1) for r in runs["dqn"]],
+        "noisy_env_steps_per_s": [round(r["env_steps_per_s"], 1) for r in runs["noisy"]],
+        "ratio_noisy_over_dqn": round(sorted(ratios)[len(ratios) // 2], 3),
+        "per_round_ratios": [round(r, 3) for r in ratios],
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``apex-pong bench trainer``: env steps/s of both trainers, with the ratio."""
     parser = argparse.ArgumentParser(prog="apex-pong bench trainer", description=__doc__.splitlines()[0])
@@ -120,6 +176,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--envs", type=int, default=8, help="games in apex-pong's vector env")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3")
+    parser.add_argument("--obs", choices=("state", "pixels"), default="state", help="observations (network)")
+    parser.add_argument("--num-actors", type=int, default=0, help="0: sequential; N: Ape-X with N actors")
+    parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="apex-pong's learner")
+    parser.add_argument(
+        "--noisy-vs-dqn", action="store_true", help="instead: apex-pong noisy against dqn, alternating runs"
+    )
+    parser.add_argument("--rounds", type=int, default=2, help="--noisy-vs-dqn: runs of each")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(list(argv) if argv is not None else None)
     for name in ("env_steps", "batch_size", "train_freq", "envs"):
@@ -130,16 +193,30 @@ def main(argv: Sequence[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 2
+    if args.num_actors < 0 or args.rounds < 1:
+        print("apex-pong bench trainer: error: num_actors >= 0 and rounds >= 1 required", file=sys.stderr)
+        return 2
     common = (args.env_steps, args.batch_size, args.train_freq, args.envs, args.seed)
-    ours = run_apex_pong(*common, same_algorithm_as_sb3=True)
-    sb3 = None if args.no_sb3 else run_sb3(args.env_steps, args.batch_size, args.train_freq, args.seed)
-    defaults = run_apex_pong(*common, same_algorithm_as_sb3=False)
+    if args.noisy_vs_dqn:
+        res = run_noisy_vs_dqn(*common, rounds=args.rounds, num_actors=args.num_actors)
+        print(json.dumps(res) if args.json else (
+            f"noisy {res['noisy_env_steps_per_s']} vs dqn {res['dqn_env_steps_per_s']} env steps/s: "
+            f"noisy/dqn {res['ratio_noisy_over_dqn']:.2f}"
+        ))
+        return 0
+    mode = {"obs": args.obs, "num_actors": args.num_actors, "precision": args.precision}
+    ours = run_apex_pong(*common, same_algorithm_as_sb3=True, **mode)
+    sb3 = None if args.no_sb3 else run_sb3(
+        args.env_steps, args.batch_size, args.train_freq, args.seed, obs=args.obs
+    )
+    defaults = run_apex_pong(*common, same_algorithm_as_sb3=False, **mode)
     result: dict[str, Any] = {
         "benchmark": "trainer",
         "settings": {
             "batch_size": args.batch_size,
             "train_freq": args.train_freq,
             "env_steps": args.env_steps,
+            **mode,
         },
         "apex_pong": ours,
         "apex_pong_defaults": defaults,
