@@ -79,7 +79,7 @@ def prepare_run(
         if payload is None:
             run = RunDir.create(cfg)
         else:
-            run.reopen()  # keeps config.toml's bytes, for discard()
+            run.reopen(payload)  # keeps config.toml's bytes, for discard()
             run.write_config(cfg)
     except BaseException:
         _release_metrics(metrics, path.name)

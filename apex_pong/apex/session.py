@@ -327,12 +327,19 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
         log_to_driver=False,
         logging_level=logging.WARNING,
     )
+    from apex_pong.apex.ray_watchdog import guard_local_ray
+
+    guard_local_ray()  # a SIGKILL of this process takes the local Ray down with it
     return True
 
 
 def stop_ray() -> None:
-    """Disconnect what :func:`start_ray` connected (a joined cluster keeps running)."""
+    """Disconnect what :func:`start_ray` connected (a joined cluster keeps running); a local Ray's
+    leftover processes are killed by its watchdog."""
+    from apex_pong.apex.ray_watchdog import release_guard
+
     _disconnect()
+    release_guard()
 
 
 def learner_node(node_id: str) -> dict[str, Any]:

@@ -172,14 +172,18 @@ class RunDir:
     def open_for_resume(cls, path: str | Path) -> tuple[RunDir, dict[str, Any], dict[str, Any]]:
         """Returns the run, its saved settings and its checkpoint payload, ready to log episodes."""
         run, settings, payload = cls.read_for_resume(path)
-        run.reopen()
+        run.reopen(payload)
         return run, settings, payload
 
-    def reopen(self) -> None:
-        """Open a resumed run's episodes.csv for appending (after every check passed)."""
+    def reopen(self, payload: dict[str, Any]) -> None:
+        """Open a resumed run's episodes.csv for appending (after every check passed); rows
+        written after the checkpoint ``payload`` are dropped first."""
         if self.config_path.exists():
             self._saved_config = self.config_path.read_bytes()
         self._checkpoint_mtime = self.checkpoint_path.stat().st_mtime_ns
+        counters = payload.get("counters") or {}
+        if "episodes" in counters and self.episodes_path.exists():
+            self._drop_episodes_after(int(counters["episodes"]))
         self._open_episodes(append=True)
         self._reload_recent_rewards()
 
@@ -208,6 +212,26 @@ class RunDir:
         for d in self._made_dirs:
             with contextlib.suppress(OSError):  # not empty: something else lives there
                 d.rmdir()
+
+    def _drop_episodes_after(self, kept: int) -> None:
+        """Keep the first ``kept`` rows of episodes.csv (the checkpoint's count), drop the rest.
+
+        A run killed after its last checkpoint logged episodes whose env steps the resumed run
+        plays again; keeping them would count those steps twice and break the env-step order.
+        The file is rewritten through a temporary file, so a crash here loses nothing.
+        """
+        with open(self.episodes_path, newline="") as fh:
+            lines = fh.read().splitlines(keepends=True)
+        if len(lines) <= kept + 1:
+            return
+        text = "".join(lines[: kept + 1])
+        dropped = len(lines) - 1 - kept
+        atomic_write_text(self.episodes_path, text)
+        print(
+            f"apex-pong: resume: {dropped} episode row(s) written after the checkpoint dropped "
+            f"(their env steps are played again)",
+            file=sys.stderr,
+        )
 
     def write_config(self, cfg: TrainConfig) -> None:
         atomic_write_text(self.config_path, dump_toml(cfg))
