@@ -148,7 +148,15 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=12345, help="seed of the evaluation games")
     ev.add_argument("--device", default="auto", help="auto, cpu or cuda")
     ev.add_argument("--json", action="store_true", help="print the result as JSON")
-    ev.add_argument("--video", metavar="FILE", help="also record one game as GIF or MP4 (by suffix)")
+    ev.add_argument(
+        "--video",
+        metavar="FILE",
+        help="also record one whole game as GIF or MP4 (by suffix; MP4 needs imageio-ffmpeg)",
+    )
+    ev.add_argument(
+        "--video-max-frames", type=int, default=0, metavar="N",
+        help="stop the video after N frames (default: 0, the whole game)",
+    )  # fmt: skip
 
     from apex_pong import export
 
@@ -195,6 +203,10 @@ def _eval(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise CliError(f"--episodes={args.episodes} is out of range; allowed: an integer >= 1")
+    if args.video_max_frames < 0:
+        raise CliError(
+            f"--video-max-frames={args.video_max_frames} is out of range; allowed: 0 (the whole game) or >= 1"
+        )
     overrides: dict[str, Any] = {"device": args.device}
     if args.env_preset is not None:
         overrides["env_preset"] = args.env_preset
@@ -206,6 +218,13 @@ def _eval(args: argparse.Namespace) -> int:
         device = resolve_device(cfg.device)
         if args.video and not str(args.video).lower().endswith((".gif", ".mp4")):
             raise ValueError(f"--video={args.video!r} has an unsupported suffix; allowed: .gif, .mp4")
+        if args.video and str(args.video).lower().endswith(".mp4"):
+            import importlib.util
+
+            if importlib.util.find_spec("imageio_ffmpeg") is None:
+                raise ValueError(
+                    "--video .mp4 needs imageio-ffmpeg (pip install imageio-ffmpeg); allowed: .gif"
+                )
     except ValueError as exc:
         raise CliError(str(exc)) from None
     from apex_pong.envs import RefractivePongEnv
@@ -218,8 +237,9 @@ def _eval(args: argparse.Namespace) -> int:
     result.update({"checkpoint": str(args.checkpoint), "env_preset": cfg.env_preset, "algo": cfg.algo})
     if args.video:
         result["video"] = record_video(
-            learner.online, cfg.env_kwargs(), args.video, seed=args.seed, device=device
-        )
+            learner.online, cfg.env_kwargs(), args.video, seed=args.seed, device=device,
+            max_frames=args.video_max_frames,
+        )  # fmt: skip
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
@@ -227,6 +247,16 @@ def _eval(args: argparse.Namespace) -> int:
             f"{cfg.algo} on {cfg.env_preset}: mean reward {result['mean_reward']:+.2f} over "
             f"{result['episodes']} games {result['rewards']}"
         )
+        if args.video:
+            video = result["video"]
+            agent, opponent = video["score"] or (0, 0)
+            how = (
+                f"the whole game, {video['steps']} steps, {agent}-{opponent} for the agent (right paddle)"
+                if video["complete"]
+                else f"stopped at the frame cap of {args.video_max_frames} frames before the game ended "
+                f"({agent}-{opponent} so far); --video-max-frames 0 records the whole game"
+            )
+            print(f"video {video['video']}: {how}")
     return 0
 
 

@@ -102,11 +102,22 @@ _DIGITS = [
     "111100111001111", "111100111101111", "111001001001001", "111101111101111", "111101111001111",
 ]
 DIGIT_BITMAPS = np.array([[c == "1" for c in d] for d in _DIGITS], dtype=bool).reshape(10, 5, 3)
+# The letters of the label over the agent's side of the picture, in the same 3x5 cells.
+_LETTERS = {"A": "010101111101101", "G": "111100101101111", "E": "111100111100111",
+            "N": "110101101101101", "T": "111010010010010"}
+LETTER_BITMAPS = {k: np.array([c == "1" for c in v], dtype=bool).reshape(5, 3) for k, v in _LETTERS.items()}
+AGENT_COLOR = (110, 230, 110)  # the agent's (right) paddle, score and label
+OPPONENT_COLOR = (230, 120, 90)
 
 
 def _draw_number(img: np.ndarray, value: int, top: int, left: int, cell: int, color: tuple) -> None:
-    for i, ch in enumerate(str(int(value))):
-        glyph = np.kron(DIGIT_BITMAPS[int(ch)], np.ones((cell, cell), dtype=bool))
+    _draw_text(img, str(int(value)), top, left, cell, color)
+
+
+def _draw_text(img: np.ndarray, text: str, top: int, left: int, cell: int, color: tuple) -> None:
+    for i, ch in enumerate(text):
+        bitmap = DIGIT_BITMAPS[int(ch)] if ch.isdigit() else LETTER_BITMAPS[ch]
+        glyph = np.kron(bitmap, np.ones((cell, cell), dtype=bool))
         x = left + i * 4 * cell
         region = img[top:top + glyph.shape[0], x:x + glyph.shape[1]]
         region[glyph[:region.shape[0], :region.shape[1]]] = color
@@ -114,7 +125,11 @@ def _draw_number(img: np.ndarray, value: int, top: int, left: int, cell: int, co
 
 def render_rgb(g: Geometry, paddle_height: float, bx: float, by: float, left_y: float, right_y: float,
                medium_speed: float, score: tuple[int, int], width: int = 400) -> np.ndarray:
-    """A ``(height, width, 3)`` uint8 picture of the field for people (layer shaded, score)."""
+    """A ``(height, width, 3)`` uint8 picture of the field for people (layer shaded, score).
+
+    The agent is the right paddle: it, its score and the label AGENT in the top right corner are
+    green; the scripted opponent (left) and its score are orange. Observations never include
+    any of this (they are drawn by ``draw_frame``/``draw_frames``)."""
     h_px = round(width * g.height)
     img = np.zeros((h_px, width, 3), dtype=np.uint8)
     img[:] = (10, 20, 40)
@@ -129,11 +144,13 @@ def render_rgb(g: Geometry, paddle_height: float, bx: float, by: float, left_y: 
         img[max(int(y_lo * s), 0):max(int(y_hi * s), 1), max(int(x_lo * s), 0):max(int(x_hi * s), 1)] = color
 
     half = paddle_height / 2
-    rect(PADDLE_INSET - PADDLE_THICKNESS, PADDLE_INSET, left_y - half, left_y + half, (230, 120, 90))
+    rect(PADDLE_INSET - PADDLE_THICKNESS, PADDLE_INSET, left_y - half, left_y + half, OPPONENT_COLOR)
     right = 1 - PADDLE_INSET
-    rect(right, right + PADDLE_THICKNESS, right_y - half, right_y + half, (110, 230, 110))
+    rect(right, right + PADDLE_THICKNESS, right_y - half, right_y + half, AGENT_COLOR)
     rect(bx - BALL_RADIUS, bx + BALL_RADIUS, by - BALL_RADIUS, by + BALL_RADIUS, (255, 255, 255))
     cell = max(2, width // 100)
-    _draw_number(img, score[1], cell * 2, width // 2 - 12 * cell, cell, (230, 120, 90))  # opponent
-    _draw_number(img, score[0], cell * 2, width // 2 + 4 * cell, cell, (110, 230, 110))  # agent
+    _draw_number(img, score[1], cell * 2, width // 2 - 12 * cell, cell, OPPONENT_COLOR)  # opponent
+    _draw_number(img, score[0], cell * 2, width // 2 + 4 * cell, cell, AGENT_COLOR)  # agent
+    label_cell = max(1, (3 * cell) // 4)  # "AGENT", left of the agent's paddle column
+    _draw_text(img, "AGENT", cell * 2, int(right * s) - 21 * label_cell, label_cell, AGENT_COLOR)
     return img

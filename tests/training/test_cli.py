@@ -151,3 +151,30 @@ def test_help_shows_choices_defaults_once_an_example_and_the_version(capsys):
         main(["--version"])
     assert exit_info.value.code == 0
     assert capsys.readouterr().out.strip() == f"apex-pong {apex_pong.__version__}"
+
+
+def test_eval_video_records_the_whole_game_or_says_it_stopped(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run_dir), *TINY]) == 0
+    capsys.readouterr()
+    video = tmp_path / "whole.gif"
+    assert main(["eval", "--checkpoint", str(run_dir), "--episodes", "1", "--video", str(video)]) == 0
+    out = capsys.readouterr().out
+    assert "the whole game" in out and "agent (right paddle)" in out
+    argv = ["eval", "--checkpoint", str(run_dir), "--episodes", "1", "--video", str(video), "--json"]
+    assert main(argv) == 0
+    whole = json.loads(capsys.readouterr().out)["video"]
+    assert whole["complete"] and not whole["capped"] and max(whole["score"]) == 2  # points_to_win 2
+    from PIL import Image
+
+    with Image.open(video) as gif:
+        assert gif.n_frames == (whole["frames"] + 1) // 2  # every second frame
+    capped = tmp_path / "capped.gif"
+    argv = ["eval", "--checkpoint", str(run_dir), "--episodes", "1", "--video", str(capped)]
+    assert main([*argv, "--video-max-frames", "20"]) == 0
+    out = capsys.readouterr().out
+    assert "stopped at the frame cap of 20 frames" in out and "--video-max-frames 0" in out
+    with Image.open(capped) as gif:
+        assert gif.n_frames == 10
+    assert main([*argv, "--video-max-frames", "-1"]) == 2
+    assert "video-max-frames=-1" in capsys.readouterr().err
