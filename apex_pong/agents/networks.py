@@ -44,7 +44,7 @@ __all__ = [
 
 # Paper section 4.3 / Mnih et al. 2015: FC 512 after the conv stack.
 CNN_FC_UNITS = 512
-# MLP hidden sizes for state observations (the project's choice; SB3 runs in ANCHORS.md use [256, 256]).
+# MLP hidden sizes for state observations (the project's choice; as the SB3 runs in docs/reference.md).
 DEFAULT_HIDDEN: tuple[int, ...] = (256, 256)
 
 

@@ -3,7 +3,7 @@
 This module owns ``run_learner_benchmark`` and ``main`` (``apex-pong bench learner``). It measures,
 in one process and interleaved in rounds (so both see the same machine noise):
 
-- ``bare``: the plain PyTorch training step on the same network, as ANCHORS.md defines it: target
+- ``bare``: the plain PyTorch training step on the same network, as docs/reference.md defines it: target
   forward under no_grad, max, TD target, online forward + gather, Huber, zero_grad, backward, Adam
   step (default Adam, default memory layout for fp32; bf16 autocast + channels-last for bf16), on
   one fixed random batch already in tensors.
@@ -119,7 +119,7 @@ def _make_filled_replay(obs: str, capacity: int, seed: int) -> Any:
 
 class _PrefetchSampler:
     """Samples on a background thread, one batch ahead, as the Ape-X learner keeps replay requests in
-    flight (DESIGN.md section 1). Priority updates go back through a queue and are applied by the same
+    flight (the Ape-X design). Priority updates go back through a queue and are applied by the same
     thread before its next sample, so the replay is only ever touched by one thread."""
 
     def __init__(self, replay: Any, batch_size: int, depth: int = 2) -> None:
@@ -161,7 +161,7 @@ class _PrefetchSampler:
 def _bare_step_fn(
     net: QNetwork, batch: dict[str, np.ndarray], device: torch.device, precision: str, double_q: bool
 ) -> Callable[[], None]:
-    """The plain PyTorch DQN step of ANCHORS.md on a fixed batch (the reference the learner is held to)."""
+    """The plain PyTorch DQN step (docs/reference.md) on a fixed batch: what the learner is held to."""
     target = copy.deepcopy(net).requires_grad_(False)
     opt = torch.optim.Adam(net.parameters(), lr=1e-4, eps=1.5e-4)
     o = torch.from_numpy(batch["obs"]).to(device)

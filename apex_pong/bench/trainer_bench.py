@@ -3,8 +3,8 @@
 Both train on state observations of the baseline medium with the same batch size, train
 frequency (env steps per gradient step), replay size, learning start and MLP (256, 256), for the
 same number of env steps, and report env steps per second including learning. SB3 is what a
-user would pick instead (ANCHORS.md: `DQN(policy, env, buffer_size=50000, learning_starts=1000,
-train_freq=4, batch_size=32)`); it needs the optional `bench` extra (`pip install
+user would pick instead (docs/reference.md, peer figures: `DQN(policy, env, buffer_size=50000,
+learning_starts=1000, train_freq=4, batch_size=32)`); it needs the optional `bench` extra (`pip install
 stable-baselines3`), and without it only apex-pong's figures are printed.
 
 apex-pong runs twice: with SB3's algorithm (``same_algorithm``: uniform replay, 1-step targets, no

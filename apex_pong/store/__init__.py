@@ -1,4 +1,4 @@
-"""The run's shared state outside any one process (DESIGN.md section 6): Redis, msgpack on the wire."""
+"""The run's shared state outside any one process (docs/reference.md): Redis, msgpack on the wire."""
 
 from apex_pong.store.redis_store import EPISODE_FIELDS, RedisStore, check_redis_url, open_store
 

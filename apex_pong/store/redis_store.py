@@ -16,7 +16,7 @@ the prefix ``apex-pong:<run name>:``:
 
 Without ``--redis-url`` a run keeps the same records in its run directory (``episodes.csv``,
 ``checkpoint.pt``, ``config.toml``). The medium shared by every actor of a changing environment,
-which DESIGN.md also places here, is not built yet.
+which belongs here too, is not built yet.
 
 Nothing read from Redis is unpickled: weights decode through
 :func:`~apex_pong.replay.wire.unpack_batch` (numeric dtypes only, sizes checked) and episode

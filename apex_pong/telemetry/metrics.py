@@ -3,7 +3,7 @@
 `Metrics` owns one `prometheus_client.CollectorRegistry` (never the global one, so tests and
 several runs in one process do not collide) and, unless ``port == 0``, an HTTP exporter on
 ``host:port`` serving ``/metrics``. The sequential trainer and the distributed runner create
-one each and call the same methods, so both export the same names (DESIGN.md section 6).
+one each and call the same methods, so both export the same names (docs/reference.md, metric names).
 
 Actors never open a port of their own: their figures travel to the runner (or learner) process
 with the data they already send, and the runner passes them on here with the actor's id.

@@ -1,6 +1,6 @@
 """The run directory: `config.toml`, `episodes.csv`, `checkpoint.pt`, `summary.json`.
 
-Shared by the sequential trainer and the Ape-X runner (DESIGN.md section 5). Every file that
+Shared by the sequential trainer and the Ape-X runner (docs/reference.md, run directory). Every file that
 replaces an earlier version is written to a temporary file in the same folder and renamed, so a
 crash never leaves a half-written checkpoint or summary. Checkpoints hold only tensors, numbers,
 strings, lists and dicts and are loaded with ``torch.load(..., weights_only=True)``.

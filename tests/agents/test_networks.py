@@ -19,7 +19,7 @@ def test_cnn_output_shape(noisy: bool, dueling: bool) -> None:
 
 
 def test_cnn_parameter_count_matches_nature_dqn() -> None:
-    # ANCHORS.md: the Nature DQN network has 1.69 M parameters (3 actions, plain head).
+    # docs/reference.md, peer figures: the Nature DQN network has 1.69 M parameters (3 actions, plain head).
     n = sum(p.numel() for p in QNetwork((4, 84, 84), 3).parameters())
     assert 1.68e6 < n < 1.70e6
 

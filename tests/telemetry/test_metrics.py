@@ -1,4 +1,4 @@
-"""The exporter serves every DESIGN.md section 6 name with the right type and labels."""
+"""The exporter serves every documented name (docs/reference.md) with the right type and labels."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from apex_pong.telemetry.metrics import METRICS, Metrics
 
-# DESIGN.md section 6, verbatim: name -> (type, per actor?)
+# docs/reference.md, metric names: name -> (type, per actor?)
 DESIGN_NAMES = {
     "apex_learner_updates_total": ("counter", False),
     "apex_learner_loss": ("gauge", False),
