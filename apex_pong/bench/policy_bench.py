@@ -13,7 +13,8 @@ net is the same plain network once exported), one decision is one observation in
 
 One core: torch runs one thread, onnxruntime one intra-op thread, and the process is pinned to
 one CPU (``--cpu``, Linux). Each figure is the median (and 90th percentile) over ``--repeats``
-timed decisions after ``--warmup`` untimed ones; weights come from ``--checkpoint`` when given
+timed decisions after ``--warmup`` untimed ones, the ways taken in alternating blocks of 50 calls
+(a busy spell of a shared machine then falls on all of them); weights come from ``--checkpoint`` when given
 (only its obs type is timed) and are random otherwise (latency does not depend on them).
 Targets (issue 13): state <= 50 us and pixels <= 1 ms a decision.
 """
@@ -36,21 +37,32 @@ import numpy as np
 TARGET_US = {"state": 50.0, "pixels": 1000.0}
 
 
-def _time_calls(fn: Callable[[], Any], repeats: int, warmup: int) -> dict[str, float]:
-    for _ in range(warmup):
-        fn()
-    times = np.empty(repeats, dtype=np.float64)
+def _time_interleaved(
+    fns: dict[str, Callable[[], Any]], repeats: int, warmup: int, block: int = 50
+) -> dict[str, dict[str, float]]:
+    """Per-call times of every function, taken in alternating blocks of ``block`` calls, so that a
+    busy spell of a shared machine falls on all of them alike."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times = {name: np.empty(repeats, dtype=np.float64) for name in fns}
     clock = time.perf_counter_ns
-    for i in range(repeats):
-        t0 = clock()
-        fn()
-        times[i] = clock() - t0
-    us = times / 1e3
-    return {
-        "median_us": float(np.median(us)),
-        "p90_us": float(np.percentile(us, 90)),
-        "min_us": float(us.min()),
-    }
+    for start in range(0, repeats, block):
+        for name, fn in fns.items():
+            out = times[name]
+            for i in range(start, min(start + block, repeats)):
+                t0 = clock()
+                fn()
+                out[i] = clock() - t0
+    result = {}
+    for name, ns in times.items():
+        us = ns / 1e3
+        result[name] = {
+            "median_us": float(np.median(us)),
+            "p90_us": float(np.percentile(us, 90)),
+            "min_us": float(us.min()),
+        }
+    return result
 
 
 def _random_policy(obs_type: str, seed: int) -> Any:
@@ -96,12 +108,9 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
         with torch.inference_mode():
             return int(module(x)[0][0])
 
-    out: dict[str, Any] = {
-        "obs_shape": list(policy.obs_shape),
-        "target_us": TARGET_US[policy.obs_type],
-        "torch_module": _time_calls(torch_call, repeats, warmup),
-        "load_policy_act": _time_calls(lambda: policy.act(obs), repeats, warmup),
-    }
+    out: dict[str, Any] = {"obs_shape": list(policy.obs_shape), "target_us": TARGET_US[policy.obs_type]}
+    fns: dict[str, Callable[[], Any]] = {"torch_module": torch_call}
+    fns["load_policy_act"] = lambda: policy.act(obs)
     with tempfile.TemporaryDirectory(prefix="apex-pong-bench-") as tmp:
         ts_path = Path(tmp) / "policy.pt"
         export_policy_module(module, policy, ts_path, "torchscript")
@@ -111,7 +120,7 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
             with torch.inference_mode():
                 return int(scripted(x)[0][0])
 
-        out["torchscript"] = _time_calls(ts_call, repeats, warmup)
+        fns["torchscript"] = ts_call
         try:
             import onnxruntime as ort
         except ImportError:
@@ -128,8 +137,9 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
             feed = {"obs": obs[None]}
             actions = session.run(["action"], feed)[0]
             assert int(actions[0]) == policy.act(obs), "the exported policy picked another action"
-            out["onnxruntime"] = _time_calls(lambda: session.run(["action"], feed), repeats, warmup)
+            fns["onnxruntime"] = lambda: session.run(["action"], feed)
             out["onnxruntime_version"] = ort.__version__
+        out.update(_time_interleaved(fns, repeats, warmup))
     best = min(v["median_us"] for k, v in out.items() if isinstance(v, dict) and "median_us" in v)
     out["best_median_us"] = best
     out["meets_target"] = best <= out["target_us"]
