@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks (JSON figures, each with its same-run baseline)")
     bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer"])
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
+    from apex_pong.experiments import experiment_cmd, plot_cmd
+
+    for module in (experiment_cmd, plot_cmd):
+        module.add_parser(sub)
     return parser
 
 
@@ -165,6 +169,8 @@ def _bench(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if hasattr(args, "run_command"):  # subcommands in their own modules
+        return int(args.run_command(args))
     try:
         if args.command == "train":
             return _train(args)

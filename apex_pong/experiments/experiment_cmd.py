@@ -1,0 +1,130 @@
+"""`apex-pong experiment fig4|fig5|fig6|fig7|scaling`: one of the paper's experiments, end to end."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from apex_pong.experiments.paper import ALGORITHM_KEYS, BUDGET_NAMES, BUDGETS, EXPERIMENTS
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        values = [int(p) for p in text.split(",") if p.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid; allowed: comma-separated integers") from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"{text!r} is empty; allowed: comma-separated integers")
+    return values
+
+
+def _algos(text: str) -> list[str]:
+    values = [p.strip() for p in text.split(",") if p.strip()]
+    bad = [v for v in values if v not in ALGORITHM_KEYS]
+    if bad or not values:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is invalid; allowed: a comma-separated list of {', '.join(ALGORITHM_KEYS)}"
+        )
+    return values
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    budgets = "; ".join(f"{b.name}: {b.describe}" for b in BUDGETS.values())
+    p = subparsers.add_parser(
+        "experiment",
+        help="the paper's figures 4-7 and the actor scaling, with tables and a figure",
+        description=(
+            "Train every algorithm and seed of one experiment into DIR/<experiment>/, then write "
+            "results.csv, summary.csv (means and 95%% bootstrap CIs over seeds), figure.png and, for "
+            "fig7, forgetting.csv. fig4: baseline; fig5: half-speed layer; fig6: changing medium "
+            "(random walk clipped to [0.5, 2]; distributed runs on one shared medium); fig7: trained "
+            "on the baseline (DIR/fig4's runs when there), then fine-tuned on a double-speed layer; "
+            "scaling: time to a 10-episode average of +10 against --num-actors. Run it again with "
+            "the same DIR to skip finished runs and resume cut-off ones."
+        ),
+        epilog=f"Budgets: {budgets}.".replace("%", "%%"),
+    )
+    p.add_argument("experiment", choices=EXPERIMENTS)
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="experiments folder (DIR/<experiment>/ is written)"
+    )
+    p.add_argument(
+        "--budget", choices=BUDGET_NAMES, default="short", help="how long each run trains (default short)"
+    )
+    p.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per algorithm (default 3)")
+    p.add_argument("--obs", choices=("state", "pixels"), default="state", help="observations (default state)")
+    p.add_argument(
+        "--num-actors",
+        type=_ints,
+        default=None,
+        metavar="N[,N...]",
+        help="Ray actors of the distributed runs (default 2); scaling: the actor counts (default "
+        "1,2,4,10; 0 adds the sequential counterpart)",
+    )
+    p.add_argument(
+        "--algos",
+        type=_algos,
+        default=None,
+        metavar="A,A",
+        help=f"algorithms, of {', '.join(ALGORITHM_KEYS)} (default all four; scaling: apex-noisy)",
+    )
+    p.add_argument(
+        "--env-steps", type=int, default=None, metavar="N", help="override the budget's env steps a run"
+    )
+    p.add_argument(
+        "--samples-per-insert",
+        type=float,
+        default=None,
+        metavar="R",
+        help="replay ratio of every run: learner samples per inserted transition (default: train's)",
+    )
+    p.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="run on this Ray cluster")
+    p.set_defaults(run_command=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from apex_pong.experiments.runner import (
+        ExperimentFailed,
+        ExperimentInterrupted,
+        make_experiment,
+        run_experiment,
+    )
+
+    prog = f"apex-pong experiment {args.experiment}"
+    kw = {
+        "seeds": args.seeds,
+        "obs": args.obs,
+        "env_steps": args.env_steps,
+        "samples_per_insert": args.samples_per_insert,
+        "ray_address": args.ray_address,
+    }
+    if args.experiment == "scaling":
+        kw["actor_counts"] = tuple(args.num_actors or (1, 2, 4, 10))
+        kw["algos"] = tuple(args.algos or ("apex-noisy",))
+    else:
+        if args.num_actors is not None and len(args.num_actors) != 1:
+            print(
+                f"{prog}: error: --num-actors takes one count here (a list is for scaling)", file=sys.stderr
+            )
+            return 2
+        kw["num_actors"] = (args.num_actors or [2])[0]
+        kw["algos"] = tuple(args.algos or ALGORITHM_KEYS)
+    try:
+        exp = make_experiment(args.experiment, args.out, args.budget, **kw).validate()
+    except ValueError as exc:
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    try:
+        result = run_experiment(exp)
+    except ExperimentInterrupted as exc:
+        print(f"{prog}: {exc}; run the same command again to resume", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    except ExperimentFailed as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    print(result["folder"])
+    return 0

@@ -1,0 +1,168 @@
+"""The paper's experiments as presets: algorithms, figures and budgets.
+
+The paper ("Reinforcement Learning for Underwater Communication", Pegg, Aggarwal and Li) compares
+four agents, named here as in its legends: "DQN" and "Noisy" (sequential, one process) and
+"Distributed" and "Distributed Noisy" (Ape-X on Ray). Its figures 4 to 7 train them on four
+media; figure 7 first trains on the baseline and then fine-tunes on a double-speed layer.
+
+A budget says how long each run trains. ``smoke`` is for tests (seconds a run, tiny games),
+``short`` fits a figure with 3 seeds into 30 minutes on a 2-core machine with state observations,
+``paper`` trains for episode counts read from the paper's text (its figures' axes are not in the
+text: "noisy-net ... converges in about 300" episodes for figure 4, a 100-episode moving average
+for figure 6, fine-tuning "converge[s] in about 15 to 30 episodes" for figure 7). The numbers are
+in :data:`BUDGETS` and in ``apex-pong experiment --help``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """One of the paper's four agents."""
+
+    key: str  # the --algos name
+    label: str  # the paper's legend name
+    algo: str  # TrainConfig.algo
+    distributed: bool  # num_actors >= 1 (Ape-X) or 0 (sequential)
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    a.key: a
+    for a in (
+        Algorithm("dqn", "DQN", "dqn", False),
+        Algorithm("noisy", "Noisy", "noisy", False),
+        Algorithm("apex-dqn", "Distributed", "dqn", True),
+        Algorithm("apex-noisy", "Distributed Noisy", "noisy", True),
+    )
+}
+ALGORITHM_KEYS = tuple(ALGORITHMS)
+
+
+def label_of(algo: str, num_actors: int) -> str:
+    """The paper's legend name of a run's (algo, num_actors)."""
+    for a in ALGORITHMS.values():
+        if a.algo == algo and a.distributed == (num_actors >= 1):
+            return a.label
+    return f"{algo} x{num_actors}"
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One experiment: the medium its runs train on and how its figure is drawn."""
+
+    name: str
+    env_preset: str
+    window: int  # moving-average window of the figure (episodes)
+    title: str
+    pretrain_preset: str | None = None  # fig7: trained on this first, then fine-tuned
+    shared_medium: bool = False  # fig6: distributed runs share one medium
+
+
+FIGURES: dict[str, Figure] = {
+    f.name: f
+    for f in (
+        Figure("fig4", "baseline", 10, "Figure 4: baseline, no refraction"),
+        Figure("fig5", "half-speed", 10, "Figure 5: refractive layer at half speed"),
+        Figure(
+            "fig6",
+            "changing",
+            100,
+            "Figure 6: changing medium (random walk clipped to [0.5, 2])",
+            shared_medium=True,
+        ),
+        Figure(
+            "fig7",
+            "double-speed",
+            10,
+            "Figure 7: fine-tuning from the baseline to a double-speed layer",
+            pretrain_preset="baseline",
+        ),
+        Figure("scaling", "baseline", 10, "Scaling: actors vs time to a 10-episode average of +10"),
+    )
+}
+EXPERIMENTS = tuple(FIGURES)
+
+#: The level the summaries time ("episodes and env steps to reach a 10-episode average of +10").
+TARGET_REWARD = 10.0
+TARGET_WINDOW = 10
+#: Greedy games per evaluation of a model in fig7's forgetting table (at least 10).
+FORGETTING_GAMES = 10
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How long each run of an experiment trains.
+
+    ``env_steps``: the budget of a run (all games, all actors). ``finetune_env_steps``: fig7's
+    fine-tuning runs. ``episodes``: with the paper budget, a run is extended (resumed with more
+    env steps) until it has played this many episodes; ``finetune_episodes`` likewise for fig7.
+    ``overrides``: TrainConfig settings every run of the budget uses.
+    """
+
+    name: str
+    env_steps: int
+    finetune_env_steps: int
+    describe: str
+    episodes: dict[str, int] = field(default_factory=dict)
+    finetune_episodes: int | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def episodes_for(self, figure: str) -> int | None:
+        return self.episodes.get(figure)
+
+
+# Settings every experiment run uses whatever the budget: no exporter (runs follow one another
+# and tests run beside each other), a log line instead of a progress bar, a greedy evaluation
+# only at the end.
+RUN_DEFAULTS: dict[str, Any] = {"metrics_port": 0, "progress": False, "eval_interval": 0}
+
+BUDGETS: dict[str, Budget] = {
+    b.name: b
+    for b in (
+        Budget(
+            "smoke",
+            env_steps=1_500,
+            finetune_env_steps=1_000,
+            describe="1,500 env steps a run (fine-tuning 1,000), games to 2 points, 2 games an actor: "
+            "seconds a run, for tests",
+            overrides={
+                "points_to_win": 2,
+                "envs": 2,
+                "learning_starts": 300,
+                "replay_capacity": 5_000,
+                "checkpoint_interval": 500,
+                "eval_episodes": 2,
+                "weight_sync_interval": 100,
+                "actor_batch": 20,
+            },
+        ),
+        Budget(
+            "short",
+            env_steps=60_000,
+            finetune_env_steps=30_000,
+            describe="60,000 env steps a run (fig7: fine-tuning 30,000 after fig4's runs; scaling: "
+            "60,000 per actor count); a figure with 4 algorithms x 3 seeds in under 30 minutes on "
+            "2 cores with --obs state",
+            overrides={"checkpoint_interval": 10_000, "eval_episodes": 10},
+        ),
+        Budget(
+            "paper",
+            env_steps=200_000,
+            finetune_env_steps=50_000,
+            describe="the paper's episode counts: fig4 and fig5 1,000 episodes, fig6 2,000, fig7 "
+            "fine-tuning 100 after 1,000 on the baseline, scaling 300; a run starts with 200,000 "
+            "env steps and is extended until it has played them (some million env steps a run)",
+            episodes={"fig4": 1_000, "fig5": 1_000, "fig6": 2_000, "fig7": 1_000, "scaling": 300},
+            finetune_episodes=100,
+            overrides={"checkpoint_interval": 50_000, "eval_episodes": 10},
+        ),
+    )
+}
+BUDGET_NAMES = tuple(BUDGETS)
+
+
+def budgets_help() -> str:
+    return "; ".join(f"{b.name}: {b.describe}" for b in BUDGETS.values())

@@ -1,0 +1,45 @@
+"""`apex-pong plot RUN_DIR... --out FILE.png`: the experiments' figure for any runs.
+
+Runs of the same algorithm (and medium, when the runs' media differ) are drawn as seeds of one
+curve: their mean and a band from the lowest to the highest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "plot",
+        help="reward and time steps per episode of runs, drawn like the paper's figures",
+        description=__doc__.splitlines()[0].split(": ", 1)[1],
+    )
+    p.add_argument(
+        "run_dirs", nargs="+", metavar="RUN_DIR", help="run directories (episodes.csv, config.toml)"
+    )
+    p.add_argument("--out", required=True, metavar="FILE.png", help="the PNG to write")
+    p.add_argument("--window", type=int, default=10, metavar="N", help="moving-average episodes (default 10)")
+    p.add_argument("--title", default=None, help="figure title (default: the runs' media)")
+    p.set_defaults(run_command=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from apex_pong.experiments import plots
+
+    prog = "apex-pong plot"
+    try:
+        if args.window < 1:
+            raise ValueError(f"--window={args.window} is out of range; allowed: an integer >= 1")
+        if not str(args.out).lower().endswith(".png"):
+            raise ValueError(f"--out={args.out!r} has an unsupported suffix; allowed: .png")
+        groups = plots.groups_from_run_dirs(args.run_dirs)
+    except (ValueError, OSError, KeyError) as exc:
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    title = args.title or f"{len(args.run_dirs)} run{'s' if len(args.run_dirs) > 1 else ''}"
+    plots.draw_episodes(groups, args.window, title, args.out)
+    print(args.out)
+    return 0

@@ -1,0 +1,204 @@
+"""Figures drawn like the paper's: reward per episode on top, time steps per episode below.
+
+Each algorithm's curve is a trailing moving average over episodes (10, or 100 for figure 6; the
+first episodes average what there is so far). With several seeds the line is the mean over seeds
+of each seed's moving average, over the episodes every seed has played, and the shaded band spans
+the lowest to the highest seed. A dashed horizontal line marks each algorithm's final average
+(the mean over seeds of the last ``window`` episodes' rewards) and the legend gives its value
+beside the name, as in the paper.
+
+Every line carries a ``gid`` (``reward:<label>``, ``length:<label>``, ``final:<label>``) so that
+tests and scripts can read back exactly what was drawn. matplotlib runs on its Agg backend.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from apex_pong.experiments.stats import final_average, moving_average
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+#: label -> one (rewards, lengths) pair per seed, each in episode order.
+Groups = dict[str, list[tuple[Sequence[float], Sequence[float]]]]
+
+
+def curves(groups: Groups, window: int) -> dict[str, dict[str, Any]]:
+    """What :func:`draw_episodes` plots, per label: episodes, reward/length mean and band, final."""
+    out: dict[str, dict[str, Any]] = {}
+    for label, seeds in groups.items():
+        seeds = [(np.asarray(r, float), np.asarray(n, float)) for r, n in seeds]
+        n = min((len(r) for r, _ in seeds), default=0)
+        if n == 0:
+            continue
+        rew = np.stack([moving_average(r, window)[:n] for r, _ in seeds])
+        length = np.stack([moving_average(ln, window)[:n] for _, ln in seeds])
+        finals = [final_average(r, window) for r, _ in seeds]
+        out[label] = {
+            "episode": np.arange(1, n + 1),
+            "reward": rew.mean(axis=0),
+            "reward_low": rew.min(axis=0),
+            "reward_high": rew.max(axis=0),
+            "length": length.mean(axis=0),
+            "length_low": length.min(axis=0),
+            "length_high": length.max(axis=0),
+            "final": float(np.mean([f for f in finals if f is not None])),
+            "seeds": len(seeds),
+        }
+    return out
+
+
+def draw_episodes(groups: Groups, window: int, title: str, path: str | Path | None = None):
+    """Draw the two-panel figure; saves it as PNG at ``path`` when given; returns the Figure."""
+    plt = _pyplot()
+    data = curves(groups, window)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (label, c) in enumerate(data.items()):
+        color = colors[i % len(colors)]
+        x = c["episode"]
+        top.plot(x, c["reward"], color=color, gid=f"reward:{label}", label=f"{label} ({c['final']:+.1f})")
+        bottom.plot(x, c["length"], color=color, gid=f"length:{label}", label=label)
+        if c["seeds"] > 1:
+            top.fill_between(x, c["reward_low"], c["reward_high"], color=color, alpha=0.2, lw=0)
+            bottom.fill_between(x, c["length_low"], c["length_high"], color=color, alpha=0.2, lw=0)
+        top.axhline(c["final"], color=color, ls="--", lw=1, gid=f"final:{label}")
+    seeds = sorted({c["seeds"] for c in data.values()})
+    seed_note = (
+        f"\nmean of {'/'.join(map(str, seeds))} seeds, band: lowest to highest" if seeds != [1] else ""
+    )
+    top.set_title(title + seed_note, fontsize=10)
+    top.set_ylabel(f"reward per episode\n({window}-episode moving average)", fontsize=9)
+    bottom.set_ylabel(f"time steps per episode\n({window}-episode moving average)", fontsize=9)
+    bottom.set_xlabel("episode")
+    if data:
+        top.legend(loc="lower right", fontsize=8, title="final average", title_fontsize=8)
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    if path is not None:
+        save(fig, path)
+    return fig
+
+
+def draw_scaling(rows: list[dict[str, Any]], title: str, path: str | Path | None = None):
+    """Wall time and env steps to a 10-episode average of +10 against the number of actors.
+
+    ``rows``: one per (label, num_actors) with ``*_mean``, ``*_ci_low``, ``*_ci_high`` of
+    ``wall_time_to_target_s`` and ``env_steps_to_target``; counts that never got there are left out.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
+    labels = sorted({r["label"] for r in rows})
+    for label in labels:
+        mine = sorted((r for r in rows if r["label"] == label), key=lambda r: r["num_actors"])
+        for ax, key in zip(axes, ("wall_time_to_target_s", "env_steps_to_target")):
+            pts = [r for r in mine if not math.isnan(float(r[f"{key}_mean"]))]
+            x = [r["num_actors"] for r in pts]
+            y = np.array([float(r[f"{key}_mean"]) for r in pts])
+            lo = np.array([float(r[f"{key}_ci_low"]) for r in pts])
+            hi = np.array([float(r[f"{key}_ci_high"]) for r in pts])
+            err = np.vstack([np.nan_to_num(y - lo), np.nan_to_num(hi - y)]) if pts else None
+            bars = ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label)
+            bars.lines[0].set_gid(f"{key}:{label}")
+    axes[0].set_title(title, fontsize=11)
+    axes[0].set_ylabel("wall time to a 10-episode\naverage of +10 (s)", fontsize=9)
+    axes[1].set_ylabel("env steps to a 10-episode\naverage of +10", fontsize=9)
+    axes[1].set_xlabel("actors (0: sequential)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        if labels:
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    if path is not None:
+        save(fig, path)
+    return fig
+
+
+def lines_of(fig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every line of ``fig`` that has a gid: gid -> (x, y), exactly as drawn."""
+    out = {}
+    for ax in fig.axes:
+        for line in ax.get_lines():
+            if line.get_gid():
+                out[line.get_gid()] = (
+                    np.asarray(line.get_xdata(), float),
+                    np.asarray(line.get_ydata(), float),
+                )
+    return out
+
+
+def save(fig, path: str | Path) -> None:
+    """Write the PNG through a temporary file and a rename, then close the figure."""
+    import os
+    import tempfile
+
+    plt = _pyplot()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
+
+
+def groups_from_results(rows: list[dict[str, Any]], label_of_key: dict[str, str]) -> Groups:
+    """results.csv rows (algorithm, seed, reward, length) grouped by the algorithm's label."""
+    by: dict[tuple[str, int], tuple[list[float], list[float]]] = {}
+    order: list[str] = []
+    for row in rows:
+        key = row["algorithm"]
+        if key not in order:
+            order.append(key)
+        r, n = by.setdefault((key, int(row["seed"])), ([], []))
+        r.append(float(row["reward"]))
+        n.append(float(row["length"]))
+    groups: Groups = {}
+    for key in order:
+        seeds = sorted(s for k, s in by if k == key)
+        groups[label_of_key.get(key, key)] = [by[(key, s)] for s in seeds]
+    return groups
+
+
+def groups_from_run_dirs(run_dirs: Sequence[str | Path]) -> Groups:
+    """Run directories grouped by the paper's name of their algorithm (runs alike are seeds);
+    the medium is added to the name when the runs do not all share one."""
+    from apex_pong.config import load_toml
+    from apex_pong.experiments.paper import label_of
+    from apex_pong.training.rundir import read_episodes
+
+    found = []
+    for d in run_dirs:
+        d = Path(d)
+        if not (d / "episodes.csv").is_file() or not (d / "config.toml").is_file():
+            raise ValueError(f"run directory {str(d)!r} has no episodes.csv and config.toml")
+        cfg = load_toml(d / "config.toml")
+        rows = read_episodes(d)
+        found.append((cfg, rows))
+    presets = {cfg.get("env_preset", "baseline") for cfg, _ in found}
+    groups: Groups = {}
+    for cfg, rows in found:
+        label = label_of(cfg.get("algo", "dqn"), int(cfg.get("num_actors", 0)))
+        if len(presets) > 1:
+            label = f"{label} ({cfg.get('env_preset', 'baseline')})"
+        groups.setdefault(label, []).append(([r["reward"] for r in rows], [r["length"] for r in rows]))
+    return groups

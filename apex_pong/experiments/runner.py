@@ -1,0 +1,725 @@
+"""Run one of the paper's experiments into ``DIR/<experiment>/`` and write its tables and figure.
+
+``DIR/figN/`` holds one run directory per algorithm and seed (``<algo>__seed<S>``; fig7 adds
+``__finetune``, scaling ``__actors<N>``), and the experiment's files:
+
+- ``experiment.json``: the settings every run shares (budget, observations, actors, the replay
+  ratio in samples per inserted transition, env steps), the versions of the libraries and the
+  machine, and how long the last invocation took;
+- ``results.csv``: every episode of every run (``algorithm,seed,[num_actors,][phase,]episode,
+  reward,length,env_steps,wall_time_s,medium_speed``);
+- ``summary.csv``: per algorithm, over seeds, the mean and 95% bootstrap interval (rliable) of the
+  final average reward, the episodes, env steps and wall time to a 10-episode average of +10 (over
+  the seeds that reached it: ``*_reached`` says how many), the run's wall time and its greedy
+  evaluation;
+- ``figure.png`` (see :mod:`apex_pong.experiments.plots`); fig7 also ``forgetting.csv``.
+
+Starting an experiment again with the same ``DIR`` skips every finished run (``summary.json``
+present, not interrupted, at the budget) and resumes a cut-off one from its ``checkpoint.pt``; a
+run cut off before its first checkpoint starts over. All distributed runs of one invocation share
+one local Ray, started once.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from apex_pong.config import TrainConfig, config_from_dict
+from apex_pong.experiments.paper import (
+    ALGORITHMS,
+    BUDGETS,
+    FIGURES,
+    FORGETTING_GAMES,
+    TARGET_REWARD,
+    TARGET_WINDOW,
+    Budget,
+    Figure,
+)
+
+RESULT_FIELDS = ("episode", "reward", "length", "env_steps", "wall_time_s", "medium_speed")
+EVAL_SEED = 424_242  # seed of the forgetting table's greedy games (the same games for every model)
+
+
+class ExperimentInterrupted(Exception):
+    """A run was stopped (Ctrl-C); the same command resumes it."""
+
+
+class ExperimentFailed(Exception):
+    """A run ended with an error (its summary names it)."""
+
+
+@dataclass
+class RunSpec:
+    """One training run of an experiment."""
+
+    algorithm: str  # ALGORITHMS key
+    seed: int
+    num_actors: int
+    path: Path
+    overrides: dict[str, Any]  # TrainConfig settings (run_dir and env_steps included)
+    episodes_target: int | None = None
+    phase: str = "train"  # train, pretrain or finetune
+    label: str = ""
+
+    @property
+    def env_steps(self) -> int:
+        return int(self.overrides["env_steps"])
+
+
+@dataclass
+class Experiment:
+    """An experiment's settings; :meth:`plan` gives its runs, :func:`run_experiment` runs them."""
+
+    name: str
+    out: Path
+    budget: Budget
+    seeds: int = 1
+    obs: str = "state"
+    num_actors: int = 2
+    algos: tuple[str, ...] = tuple(ALGORITHMS)
+    actor_counts: tuple[int, ...] = (1, 2, 4, 10)
+    env_steps: int | None = None  # overrides the budget's env steps
+    samples_per_insert: float | None = None
+    ray_address: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)  # further TrainConfig settings
+
+    @property
+    def figure(self) -> Figure:
+        return FIGURES[self.name]
+
+    @property
+    def folder(self) -> Path:
+        return self.out / self.name
+
+    def validate(self) -> Experiment:
+        if self.name not in FIGURES:
+            raise ValueError(f"experiment={self.name!r} is not allowed; allowed: {', '.join(FIGURES)}")
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
+            raise ValueError(f"seeds={self.seeds!r} is out of range; allowed: an integer >= 1")
+        if not self.algos:
+            raise ValueError("algos is empty; allowed: one or more of " + ", ".join(ALGORITHMS))
+        for a in self.algos:
+            if a not in ALGORITHMS:
+                raise ValueError(f"algos={a!r} is not allowed; allowed: {', '.join(ALGORITHMS)}")
+        if self.name == "scaling":
+            if not self.actor_counts or any(
+                isinstance(n, bool) or not isinstance(n, int) or n < 0 for n in self.actor_counts
+            ):
+                raise ValueError(
+                    f"num_actors={list(self.actor_counts)!r} is invalid; allowed: integers >= 0 "
+                    "(0: the sequential counterpart)"
+                )
+        elif isinstance(self.num_actors, bool) or not isinstance(self.num_actors, int) or self.num_actors < 1:
+            raise ValueError(f"num_actors={self.num_actors!r} is out of range; allowed: an integer >= 1")
+        if self.env_steps is not None and (not isinstance(self.env_steps, int) or self.env_steps < 1):
+            raise ValueError(f"env_steps={self.env_steps!r} is out of range; allowed: an integer >= 1")
+        if self.out.exists() and not self.out.is_dir():
+            raise ValueError(f"out={str(self.out)!r} is a file; allowed: a directory")
+        if self.figure.pretrain_preset and "init_from" not in TrainConfig.__dataclass_fields__:
+            raise ValueError(f"{self.name} fine-tunes with init_from, which this version's TrainConfig lacks")
+        for spec in self.plan():
+            config_from_dict(spec.overrides).validate()
+        self._check_existing()
+        return self
+
+    # ----------------------------------------------------------------- the runs
+    def common_overrides(self) -> dict[str, Any]:
+        from apex_pong.experiments.paper import RUN_DEFAULTS
+
+        out = {**RUN_DEFAULTS, **self.budget.overrides, "obs": self.obs, **self.extra}
+        if self.samples_per_insert is not None:
+            out["samples_per_insert"] = float(self.samples_per_insert)
+        if self.ray_address:
+            out["ray_address"] = self.ray_address
+        return out
+
+    def _spec(
+        self,
+        algorithm: str,
+        seed: int,
+        num_actors: int,
+        folder: Path,
+        name: str,
+        preset: str,
+        env_steps: int,
+        episodes: int | None,
+        phase: str,
+    ) -> RunSpec:
+        a = ALGORITHMS[algorithm]
+        overrides = {
+            **self.common_overrides(),
+            "algo": a.algo,
+            "num_actors": num_actors,
+            "env_preset": preset,
+            "seed": seed,
+            "env_steps": env_steps,
+            "run_dir": str(folder / name),
+        }
+        if num_actors == 0:
+            overrides.pop("ray_address", None)
+        if preset == "changing" and num_actors >= 1 and self.figure.shared_medium and _has("medium_sync"):
+            overrides["medium_sync"] = "shared"
+        return RunSpec(algorithm, seed, num_actors, folder / name, overrides, episodes, phase, a.label)
+
+    def plan(self) -> list[RunSpec]:
+        fig, budget = self.figure, self.budget
+        steps = self.env_steps or budget.env_steps
+        episodes = budget.episodes_for(self.name)
+        specs: list[RunSpec] = []
+        if self.name == "scaling":
+            for algorithm in self.algos:
+                for n in self.actor_counts:
+                    for s in range(self.seeds):
+                        specs.append(
+                            self._spec(
+                                algorithm,
+                                s,
+                                n,
+                                self.folder,
+                                f"{algorithm}__actors{n}__seed{s}",
+                                fig.env_preset,
+                                steps,
+                                episodes,
+                                "train",
+                            )
+                        )
+            return specs
+        for algorithm in self.algos:
+            n = self.num_actors if ALGORITHMS[algorithm].distributed else 0
+            for s in range(self.seeds):
+                if fig.pretrain_preset is None:
+                    specs.append(
+                        self._spec(
+                            algorithm,
+                            s,
+                            n,
+                            self.folder,
+                            f"{algorithm}__seed{s}",
+                            fig.env_preset,
+                            steps,
+                            episodes,
+                            "train",
+                        )
+                    )
+                    continue
+                pre_folder = self.out / "fig4" if self._fig4_reusable() else self.folder / "pretrain"
+                pre = self._spec(
+                    algorithm,
+                    s,
+                    n,
+                    pre_folder,
+                    f"{algorithm}__seed{s}",
+                    fig.pretrain_preset,
+                    steps,
+                    episodes,
+                    "pretrain",
+                )
+                ft_steps = (
+                    budget.finetune_env_steps if self.env_steps is None else max(1, self.env_steps // 2)
+                )
+                ft = self._spec(
+                    algorithm,
+                    s,
+                    n,
+                    self.folder,
+                    f"{algorithm}__seed{s}__finetune",
+                    fig.env_preset,
+                    ft_steps,
+                    budget.finetune_episodes,
+                    "finetune",
+                )
+                ft.overrides["init_from"] = str(pre.path)
+                specs += [pre, ft]
+        return specs
+
+    # ------------------------------------------------------------ bookkeeping
+    def identity(self) -> dict[str, Any]:
+        """What runs in one folder must share (a second invocation must match it)."""
+        ident = {
+            "experiment": self.name,
+            "budget": self.budget.name,
+            "obs": self.obs,
+            "env_steps": self.env_steps or self.budget.env_steps,
+            "samples_per_insert": self.samples_per_insert,
+            "extra": dict(sorted(self.extra.items())),
+        }
+        if self.name != "scaling":
+            ident["num_actors"] = self.num_actors
+        return ident
+
+    def _read_identity(self, folder: Path) -> dict[str, Any] | None:
+        path = folder / "experiment.json"
+        if not path.is_file():
+            return None
+        try:
+            return dict(json.loads(path.read_text())["identity"])
+        except (ValueError, KeyError, TypeError):
+            raise ValueError(f"{str(path)!r} is not an apex-pong experiment file") from None
+
+    def _check_existing(self) -> None:
+        saved = self._read_identity(self.folder)
+        if saved is not None and saved != self.identity():
+            diff = ", ".join(
+                f"{k}={saved.get(k)!r}"
+                for k in sorted(set(saved) | set(self.identity()))
+                if saved.get(k) != self.identity().get(k)
+            )
+            raise ValueError(
+                f"{str(self.folder)!r} holds this experiment with other settings ({diff}); "
+                "pass the same settings to continue it or another --out"
+            )
+
+    def _fig4_reusable(self) -> bool:
+        saved = self._read_identity(self.out / "fig4")
+        if saved is None:
+            return False
+        mine = {**self.identity(), "experiment": "fig4"}
+        return saved == mine
+
+
+def _has(name: str) -> bool:
+    return name in TrainConfig.__dataclass_fields__
+
+
+# ---------------------------------------------------------------- one run
+def run_state(spec: RunSpec) -> str:
+    """``done``, ``resume`` (checkpoint present), ``stale`` (files but no checkpoint) or ``new``."""
+    summary = load_summary(spec.path)
+    if summary is not None and _finished(spec, summary):
+        return "done"
+    if (spec.path / "checkpoint.pt").is_file():
+        return "resume"
+    if spec.path.is_dir() and any(spec.path.iterdir()):
+        return "stale"
+    return "new"
+
+
+def load_summary(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((Path(path) / "summary.json").read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def _finished(spec: RunSpec, summary: dict[str, Any]) -> bool:
+    if summary.get("interrupted") or summary.get("error"):
+        return False
+    if int(summary.get("env_steps", 0)) < spec.env_steps:
+        return False
+    return not (spec.episodes_target and int(summary.get("episodes", 0)) < spec.episodes_target)
+
+
+def execute(spec: RunSpec, log: Callable[[str], None]) -> dict[str, Any]:
+    """Run (or resume, or extend) one run until it is finished; returns its summary."""
+    from apex_pong.api import prepare_run, run_training
+
+    state = run_state(spec)
+    what = f"{spec.label} seed {spec.seed}" + (f" ({spec.phase})" if spec.phase != "train" else "")
+    if spec.num_actors:
+        what += f", {spec.num_actors} actors"
+    if state == "done":
+        log(f"{what}: finished, skipped ({spec.path})")
+        return load_summary(spec.path) or {}
+    if state == "stale":
+        log(f"{what}: cut off before its first checkpoint, starting over ({spec.path})")
+        shutil.rmtree(spec.path)
+    while True:
+        if state in ("new", "stale"):
+            log(f"{what}: training {spec.env_steps} env steps ({spec.path})")
+            cfg, run, payload = prepare_run(overrides=spec.overrides)
+        else:
+            target = max(spec.env_steps, _extended_env_steps(spec))
+            log(f"{what}: resuming to {target} env steps ({spec.path})")
+            cfg, run, payload = prepare_run(resume=spec.path, overrides={"env_steps": target})
+        t0 = time.perf_counter()
+        summary = run_training(cfg, run, payload)
+        if summary.get("error"):
+            raise ExperimentFailed(f"{what}: {summary['error']} ({spec.path})")
+        if summary.get("interrupted"):
+            raise ExperimentInterrupted(f"{what} was stopped at {summary.get('env_steps')} env steps")
+        log(
+            f"{what}: {summary.get('episodes')} episodes, final 10-episode average "
+            f"{_fmt(summary.get('final_avg_reward_10'))}, {time.perf_counter() - t0:.0f} s"
+        )
+        if _finished(spec, summary):
+            return summary
+        state = "resume"  # the paper budget: more episodes needed
+
+
+def _extended_env_steps(spec: RunSpec) -> int:
+    """Env steps to resume to: the budget's, or, short of the episode target, enough for it."""
+    summary = load_summary(spec.path)
+    if not summary or not spec.episodes_target or summary.get("interrupted"):
+        return spec.env_steps
+    episodes = int(summary.get("episodes", 0))
+    if episodes >= spec.episodes_target:
+        return spec.env_steps
+    done = int(summary.get("env_steps", 0))
+    per_episode = done / max(1, episodes)
+    more = int((spec.episodes_target - episodes) * per_episode * 1.1)
+    return done + max(10_000, more)
+
+
+def _fmt(x: Any) -> str:
+    return "n/a" if x is None else f"{float(x):+.2f}"
+
+
+# ---------------------------------------------------------------- the tables
+def run_rows(spec: RunSpec) -> list[dict[str, Any]]:
+    from apex_pong.training.rundir import read_episodes
+
+    if not (spec.path / "episodes.csv").is_file():
+        return []
+    return read_episodes(spec.path)
+
+
+def results_rows(exp: Experiment, specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
+    rows = []
+    for spec in specs:
+        for r in run_rows(spec):
+            row: dict[str, Any] = {"algorithm": spec.algorithm, "seed": spec.seed}
+            if exp.name == "scaling":
+                row["num_actors"] = spec.num_actors
+            if exp.figure.pretrain_preset:
+                row["phase"] = spec.phase
+            row.update({k: r[k] for k in RESULT_FIELDS})
+            rows.append(row)
+    return rows
+
+
+def samples_per_insert_of(cfg: dict[str, Any]) -> float:
+    """The replay ratio a run trained at: learner samples per inserted transition."""
+    if int(cfg.get("num_actors", 0)) >= 1 or "train_freq" not in cfg:
+        return float(cfg["samples_per_insert"])
+    # The sequential trainer as it stands takes one update of batch_size every train_freq steps.
+    return float(cfg["batch_size"]) / float(cfg["train_freq"])
+
+
+def run_metrics(spec: RunSpec, window: int) -> dict[str, Any]:
+    """One run's figures: final average, first episode / env steps / wall time at +10, totals."""
+    from apex_pong.config import load_toml
+    from apex_pong.experiments.stats import final_average, first_reach
+
+    rows = run_rows(spec)
+    rewards = [r["reward"] for r in rows]
+    reach = first_reach(rewards, TARGET_REWARD, TARGET_WINDOW)
+    summary = load_summary(spec.path) or {}
+    cfg = load_toml(spec.path / "config.toml") if (spec.path / "config.toml").is_file() else {}
+    return {
+        "final_avg_reward": final_average(rewards, window),
+        "episodes_to_target": reach,
+        "env_steps_to_target": rows[reach - 1]["env_steps"] if reach else None,
+        "wall_time_to_target_s": rows[reach - 1]["wall_time_s"] if reach else None,
+        "wall_time_s": summary.get("wall_time_s"),
+        "env_steps": summary.get("env_steps"),
+        "episodes": len(rows),
+        "eval_mean_reward": (summary.get("eval") or {}).get("mean_reward"),
+        "env_steps_per_s": summary.get("env_steps_per_s"),
+        "samples_per_insert": samples_per_insert_of(cfg) if cfg else None,
+    }
+
+
+SUMMARY_METRICS = (
+    "final_avg_reward",
+    "episodes_to_target",
+    "env_steps_to_target",
+    "wall_time_to_target_s",
+    "wall_time_s",
+    "eval_mean_reward",
+)
+
+
+def summary_rows(exp: Experiment, specs: Sequence[RunSpec], forgetting: list[dict[str, Any]] | None = None):
+    """Per algorithm (per actor count for scaling; the fine-tuning runs for fig7): means and CIs."""
+    from apex_pong.experiments.stats import mean_ci
+
+    window = exp.figure.window
+    keep = [s for s in specs if s.phase != "pretrain"]
+    groups: dict[tuple[str, int], list[RunSpec]] = {}
+    for s in keep:
+        groups.setdefault((s.algorithm, s.num_actors), []).append(s)
+    out = []
+    for (algorithm, n), mine in groups.items():
+        per_run = [run_metrics(s, window) for s in mine]
+        row: dict[str, Any] = {
+            "algorithm": algorithm,
+            "label": ALGORITHMS[algorithm].label,
+            "num_actors": n,
+            "seeds": len(mine),
+            "budget": exp.budget.name,
+            "obs": exp.obs,
+            "env_steps_budget": mine[0].env_steps,
+            "samples_per_insert": _same([m["samples_per_insert"] for m in per_run]),
+            "episodes_mean": sum(m["episodes"] for m in per_run) / len(per_run),
+            "window": window,
+        }
+        for key in SUMMARY_METRICS:
+            ci = mean_ci([m[key] for m in per_run])
+            row[f"{key}_mean"] = ci["mean"]
+            row[f"{key}_ci_low"] = ci["ci_low"]
+            row[f"{key}_ci_high"] = ci["ci_high"]
+            row[f"{key}_n"] = f"{ci['n']}/{ci['of']}"
+        if forgetting is not None:
+            mine_f = [f for f in forgetting if f["algorithm"] == algorithm]
+            for key in ("forgetting", "episodes_to_90pct", "baseline_before", "baseline_after"):
+                ci = mean_ci([f[key] for f in mine_f])
+                row[f"{key}_mean"] = ci["mean"]
+                row[f"{key}_ci_low"] = ci["ci_low"]
+                row[f"{key}_ci_high"] = ci["ci_high"]
+                row[f"{key}_n"] = f"{ci['n']}/{ci['of']}"
+        out.append(row)
+    if exp.name == "scaling":
+        _speedups(out)
+    return out
+
+
+def _speedups(rows: list[dict[str, Any]]) -> None:
+    """Wall-time speed-up to +10 of each actor count against the smallest count of its algorithm."""
+    for row in rows:
+        base = min((r for r in rows if r["algorithm"] == row["algorithm"]), key=lambda r: r["num_actors"])
+        a, b = float(base["wall_time_to_target_s_mean"]), float(row["wall_time_to_target_s_mean"])
+        row["speedup_vs_fewest_actors"] = a / b if a == a and b == b and b > 0 else math.nan
+
+
+def _same(values: list[Any]) -> Any:
+    vals = {v for v in values if v is not None}
+    return vals.pop() if len(vals) == 1 else ";".join(map(str, sorted(vals)))
+
+
+# ---------------------------------------------------------------- fig7
+def evaluate_run(path: Path, preset: str, games: int, seed: int = EVAL_SEED) -> float:
+    """Mean greedy reward of a run's final weights over ``games`` games on ``preset``."""
+    import torch
+
+    from apex_pong.envs import RefractivePongEnv
+    from apex_pong.training.evaluate import evaluate
+    from apex_pong.training.rundir import load_checkpoint
+    from apex_pong.training.sequential import make_learner
+
+    payload = load_checkpoint(path)
+    cfg = config_from_dict({"device": "cpu"}, config_from_dict(dict(payload["config"])))
+    env_kwargs = cfg.env_kwargs(preset)
+    probe = RefractivePongEnv(**env_kwargs)
+    learner = make_learner(cfg, tuple(probe.observation_space.shape), int(probe.action_space.n))
+    probe.close()
+    learner.load_state_dict(payload["learner"])
+    with torch.no_grad():
+        return float(evaluate(learner.online, env_kwargs, games, seed=seed, device="cpu")["mean_reward"])
+
+
+def forgetting_rows(exp: Experiment, specs: Sequence[RunSpec], log: Callable[[str], None]):
+    """Per algorithm and seed: greedy scores before/after fine-tuning on both media, the
+    forgetting on the baseline, and the fine-tuning episodes to 90% of the pre-shift score."""
+    from apex_pong.experiments.stats import first_reach
+
+    pre = {(s.algorithm, s.seed): s for s in specs if s.phase == "pretrain"}
+    rows = []
+    for ft in (s for s in specs if s.phase == "finetune"):
+        p = pre[(ft.algorithm, ft.seed)]
+        base, new = exp.figure.pretrain_preset or "baseline", exp.figure.env_preset
+        before_base = evaluate_run(p.path, base, FORGETTING_GAMES)
+        after_base = evaluate_run(ft.path, base, FORGETTING_GAMES)
+        before_new = evaluate_run(p.path, new, FORGETTING_GAMES)
+        after_new = evaluate_run(ft.path, new, FORGETTING_GAMES)
+        rewards = [r["reward"] for r in run_rows(ft)]
+        threshold = 0.9 * before_base
+        reach = first_reach(rewards, threshold, TARGET_WINDOW) if before_base > 0 else None
+        rows.append(
+            {
+                "algorithm": ft.algorithm,
+                "seed": ft.seed,
+                "games": FORGETTING_GAMES,
+                "baseline_before": before_base,
+                "baseline_after": after_base,
+                "forgetting": before_base - after_base,
+                f"{new}_before": before_new,
+                f"{new}_after": after_new,
+                "target_90pct": threshold if before_base > 0 else math.nan,
+                "episodes_to_90pct": reach,
+                "finetune_episodes": len(rewards),
+            }
+        )
+        log(
+            f"{ft.label} seed {ft.seed}: baseline {before_base:+.1f} -> {after_base:+.1f} after "
+            f"fine-tuning; {new} {before_new:+.1f} -> {after_new:+.1f}"
+        )
+    return rows
+
+
+# ---------------------------------------------------------------- files
+def write_csv(path: Path, rows: list[dict[str, Any]], fields: Sequence[str] | None = None) -> None:
+    from apex_pong.training.rundir import atomic_write_text
+
+    names = list(fields or [])
+    for row in rows:
+        for k in row:
+            if k not in names:
+                names.append(k)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=names, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: _cell(v) for k, v in row.items()})
+    atomic_write_text(path, buf.getvalue())
+
+
+def _cell(v: Any) -> Any:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.6g}"
+    return v
+
+
+def read_csv(path: str | Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in ("apex-pong", "torch", "numpy", "gymnasium", "ray", "rliable", "matplotlib", "scipy"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+def machine() -> dict[str, Any]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpus": os.cpu_count(), "cpu": cpu, "system": platform.system()}
+
+
+def write_experiment_json(exp: Experiment, specs: Sequence[RunSpec], extra: dict[str, Any]) -> None:
+    from apex_pong.training.rundir import atomic_write_text
+
+    sample = specs[0].overrides if specs else {}
+    body = {
+        "identity": exp.identity(),
+        "figure": exp.figure.title,
+        "env_preset": exp.figure.env_preset,
+        "pretrain_preset": exp.figure.pretrain_preset,
+        "algos": list(exp.algos),
+        "seeds": list(range(exp.seeds)),
+        "actor_counts": list(exp.actor_counts) if exp.name == "scaling" else None,
+        "settings": {k: v for k, v in sample.items() if k not in ("run_dir", "seed", "algo", "num_actors")},
+        "medium_sync": "shared" if any(s.overrides.get("medium_sync") == "shared" for s in specs) else "none",
+        "runs": [str(s.path.relative_to(exp.out)) for s in specs],
+        "versions": versions(),
+        "machine": machine(),
+        **extra,
+    }
+    atomic_write_text(exp.folder / "experiment.json", json.dumps(body, indent=2, sort_keys=True) + "\n")
+
+
+# ---------------------------------------------------------------- the whole
+def run_experiment(exp: Experiment, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run every missing run of ``exp``, then write results.csv, summary.csv, figure.png (and
+    fig7's forgetting.csv). Raises ExperimentInterrupted when a run was stopped."""
+    exp.validate()
+    log = log or (lambda msg: print(f"apex-pong experiment {exp.name}: {msg}", file=sys.stderr, flush=True))
+    specs = exp.plan()
+    exp.folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    write_experiment_json(exp, specs, {"status": "running"})
+    started_ray = False
+    try:
+        if any(s.num_actors >= 1 and run_state(s) != "done" for s in specs):
+            from apex_pong.apex.runner import start_ray
+
+            started_ray = start_ray(address=exp.ray_address)
+        for spec in specs:
+            execute(spec, log)
+    except ExperimentInterrupted:
+        write_experiment_json(
+            exp, specs, {"status": "interrupted", "invocation_wall_s": time.perf_counter() - t0}
+        )
+        raise
+    finally:
+        if started_ray:
+            import ray
+
+            ray.shutdown()
+    return write_outputs(exp, specs, log, invocation_wall_s=time.perf_counter() - t0)
+
+
+def write_outputs(
+    exp: Experiment, specs: Sequence[RunSpec], log: Callable[[str], None], invocation_wall_s: float = 0.0
+) -> dict[str, Any]:
+    from apex_pong.experiments import plots
+
+    folder = exp.folder
+    rows = results_rows(exp, specs)
+    base_fields = ["algorithm", "seed"] + (["num_actors"] if exp.name == "scaling" else [])
+    base_fields += ["phase"] if exp.figure.pretrain_preset else []
+    write_csv(folder / "results.csv", rows, [*base_fields, *RESULT_FIELDS])
+    forgetting = None
+    if exp.figure.pretrain_preset:
+        forgetting = forgetting_rows(exp, specs, log)
+        write_csv(folder / "forgetting.csv", forgetting)
+    summary = summary_rows(exp, specs, forgetting)
+    write_csv(folder / "summary.csv", summary)
+    if exp.name == "scaling":
+        fig = plots.draw_scaling(summary, exp.figure.title)
+    else:
+        shown = [r for r in rows if r.get("phase", "train") != "pretrain"]
+        groups = plots.groups_from_results(shown, {k: a.label for k, a in ALGORITHMS.items()})
+        fig = plots.draw_episodes(groups, exp.figure.window, figure_title(exp))
+    drawn = plots.lines_of(fig)
+    plots.save(fig, folder / "figure.png")
+    runs_wall = sum(float((load_summary(s.path) or {}).get("wall_time_s") or 0.0) for s in specs)
+    write_experiment_json(
+        exp, specs, {"status": "finished", "invocation_wall_s": invocation_wall_s, "runs_wall_s": runs_wall}
+    )
+    log(
+        f"wrote {folder / 'results.csv'}, summary.csv, figure.png"
+        + (", forgetting.csv" if forgetting else "")
+    )
+    return {
+        "folder": str(folder),
+        "summary": summary,
+        "forgetting": forgetting,
+        "runs": len(specs),
+        "lines": drawn,
+    }
+
+
+def figure_title(exp: Experiment) -> str:
+    return (
+        f"{exp.figure.title}\n{exp.obs} observations, budget {exp.budget.name}, "
+        f"{exp.seeds} seed{'s' if exp.seeds > 1 else ''}"
+        + (
+            f", {exp.num_actors} actors for the distributed runs"
+            if any(ALGORITHMS[a].distributed for a in exp.algos)
+            else ""
+        )
+    )
+
+
+def make_experiment(name: str, out: str | Path, budget: str = "short", **kw: Any) -> Experiment:
+    """An :class:`Experiment` by names (``budget`` one of smoke, short, paper)."""
+    if budget not in BUDGETS:
+        raise ValueError(f"budget={budget!r} is not allowed; allowed: {', '.join(BUDGETS)}")
+    return Experiment(name=name, out=Path(out), budget=BUDGETS[budget], **kw)

@@ -1,0 +1,100 @@
+"""Fast tests of the experiments' statistics and figures (no training)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from apex_pong.experiments import plots
+from apex_pong.experiments.stats import final_average, first_reach, intervals_overlap, mean_ci, moving_average
+
+
+def trailing_mean(values, window):
+    out = []
+    for i in range(len(values)):
+        part = values[max(0, i + 1 - window) : i + 1]
+        out.append(sum(part) / len(part))
+    return out
+
+
+def test_moving_average_is_the_trailing_mean_with_a_partial_start():
+    values = [float(v) for v in [-20, -18, -5, 3, 7, 12, 20, 19, -4, 6, 8]]
+    for window in (1, 3, 10, 100):
+        np.testing.assert_allclose(moving_average(values, window), trailing_mean(values, window))
+    with pytest.raises(ValueError, match="window=0"):
+        moving_average(values, 0)
+
+
+def test_first_reach_counts_only_full_windows():
+    # One +20 game cannot reach a 10-episode average of +10 on its own.
+    assert first_reach([20.0] + [-20.0] * 20, 10.0, 10) is None
+    values = [0.0] * 5 + [15.0] * 10
+    # Episodes 6..15 are +15: the window ending at episode 12 holds 7 x 15 + 3 x 0 = 10.5.
+    assert first_reach(values, 10.0, 10) == 12
+    assert first_reach([10.0] * 10, 10.0, 10) == 10
+    assert first_reach([10.0] * 9, 10.0, 10) is None
+
+
+def test_final_average_takes_the_last_window():
+    assert final_average([1.0, 2.0, 3.0, 4.0], 2) == 3.5
+    assert final_average([1.0, 2.0], 10) == 1.5
+    assert final_average([], 10) is None
+
+
+def test_mean_ci_brackets_the_mean_and_is_reproducible():
+    values = [3.0, 9.0, 4.0, 12.0, 7.0]
+    ci = mean_ci(values)
+    assert ci["mean"] == pytest.approx(np.mean(values))
+    assert min(values) <= ci["ci_low"] < ci["mean"] < ci["ci_high"] <= max(values)
+    assert mean_ci(values) == ci  # fixed random state
+    # Seeds that never reached a level are counted, not averaged.
+    part = mean_ci([10.0, None, 30.0, math.nan])
+    assert (part["n"], part["of"], part["mean"]) == (2, 4, 20.0)
+    one = mean_ci([5.0])
+    assert one["mean"] == 5.0 and math.isnan(one["ci_low"])
+    assert math.isnan(mean_ci([None])["mean"])
+
+
+def test_intervals_overlap():
+    a = {"ci_low": 0.0, "ci_high": 1.0}
+    assert intervals_overlap(a, {"ci_low": 0.5, "ci_high": 2.0}) is True
+    assert intervals_overlap(a, {"ci_low": 1.5, "ci_high": 2.0}) is False
+    assert intervals_overlap(a, {"ci_low": math.nan, "ci_high": 2.0}) is None
+
+
+def test_episode_figure_draws_the_mean_of_each_seeds_moving_average(tmp_path):
+    rng = np.random.default_rng(0)
+    seeds = [(list(rng.integers(-20, 21, n).astype(float)), list(rng.integers(50, 900, n).astype(float)))
+             for n in (30, 25, 28)]
+    other = [(list(rng.integers(-20, 21, 12).astype(float)), list(rng.integers(50, 900, 12).astype(float)))]
+    fig = plots.draw_episodes({"Noisy": seeds, "DQN": other}, 10, "test", tmp_path / "f.png")
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    lines = plots.lines_of(fig)
+    n = 25  # the episodes every seed has
+    want_reward = np.mean([trailing_mean(r, 10)[:n] for r, _ in seeds], axis=0)
+    want_length = np.mean([trailing_mean(ln, 10)[:n] for _, ln in seeds], axis=0)
+    np.testing.assert_allclose(lines["reward:Noisy"][0], np.arange(1, n + 1))
+    np.testing.assert_allclose(lines["reward:Noisy"][1], want_reward)
+    np.testing.assert_allclose(lines["length:Noisy"][1], want_length)
+    final = np.mean([np.mean(r[-10:]) for r, _ in seeds])
+    np.testing.assert_allclose(lines["final:Noisy"][1], [final, final])
+    np.testing.assert_allclose(lines["reward:DQN"][1], trailing_mean(other[0][0], 10))
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert f"Noisy ({final:+.1f})" in legend
+
+
+def test_scaling_figure_plots_the_summary_means(tmp_path):
+    rows = [
+        {"label": "Distributed Noisy", "num_actors": n, "wall_time_to_target_s_mean": w,
+         "wall_time_to_target_s_ci_low": w - 1, "wall_time_to_target_s_ci_high": w + 1,
+         "env_steps_to_target_mean": e, "env_steps_to_target_ci_low": e, "env_steps_to_target_ci_high": e}
+        for n, w, e in ((1, 100.0, 7e4), (2, 60.0, 7.5e4), (4, math.nan, math.nan))
+    ]
+    fig = plots.draw_scaling(rows, "scaling", tmp_path / "s.png")
+    lines = plots.lines_of(fig)
+    x, y = lines["wall_time_to_target_s:Distributed Noisy"]
+    np.testing.assert_allclose(x, [1, 2])  # the count that never got there is left out
+    np.testing.assert_allclose(y, [100.0, 60.0])
+    assert (tmp_path / "s.png").is_file()
