@@ -66,8 +66,10 @@ def test_intervals_overlap():
 
 def test_episode_figure_draws_the_mean_of_each_seeds_moving_average(tmp_path):
     rng = np.random.default_rng(0)
-    seeds = [(list(rng.integers(-20, 21, n).astype(float)), list(rng.integers(50, 900, n).astype(float)))
-             for n in (30, 25, 28)]
+    seeds = [
+        (list(rng.integers(-20, 21, n).astype(float)), list(rng.integers(50, 900, n).astype(float)))
+        for n in (30, 25, 28)
+    ]
     other = [(list(rng.integers(-20, 21, 12).astype(float)), list(rng.integers(50, 900, 12).astype(float)))]
     fig = plots.draw_episodes({"Noisy": seeds, "DQN": other}, 10, "test", tmp_path / "f.png")
     assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -87,9 +89,16 @@ def test_episode_figure_draws_the_mean_of_each_seeds_moving_average(tmp_path):
 
 def test_scaling_figure_plots_the_summary_means(tmp_path):
     rows = [
-        {"label": "Distributed Noisy", "num_actors": n, "wall_time_to_target_s_mean": w,
-         "wall_time_to_target_s_ci_low": w - 1, "wall_time_to_target_s_ci_high": w + 1,
-         "env_steps_to_target_mean": e, "env_steps_to_target_ci_low": e, "env_steps_to_target_ci_high": e}
+        {
+            "label": "Distributed Noisy",
+            "num_actors": n,
+            "wall_time_to_target_s_mean": w,
+            "wall_time_to_target_s_ci_low": w - 1,
+            "wall_time_to_target_s_ci_high": w + 1,
+            "env_steps_to_target_mean": e,
+            "env_steps_to_target_ci_low": e,
+            "env_steps_to_target_ci_high": e,
+        }
         for n, w, e in ((1, 100.0, 7e4), (2, 60.0, 7.5e4), (4, math.nan, math.nan))
     ]
     fig = plots.draw_scaling(rows, "scaling", tmp_path / "s.png")

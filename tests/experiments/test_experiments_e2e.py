@@ -1,0 +1,209 @@
+"""Every experiment end to end at the smoke budget: real trainers, the distributed runs on a real
+local Ray (one per module, which the experiments join), the tables against the runs' own
+episodes.csv and the figure's lines against results.csv."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apex_pong.config import TrainConfig, load_toml
+from apex_pong.experiments.paper import ALGORITHMS
+from apex_pong.experiments.runner import ExperimentInterrupted, make_experiment, run_experiment
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+ray = pytest.importorskip("ray")
+
+from apex_pong.apex.runner import start_ray  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def ray_runtime():
+    if ray.is_initialized():
+        ray.shutdown()
+    start_ray(num_cpus=2)
+    yield ray
+    ray.shutdown()
+
+
+def read(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def trailing_mean(values, window):
+    return [float(np.mean(values[max(0, i + 1 - window) : i + 1])) for i in range(len(values))]
+
+
+def check_experiment(out: Path, name: str, result: dict, algos, window: int = 10, phase: str | None = None):
+    """results.csv is the runs' episodes, summary.csv has every algorithm, the figure is results.csv."""
+    folder = out / name
+    info = json.loads((folder / "experiment.json").read_text())
+    assert info["status"] == "finished" and info["versions"]["rliable"] != "absent"
+    results = read(folder / "results.csv")
+    for run in info["runs"]:
+        run_dir = out / run
+        algo, seed = run_dir.name.split("__")[0], int(run_dir.name.split("__seed")[1].split("__")[0])
+        own = read(run_dir / "episodes.csv")
+        assert own, f"{run_dir} played no episode"
+        mine = [
+            r
+            for r in results
+            if r["algorithm"] == algo
+            and int(r["seed"]) == seed
+            and (phase is None or r["phase"] == ("finetune" if "finetune" in run_dir.name else "pretrain"))
+        ]
+        assert [(r["episode"], r["reward"], r["length"], r["env_steps"]) for r in mine] == [
+            (r["episode"], r["reward"], r["length"], r["env_steps"]) for r in own
+        ]
+    summary = {r["algorithm"]: r for r in read(folder / "summary.csv")}
+    assert sorted(summary) == sorted(algos)
+    for algo in algos:
+        row = summary[algo]
+        assert float(row["samples_per_insert"]) > 0
+        label = ALGORITHMS[algo].label
+        rewards = [
+            float(r["reward"])
+            for r in results
+            if r["algorithm"] == algo and (phase is None or r["phase"] == phase)
+        ]
+        lengths = [
+            float(r["length"])
+            for r in results
+            if r["algorithm"] == algo and (phase is None or r["phase"] == phase)
+        ]
+        np.testing.assert_allclose(float(row["final_avg_reward_mean"]), np.mean(rewards[-window:]), rtol=1e-5)
+        x, y = result["lines"][f"reward:{label}"]
+        np.testing.assert_allclose(y, trailing_mean(rewards, window))
+        np.testing.assert_allclose(x, np.arange(1, len(rewards) + 1))
+        np.testing.assert_allclose(result["lines"][f"length:{label}"][1], trailing_mean(lengths, window))
+    assert (folder / "figure.png").read_bytes()[:4] == b"\x89PNG"
+    return results, summary, info
+
+
+@pytest.fixture(scope="module")
+def fig4(ray_runtime, tmp_path_factory):
+    out = tmp_path_factory.mktemp("experiments")
+    result = run_experiment(make_experiment("fig4", out, "smoke", seeds=1, num_actors=2), log=lambda m: None)
+    return out, result
+
+
+def test_fig4_runs_all_four_algorithms_and_writes_its_tables(fig4):
+    out, result = fig4
+    check_experiment(out, "fig4", result, list(ALGORITHMS))
+    cfg = load_toml(out / "fig4" / "apex-noisy__seed0" / "config.toml")
+    assert (cfg["algo"], cfg["num_actors"], cfg["env_preset"]) == ("noisy", 2, "baseline")
+
+
+def test_plot_draws_any_runs(fig4, tmp_path):
+    from apex_pong.cli import main
+
+    out, _ = fig4
+    runs = [str(out / "fig4" / f"{a}__seed0") for a in ALGORITHMS]
+    assert main(["plot", *runs, "--out", str(tmp_path / "p.png")]) == 0
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.skipif("init_from" not in TrainConfig.__dataclass_fields__, reason="needs TrainConfig.init_from")
+def test_fig7_fine_tunes_fig4s_runs_and_measures_forgetting(fig4):
+    out, _ = fig4
+    before = {a: (out / "fig4" / f"{a}__seed0" / "summary.json").stat().st_mtime_ns for a in ALGORITHMS}
+    logs: list[str] = []
+    result = run_experiment(make_experiment("fig7", out, "smoke", seeds=1, num_actors=2), log=logs.append)
+    results, _, _ = check_experiment(out, "fig7", result, list(ALGORITHMS), phase="finetune")
+    # fig4's runs were the pretraining: reused, not trained again.
+    assert before == {
+        a: (out / "fig4" / f"{a}__seed0" / "summary.json").stat().st_mtime_ns for a in ALGORITHMS
+    }
+    assert sum("finished, skipped" in m for m in logs) == 4
+    assert {r["phase"] for r in results} == {"pretrain", "finetune"}
+    for algo in ALGORITHMS:
+        cfg = load_toml(out / "fig7" / f"{algo}__seed0__finetune" / "config.toml")
+        assert cfg["env_preset"] == "double-speed"
+        assert Path(cfg["init_from"]).resolve() == (out / "fig4" / f"{algo}__seed0").resolve()
+    forgetting = read(out / "fig7" / "forgetting.csv")
+    assert sorted(r["algorithm"] for r in forgetting) == sorted(ALGORITHMS)
+    for row in forgetting:
+        assert int(row["games"]) >= 10
+        for key in ("baseline_before", "baseline_after", "double-speed_before", "double-speed_after"):
+            assert -2.0 <= float(row[key]) <= 2.0  # smoke games end at 2 points
+        assert float(row["forgetting"]) == pytest.approx(
+            float(row["baseline_before"]) - float(row["baseline_after"]), abs=1e-5
+        )
+
+
+def test_fig5_trains_on_the_half_speed_layer(ray_runtime, tmp_path):
+    algos = ("dqn", "apex-noisy")
+    result = run_experiment(
+        make_experiment("fig5", tmp_path, "smoke", seeds=1, algos=algos), log=lambda m: None
+    )
+    results, _, _ = check_experiment(tmp_path, "fig5", result, algos)
+    assert {float(r["medium_speed"]) for r in results} == {0.5}
+
+
+def test_fig6_trains_all_four_in_the_changing_medium(ray_runtime, tmp_path):
+    result = run_experiment(make_experiment("fig6", tmp_path, "smoke", seeds=1), log=lambda m: None)
+    results, _, info = check_experiment(tmp_path, "fig6", result, list(ALGORITHMS), window=100)
+    speeds = [float(r["medium_speed"]) for r in results]
+    assert all(0.5 <= s <= 2.0 for s in speeds) and len(set(speeds)) > 1
+    if "medium_sync" in TrainConfig.__dataclass_fields__:
+        assert info["medium_sync"] == "shared"
+        cfg = load_toml(tmp_path / "fig6" / "apex-dqn__seed0" / "config.toml")
+        assert cfg["medium_sync"] == "shared"
+
+
+def test_scaling_times_each_actor_count(ray_runtime, tmp_path):
+    exp = make_experiment("scaling", tmp_path, "smoke", seeds=1, actor_counts=(0, 2), algos=("apex-noisy",))
+    run_experiment(exp, log=lambda m: None)
+    rows = read(tmp_path / "scaling" / "summary.csv")
+    assert sorted(int(r["num_actors"]) for r in rows) == [0, 2]
+    for r in rows:
+        assert float(r["wall_time_s_mean"]) > 0 and "speedup_vs_fewest_actors" in r
+    results = read(tmp_path / "scaling" / "results.csv")
+    assert {r["num_actors"] for r in results} == {"0", "2"}
+    assert (tmp_path / "scaling" / "figure.png").is_file()
+
+
+def test_a_stopped_experiment_skips_finished_runs_and_resumes_the_cut_off_one(tmp_path):
+    exp = make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",))
+    second = tmp_path / "fig4" / "dqn__seed1"
+
+    def stop_at_first_checkpoint():  # Ctrl-C once the second run has a checkpoint
+        deadline = time.monotonic() + 600
+        while not (second / "checkpoint.pt").exists() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    watcher = threading.Thread(target=stop_at_first_checkpoint, daemon=True)
+    watcher.start()
+    with pytest.raises(ExperimentInterrupted):
+        run_experiment(exp, log=lambda m: None)
+    watcher.join()
+    cut = json.loads((second / "summary.json").read_text())
+    assert cut["interrupted"] and cut["env_steps"] < 1500
+    assert json.loads((tmp_path / "fig4" / "experiment.json").read_text())["status"] == "interrupted"
+    assert not (tmp_path / "fig4" / "results.csv").exists()
+    first_mtime = (tmp_path / "fig4" / "dqn__seed0" / "summary.json").stat().st_mtime_ns
+    episodes_before = read(second / "episodes.csv")
+
+    logs: list[str] = []
+    run_experiment(make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",)), log=logs.append)
+    assert any("DQN seed 0: finished, skipped" in m for m in logs)
+    assert any("DQN seed 1: resuming" in m for m in logs)
+    assert (tmp_path / "fig4" / "dqn__seed0" / "summary.json").stat().st_mtime_ns == first_mtime
+    done = json.loads((second / "summary.json").read_text())
+    assert not done["interrupted"] and done["env_steps"] >= 1500
+    episodes = read(second / "episodes.csv")
+    assert episodes[: len(episodes_before)] == episodes_before  # continued, not started over
+    assert [int(r["episode"]) for r in episodes] == list(range(1, len(episodes) + 1))
+    from apex_pong.training.rundir import load_checkpoint
+
+    assert load_checkpoint(second)["counters"]["resumes"] == 1
