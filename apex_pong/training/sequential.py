@@ -1,8 +1,9 @@
 """The sequential trainer (`apex-pong train --num-actors 0`): the paper's "DQN" and "Noisy".
 
 One process, no Ray: a vector env of `envs` games, the n-step adder, a (prioritized) replay and
-the learner core, the very objects the Ape-X actors and learner wrap. Every `train_freq` env steps
-(counted over all games) the learner takes one update; priorities go back to the replay; the
+the learner core, the very objects the Ape-X actors and learner wrap. The learner samples
+`samples_per_insert` transitions per transition inserted (the Ape-X rate limiter's ratio): one
+update of `batch_size` per `batch_size / samples_per_insert` inserts; priorities go back to the replay; the
 target network is copied every `target_update_interval` updates; a greedy evaluation runs every
 `eval_interval` env steps and at the end.
 """
@@ -11,7 +12,6 @@ from __future__ import annotations
 
 import math
 import signal
-import sys
 import time
 from typing import Any
 
@@ -63,18 +63,42 @@ def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int)
     )
 
 
+def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Policy:
+    """One process: act with the learner's own online network (no weight copies).
+
+    The acting noise and epsilon draws get a stream of their own, spawned from the run's seed
+    (the learner's noise is seeded ``seed + 1`` by the learner core): acting must not replay the
+    learner's noise draws.
+    """
+    return Policy.sharing(learner.online, seed=acting_seed(cfg.seed))
+
+
+def acting_seed(seed: int) -> int:
+    """The sequential trainer's acting seed: an independent stream of the run's ``seed``."""
+    return int(np.random.SeedSequence([int(seed), 0xAC7]).generate_state(1)[0])
+
+
+# Exporters bound by ``api.prepare_run`` before the run directory was written (so a busy port is
+# refused before anything is on disk, and nothing can take the port in between), by run name.
+PREOPENED_METRICS: dict[str, Metrics] = {}
+
+
 def open_metrics(cfg: TrainConfig, run_name: str, actors: list[int]) -> Metrics:
-    """The run's exporter; a busy port is a warning (the run goes on without an exporter)."""
+    """The run's exporter (the one bound while the run was prepared, if any); a busy port is a
+    ValueError: the user asked for metrics."""
+    metrics = PREOPENED_METRICS.pop(run_name, None)
+    if metrics is not None:
+        metrics.register_actors(actors)
+        return metrics
     try:
         return Metrics(
             run=run_name, algo=cfg.algo, port=cfg.metrics_port, host=cfg.metrics_host, actors=actors
         )
     except OSError as exc:
-        print(
-            f"apex-pong: warning: no metrics exporter on {cfg.metrics_host}:{cfg.metrics_port} ({exc})",
-            file=sys.stderr,
-        )
-        return Metrics(run=run_name, algo=cfg.algo, port=0, actors=actors)
+        raise ValueError(
+            f"metrics_port={cfg.metrics_port} on {cfg.metrics_host} cannot be used ({exc.strerror or exc}); "
+            "allowed: a free port, or 0 for no exporter"
+        ) from None
 
 
 def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int | None = None, seed: int = 0):
@@ -136,8 +160,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     obs_shape = tuple(venv.single_observation_space.shape)
     num_actions = int(venv.single_action_space.n)
     learner = make_learner(cfg, obs_shape, num_actions)
-    # One process: act with the learner's own online network (no weight copies).
-    policy = Policy.sharing(learner.online, seed=cfg.seed + 1)
+    policy = make_acting_policy(cfg, learner)
     replay = make_run_replay(cfg, obs_shape, seed=cfg.seed)
     beta_horizon = max(1, cfg.env_steps)
     adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
@@ -161,6 +184,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     ep_reward = np.zeros(cfg.envs, dtype=np.float64)
     ep_length = np.zeros(cfg.envs, dtype=np.int64)
     update_credit = 0.0
+    updates_per_insert = cfg.samples_per_insert / cfg.batch_size
     last_eval: dict[str, Any] | None = None
     next_eval = env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
     next_ckpt = env_steps + cfg.checkpoint_interval
@@ -200,8 +224,10 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
             done = terminated | truncated
             final_obs = info.get("final_obs") if done.any() else None
             batch = adder.add(actions, reward, terminated, truncated, obs, final_obs)
+            inserted = 0
             if batch is not None:
-                inserted_total += replay.add(batch)
+                inserted = replay.add(batch)
+                inserted_total += inserted
             metrics.actor_steps(0, cfg.envs)
             if done.any():
                 speeds = np.asarray(info["medium_speed"], dtype=np.float64)
@@ -215,7 +241,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                 ep_length[done] = 0
                 metrics.medium_speed(float(speeds.mean()))
             if len(replay) >= max(cfg.learning_starts, cfg.batch_size):
-                update_credit += cfg.envs / cfg.train_freq
+                update_credit += inserted * updates_per_insert
                 replay.set_beta_progress(env_steps / beta_horizon)
                 while update_credit >= 1.0:
                     update_credit -= 1.0
@@ -276,6 +302,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         else None,
         "interrupted": interrupted,
         "replay_inserts": inserted_total,
+        "samples_per_insert": cfg.samples_per_insert,
         "last_loss": stats.get("loss"),
     }
     run.write_summary(summary)
