@@ -115,8 +115,11 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
+    from apex_pong.cli import stdout_to_stderr
+
     try:
-        result = run_experiment(exp)
+        with stdout_to_stderr():  # Ray prints to stdout; stdout is for the result
+            result = run_experiment(exp)
     except ExperimentInterrupted as exc:
         print(f"{prog}: {exc}; run the same command again to resume", file=sys.stderr)
         return 130

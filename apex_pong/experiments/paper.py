@@ -141,12 +141,13 @@ BUDGETS: dict[str, Budget] = {
         ),
         Budget(
             "short",
-            env_steps=60_000,
-            finetune_env_steps=30_000,
-            describe="60,000 env steps a run (fig7: fine-tuning 30,000 after fig4's runs; scaling: "
-            "60,000 per actor count); a figure with 4 algorithms x 3 seeds in under 30 minutes on "
-            "2 cores with --obs state",
-            overrides={"checkpoint_interval": 10_000, "eval_episodes": 10},
+            env_steps=150_000,
+            finetune_env_steps=50_000,
+            describe="150,000 env steps a run (fig7: fine-tuning 50,000 after fig4's runs; scaling: "
+            "150,000 per actor count); sized for a figure of 4 algorithms x 3 seeds in under 30 "
+            "minutes on 2 quiet cores with --obs state (about 1,100-1,700 env steps/s a run at 8 "
+            "samples per insert)",
+            overrides={"checkpoint_interval": 25_000, "eval_episodes": 10},
         ),
         Budget(
             "paper",

@@ -323,7 +323,7 @@ def _finished(spec: RunSpec, summary: dict[str, Any]) -> bool:
 
 def execute(spec: RunSpec, log: Callable[[str], None]) -> dict[str, Any]:
     """Run (or resume, or extend) one run until it is finished; returns its summary."""
-    from apex_pong.api import prepare_run, run_training
+    from apex_pong.api import NotStarted, prepare_run, run_training
 
     state = run_state(spec)
     what = f"{spec.label} seed {spec.seed}" + (f" ({spec.phase})" if spec.phase != "train" else "")
@@ -344,7 +344,10 @@ def execute(spec: RunSpec, log: Callable[[str], None]) -> dict[str, Any]:
             log(f"{what}: resuming to {target} env steps ({spec.path})")
             cfg, run, payload = prepare_run(resume=spec.path, overrides={"env_steps": target})
         t0 = time.perf_counter()
-        summary = run_training(cfg, run, payload)
+        try:
+            summary = run_training(cfg, run, payload)
+        except NotStarted as exc:  # what the run wrote was undone
+            raise ExperimentFailed(f"{what}: {exc}") from None
         if summary.get("error"):
             raise ExperimentFailed(f"{what}: {summary['error']} ({spec.path})")
         if summary.get("interrupted"):
@@ -400,11 +403,8 @@ def results_rows(exp: Experiment, specs: Sequence[RunSpec]) -> list[dict[str, An
 
 
 def samples_per_insert_of(cfg: dict[str, Any]) -> float:
-    """The replay ratio a run trained at: learner samples per inserted transition."""
-    if int(cfg.get("num_actors", 0)) >= 1 or "train_freq" not in cfg:
-        return float(cfg["samples_per_insert"])
-    # The sequential trainer as it stands takes one update of batch_size every train_freq steps.
-    return float(cfg["batch_size"]) / float(cfg["train_freq"])
+    """The replay ratio a run trained at: learner samples per inserted transition (both trainers)."""
+    return float(cfg.get("samples_per_insert", TrainConfig.samples_per_insert))
 
 
 def run_metrics(spec: RunSpec, window: int) -> dict[str, Any]:
