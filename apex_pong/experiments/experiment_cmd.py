@@ -44,7 +44,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         ),
         epilog=f"Budgets: {budgets}.".replace("%", "%%"),
     )
-    p.add_argument("experiment", choices=EXPERIMENTS)
+    p.add_argument(
+        "experiment",
+        choices=(*EXPERIMENTS, "claims"),
+        help="claims: compare the paper's claims with DIR's summaries (DIR/claims.md), no training",
+    )
     p.add_argument(
         "--out", required=True, metavar="DIR", help="experiments folder (DIR/<experiment>/ is written)"
     )
@@ -92,6 +96,17 @@ def run(args: argparse.Namespace) -> int:
     )
 
     prog = f"apex-pong experiment {args.experiment}"
+    if args.experiment == "claims":
+        from pathlib import Path
+
+        from apex_pong.experiments.claims import claims_markdown, write_claims
+
+        if not any((Path(args.out) / f / "summary.csv").is_file() for f in EXPERIMENTS):
+            print(f"{prog}: error: {args.out!r} holds no experiment's summary.csv", file=sys.stderr)
+            return 2
+        write_claims(args.out)
+        print(claims_markdown(args.out), end="")
+        return 0
     kw = {
         "seeds": args.seeds,
         "obs": args.obs,

@@ -78,3 +78,68 @@ def test_scaling_plans_each_actor_count_and_zero_is_the_sequential_counterpart()
     specs = exp.plan()
     assert [(s.num_actors, s.seed) for s in specs] == [(0, 0), (0, 1), (1, 0), (1, 1), (10, 0), (10, 1)]
     assert all(s.overrides["algo"] == "noisy" for s in specs)
+
+
+def _summary(path, rows):
+    from apex_pong.experiments.runner import write_csv
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = []
+    for algo, stats in rows.items():
+        row = {"algorithm": algo}
+        for key, (mean, lo, hi, n, of) in stats.items():
+            row.update(
+                {f"{key}_mean": mean, f"{key}_ci_low": lo, f"{key}_ci_high": hi, f"{key}_n": f"{n}/{of}"}
+            )
+        out.append(row)
+    write_csv(path, out)
+
+
+def test_claims_read_the_summaries_and_judge_by_the_intervals(tmp_path, capsys):
+    from apex_pong.experiments.claims import NOT_REPRODUCED, NOT_RESOLVED, REPRODUCED, claim_rows, compare
+
+    nan = float("nan")
+    _summary(
+        tmp_path / "fig4" / "summary.csv",
+        {
+            "dqn": {"episodes_to_target": (nan, nan, nan, 0, 3), "final_avg_reward": (2.0, 1.0, 3.0, 3, 3)},
+            "noisy": {
+                "episodes_to_target": (40.0, 30.0, 50.0, 3, 3),
+                "final_avg_reward": (9.0, 8.0, 10.0, 3, 3),
+            },
+            "apex-dqn": {
+                "episodes_to_target": (nan, nan, nan, 0, 3),
+                "final_avg_reward": (2.5, 0.0, 5.0, 3, 3),
+            },
+            "apex-noisy": {
+                "episodes_to_target": (30.0, 20.0, 40.0, 3, 3),
+                "final_avg_reward": (5.0, 4.0, 6.0, 3, 3),
+            },
+        },
+    )
+    rows = {r["claim"]: r for r in claim_rows(tmp_path)}
+    assert rows["fig4: noisy-net converges faster than DQN"]["verdict"] == REPRODUCED
+    assert rows["fig4: noisy-net reaches a higher final reward than DQN"]["verdict"] == REPRODUCED
+    assert rows["fig4: distributed DQN reaches a higher final reward than DQN"]["verdict"].startswith(
+        NOT_RESOLVED
+    )
+    assert (
+        rows["fig4: distributed noisy reaches a higher final reward than noisy"]["verdict"] == NOT_REPRODUCED
+    )
+    assert rows["fig6 (changing medium): noisy-net beats DQN"]["verdict"] == NOT_RESOLVED  # not run
+    assert "never (0/3 seeds)" in rows["fig4: noisy-net converges faster than DQN"]["measured"]
+    # Only some seeds reached the level: undecided.
+    assert (
+        compare(
+            {"mean": 5, "lo": 4, "hi": 6, "n": 2, "of": 3},
+            {"mean": 9, "lo": 8, "hi": 10, "n": 3, "of": 3},
+            "lower",
+        )
+        == NOT_RESOLVED
+    )
+    assert main(["experiment", "claims", "--out", str(tmp_path)]) == 0
+    assert "| fig4: noisy-net converges faster than DQN |" in capsys.readouterr().out
+    assert (tmp_path / "claims.md").is_file()
+    one_line_error(
+        capsys, ["experiment", "claims", "--out", str(tmp_path / "none")], "no experiment's summary"
+    )
