@@ -624,7 +624,13 @@ def write_experiment_json(exp: Experiment, specs: Sequence[RunSpec], extra: dict
         "algos": list(exp.algos),
         "seeds": list(range(exp.seeds)),
         "actor_counts": list(exp.actor_counts) if exp.name == "scaling" else None,
-        "settings": {k: v for k, v in sample.items() if k not in ("run_dir", "seed", "algo", "num_actors")},
+        # Every setting of the runs (the trainers' defaults included: samples_per_insert,
+        # medium_sigma, ...), less what differs between them.
+        "settings": {
+            k: v
+            for k, v in config_from_dict(sample).to_dict().items()
+            if k not in ("run_dir", "seed", "algo", "num_actors", "init_from", "env_preset", "medium_sync")
+        },
         "medium_sync": "shared" if any(s.overrides.get("medium_sync") == "shared" for s in specs) else "none",
         "runs": [str(s.path.relative_to(exp.out)) for s in specs],
         "versions": versions(),

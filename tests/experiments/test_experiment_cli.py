@@ -143,3 +143,25 @@ def test_claims_read_the_summaries_and_judge_by_the_intervals(tmp_path, capsys):
     one_line_error(
         capsys, ["experiment", "claims", "--out", str(tmp_path / "none")], "no experiment's summary"
     )
+
+
+def test_run_state_and_the_paper_budgets_extension(tmp_path):
+    from apex_pong.experiments.runner import _extended_env_steps, run_state
+
+    exp = make_experiment("fig4", tmp_path, "paper", seeds=1, algos=("dqn",))
+    (spec,) = exp.plan()
+    assert spec.episodes_target == 1_000 and run_state(spec) == "new"
+    spec.path.mkdir(parents=True)
+    (spec.path / "config.toml").write_text("")
+    assert run_state(spec) == "stale"  # cut off before its first checkpoint
+    (spec.path / "checkpoint.pt").write_bytes(b"")
+    assert run_state(spec) == "resume"
+    summary = {"interrupted": False, "error": None, "env_steps": 200_000, "episodes": 100}
+    (spec.path / "summary.json").write_text(json.dumps(summary))
+    assert run_state(spec) == "resume"  # at its env steps, short of its episodes
+    # 2,000 env steps an episode so far: 900 more episodes, with 10% to spare.
+    assert _extended_env_steps(spec) == 200_000 + int(900 * 2_000 * 1.1)
+    (spec.path / "summary.json").write_text(json.dumps({**summary, "episodes": 1_000}))
+    assert run_state(spec) == "done"
+    (spec.path / "summary.json").write_text(json.dumps({**summary, "episodes": 1_000, "interrupted": True}))
+    assert run_state(spec) == "resume"
