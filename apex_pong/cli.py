@@ -180,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     from apex_pong import cluster
 
     cluster.add_parser(sub)
+    from apex_pong.experiments import experiment_cmd, plot_cmd
+
+    for module in (experiment_cmd, plot_cmd):
+        module.add_parser(sub)
     return parser
 
 
@@ -328,6 +332,8 @@ def _bench(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if hasattr(args, "run_command"):  # subcommands in their own modules
+        return int(args.run_command(args))
     try:
         if args.command == "train":
             return _train(args)
