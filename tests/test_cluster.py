@@ -114,7 +114,11 @@ COMPOSE_OK = "exit 0"  # version, ps -a -q (nothing running), ...
 
 
 def _up(tmp_path, capsys, *extra: str) -> tuple[int, str]:
-    rc = main(["cluster", "up", "--project-dir", str(ROOT), "--env-file", str(tmp_path / ".env"), *extra])
+    """`apex-pong cluster up ...`: its exit status (argparse's own refusals exit 2 too) and stderr."""
+    try:
+        rc = main(["cluster", "up", "--project-dir", str(ROOT), "--env-file", str(tmp_path / ".env"), *extra])
+    except SystemExit as exc:
+        rc = exc.code
     return rc, capsys.readouterr().err
 
 
