@@ -9,6 +9,7 @@ keys are errors. Values that do not come from the paper say where they come from
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -16,12 +17,20 @@ from typing import Any
 
 import tomllib
 
+from apex_pong.envs.params import DEFAULTS as ENV_DEFAULTS
+
 ALGOS = ("dqn", "noisy")
 OBS_TYPES = ("state", "pixels")
 EPSILON_SCHEDULES = ("exp", "linear")
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
 PIN_MODES = ("auto", "off")  # apex_pong.apex.placement
+MEDIUM_SYNC = ("none", "shared")  # apex_pong.apex.shared_medium
+#: Older names of TOML tables, still read (settings are flat keys; tables only group them).
+LEGACY_GROUPS = {"environment": "env"}
+
+# The env knobs below start from the env's own defaults (one source of the values).
+_ENV_DEFAULTS = ENV_DEFAULTS
 
 
 def _f(default: Any, help: str, group: str, **kw: Any) -> Any:
@@ -35,7 +44,7 @@ def _f(default: Any, help: str, group: str, **kw: Any) -> Any:
 class TrainConfig:
     """Settings of one training run (sequential with ``num_actors=0``, Ape-X otherwise).
 
-    Groups: algorithm, learning rule, exploration, replay, environment, distributed, run.
+    Groups: algorithm, learning rule, exploration, replay, env, distributed, run.
     Units are in the help texts: "env steps" count agent steps summed over all games.
     """
 
@@ -53,8 +62,11 @@ class TrainConfig:
     batch_size: int = _f(64, "learner batch size (transitions)", "learning rule")
     grad_clip: float = _f(10.0, "gradient-norm clip (Ape-X: 40; 10 here, smaller nets)", "learning rule")
     target_update_interval: int = _f(1000, "learner updates between target-network copies", "learning rule")
-    train_freq: float = _f(
-        1.0, "env steps per learner update in the sequential trainer (SB3's train_freq)", "learning rule"
+    samples_per_insert: float = _f(
+        8.0,
+        "replay ratio of both trainers: transitions the learner samples per inserted transition "
+        "(sequential: batch_size/this env steps per update; Ape-X: the rate limiter, 0 turns it off)",
+        "learning rule",
     )
     learning_starts: int = _f(2000, "transitions in replay before the first update", "learning rule")
     # --- exploration (DQN only)
@@ -78,20 +90,29 @@ class TrainConfig:
         0.4, "initial importance-sampling exponent, annealed to 1 (Ape-X: 0.4)", "replay"
     )
     priority_eps: float = _f(1e-6, "added to |TD| before the exponent", "replay")
-    # --- environment
-    obs: str = _f("state", "observation type: state or pixels", "environment")
-    env_preset: str = _f("baseline", "baseline, half-speed, double-speed or changing", "environment")
-    refraction_speed: float | None = _f(None, "override the preset's layer speed ratio (> 0)", "environment")
-    envs: int = _f(8, "games per actor (vector env size K)", "environment")
-    frame_stack: int = _f(4, "frames per pixel observation", "environment")
-    points_to_win: int = _f(20, "an episode ends when either side reaches it (paper: 20)", "environment")
-    max_episode_steps: int = _f(20_000, "truncation, in env steps of one game", "environment")
+    # --- env (written as the [env] table; files with the older [environment] table still load)
+    obs: str = _f("state", "observation type: state or pixels", "env")
+    env_preset: str = _f("baseline", "baseline, half-speed, double-speed or changing", "env")
+    refraction_speed: float | None = _f(None, "override the preset's layer speed ratio (> 0)", "env")
+    envs: int = _f(8, "games per actor (vector env size K)", "env")
+    frame_stack: int = _f(4, "frames per pixel observation", "env")
+    points_to_win: int = _f(20, "an episode ends when either side reaches it (paper: 20)", "env")
+    max_episode_steps: int = _f(20_000, "truncation, in env steps of one game", "env")
+    medium_sigma: float = _f(
+        _ENV_DEFAULTS["medium_sigma"], "std of the random walk's step (changing preset), in [0, 1]", "env"
+    )
+    layer: list = _f(
+        list(_ENV_DEFAULTS["layer"]), "the layer's extent x0,x1 as fractions of the field's width", "env"
+    )
+    opponent_speed: float = _f(
+        _ENV_DEFAULTS["opponent_speed"], "the scripted opponent's paddle speed per step, in (0, 1]", "env"
+    )
+    opponent_noise: float = _f(
+        _ENV_DEFAULTS["opponent_noise"], "std of the opponent's aim in paddle reaches, in [0, 10]", "env"
+    )
     # --- distributed (num_actors >= 1)
     num_actors: int = _f(0, "0: sequential, no Ray; N >= 1: Ape-X with N Ray actors", "distributed")
     replay_shards: int = _f(1, "replay actors (shards) beside the learner", "distributed")
-    samples_per_insert: float = _f(
-        8.0, "rate limiter: learner samples per inserted transition (0 turns it off)", "distributed"
-    )
     samples_per_insert_tolerance: float = _f(
         0.5, "rate limiter error buffer, as a fraction of samples_per_insert x min size", "distributed"
     )
@@ -135,12 +156,18 @@ class TrainConfig:
         None, "keep the run's newest weights and episode stream in this Redis (redis://HOST:PORT/DB)", "run"
     )
     precision: str = _f("fp32", "fp32 or bf16 (autocast; channels-last CNN)", "run")
+    compile_learner: bool = _f(
+        False, "torch.compile the learner's networks (autograd path: CNN, bf16); see benchmarks", "run"
+    )
     torch_threads: int = _f(
         0, "torch threads of the learner (0: auto, 1 for state observations, all cores for pixels)", "run"
     )
     eval_interval: int = _f(50_000, "env steps between greedy evaluations (0: only at the end)", "run")
     eval_episodes: int = _f(5, "games per greedy evaluation", "run")
     checkpoint_interval: int = _f(50_000, "env steps between checkpoints", "run")
+    log_interval: int = _f(
+        5_000, "env steps between rows of metrics.csv and TensorBoard scalars in the run directory", "run"
+    )
     metrics_port: int = _f(8000, "Prometheus exporter port (0: off)", "run")
     metrics_host: str = _f("127.0.0.1", "Prometheus exporter address", "run")
     progress: bool = _f(True, "progress bar on a terminal (a log line otherwise)", "run")
@@ -182,6 +209,7 @@ class TrainConfig:
         _int_at_least("eval_interval", self.eval_interval, 0)
         _int_at_least("eval_episodes", self.eval_episodes, 0)
         _int_at_least("checkpoint_interval", self.checkpoint_interval, 1)
+        _int_at_least("log_interval", self.log_interval, 1)
         _int_at_least("torch_threads", self.torch_threads, 0)
         _int_at_least("seed", self.seed, 0)
         if not isinstance(self.metrics_port, int) or not 0 <= self.metrics_port <= 65535:
@@ -196,13 +224,17 @@ class TrainConfig:
         _positive("lr", self.lr)
         _positive("adam_eps", self.adam_eps)
         _positive("grad_clip", self.grad_clip)
-        _positive("train_freq", self.train_freq)
         _positive("epsilon_decay_steps", self.epsilon_decay_steps)
         _positive("noisy_sigma0", self.noisy_sigma0)
         _positive("priority_eps", self.priority_eps)
         _at_least("priority_alpha", self.priority_alpha, 0.0)
         _at_least("apex_epsilon_alpha", self.apex_epsilon_alpha, 0.0)
         _at_least("samples_per_insert", self.samples_per_insert, 0.0)
+        if self.num_actors == 0 and not self.samples_per_insert > 0:
+            raise ValueError(
+                f"samples_per_insert={self.samples_per_insert!r} is out of range for num_actors=0; "
+                "allowed: a number > 0 (0 turns off only the Ape-X rate limiter)"
+            )
         _at_least("samples_per_insert_tolerance", self.samples_per_insert_tolerance, 0.0)
         _at_least("actor_cpus", self.actor_cpus, 0.0)
         _in_range("actor_ray_budget", self.actor_ray_budget, 0.0, 1.0)
@@ -212,6 +244,10 @@ class TrainConfig:
             check_redis_url(self.redis_url)
         if self.refraction_speed is not None:
             _positive("refraction_speed", self.refraction_speed)
+        if not isinstance(self.layer, (list, tuple)) or len(self.layer) != 2:
+            raise ValueError(f"layer={self.layer!r} is not a pair x0,x1; allowed: 0 <= x0 < x1 <= 1")
+        self.env_kwargs()  # the env's own checks (medium_sigma, layer, opponent_*): one place
+        _replay_fits(self)
         return self
 
     def env_kwargs(self, preset: str | None = None) -> dict[str, Any]:
@@ -223,6 +259,10 @@ class TrainConfig:
             "frame_stack": self.frame_stack,
             "points_to_win": self.points_to_win,
             "max_episode_steps": self.max_episode_steps,
+            "medium_sigma": self.medium_sigma,
+            "layer": tuple(self.layer),
+            "opponent_speed": self.opponent_speed,
+            "opponent_noise": self.opponent_noise,
         }
         if self.refraction_speed is not None and preset is None:
             overrides["refraction_speed"] = self.refraction_speed
@@ -254,26 +294,98 @@ def _at_least(name: str, value: Any, low: float) -> None:
         raise ValueError(f"{name}={value!r} is out of range; allowed: a number >= {low}")
 
 
+def _replay_fits(cfg: TrainConfig) -> None:
+    """A replay that can never hold a batch (or ``learning_starts`` transitions) never learns."""
+    need = max(cfg.batch_size, cfg.learning_starts)
+    if cfg.replay_capacity < need:
+        raise ValueError(
+            f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= {need} "
+            f"(batch_size={cfg.batch_size}, learning_starts={cfg.learning_starts}: "
+            "learning would never start)"
+        )
+    per_shard = math.ceil(cfg.replay_capacity / max(1, cfg.replay_shards))
+    if cfg.num_actors >= 1 and per_shard < cfg.batch_size:
+        raise ValueError(
+            f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= "
+            f"{cfg.batch_size * cfg.replay_shards} (each of the {cfg.replay_shards} replay shards "
+            f"must hold batch_size={cfg.batch_size} transitions)"
+        )
+
+
 FIELD_NAMES = tuple(f.name for f in fields(TrainConfig))
 
 
+def unknown_setting_message(key: str) -> str:
+    """``unknown setting 'lr_rate'; did you mean `lr`?`` (the closest name, difflib), one line."""
+    text = str(key).strip().lower().replace("-", "_")
+    close = difflib.get_close_matches(text, FIELD_NAMES, n=1, cutoff=0.6)
+    if not close:  # a known name as one word of it: lr_rate -> lr
+        close = [name for name in FIELD_NAMES if name in text.split("_")][:1]
+    hint = f"did you mean `{close[0]}`?" if close else "see `apex-pong train --help` for the settings"
+    return f"unknown setting {str(key)!r}; {hint}"
+
+
 def config_from_dict(values: dict[str, Any], base: TrainConfig | None = None) -> TrainConfig:
-    """Overlay `values` on `base` (defaults when None); unknown keys raise ValueError."""
-    unknown = sorted(set(values) - set(FIELD_NAMES))
+    """Overlay `values` on `base` (defaults when None); unknown keys and wrong types raise ValueError."""
+    values = _legacy(values)
+    unknown = sorted(set(values) - set(FIELD_NAMES), key=str)
     if unknown:
-        raise ValueError(f"unknown setting(s) {', '.join(unknown)}; allowed: {', '.join(FIELD_NAMES)}")
+        raise ValueError(unknown_setting_message(unknown[0]))
     cfg = dataclasses.replace(base or TrainConfig(), **_coerce(values))
     return cfg
 
 
-def _coerce(values: dict[str, Any]) -> dict[str, Any]:
-    """Light type coercion for TOML values (ints where floats are expected)."""
+def _legacy(values: dict[str, Any]) -> dict[str, Any]:
+    """Settings of older runs: ``train_freq`` (env steps per update of the sequential trainer)
+    became ``samples_per_insert`` = batch_size / train_freq; Ape-X runs never used it."""
+    if "train_freq" not in values:
+        return values
     out = dict(values)
-    types = {f.name: f.type for f in fields(TrainConfig)}
+    train_freq = out.pop("train_freq")
+    if int(out.get("num_actors", 0)) == 0 and isinstance(train_freq, (int, float)) and train_freq > 0:
+        out["samples_per_insert"] = float(out.get("batch_size", TrainConfig.batch_size)) / float(train_freq)
+    return out
+
+
+# What a field's declared type accepts from TOML or Python (ints where floats are expected).
+_TYPE_CHECKS: dict[str, tuple[str, Any]] = {
+    "bool": ("true or false", lambda v: isinstance(v, bool)),
+    "int": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "float": ("a number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)),
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "list": ("a list", lambda v: isinstance(v, list)),
+}
+
+
+def _coerce(values: dict[str, Any]) -> dict[str, Any]:
+    """Check each value against its field's type; ints become floats where floats are expected."""
+    out = dict(values)
+    types = {f.name: str(f.type) for f in fields(TrainConfig)}
     for key, value in values.items():
-        if types[key] in ("float", "float | None") and isinstance(value, int) and not isinstance(value, bool):
+        declared = types[key]
+        optional = declared.endswith(" | None")
+        base = declared.removesuffix(" | None")
+        if value is None and optional:
+            continue
+        check = _TYPE_CHECKS.get(base)
+        if check is not None and not check[1](value):
+            allowed = check[0] + (" (or unset)" if optional else "")
+            raise ValueError(f"{key}={value!r} has the wrong type; allowed: {allowed}")
+        if base == "float" and isinstance(value, int):
             out[key] = float(value)
     return out
+
+
+# Section names of an older layout still read, old name -> current group (e.g. a renamed group).
+SECTION_ALIASES: dict[str, str] = LEGACY_GROUPS
+
+
+def known_sections() -> frozenset[str]:
+    """TOML section names a settings file may use: the field groups (from the field metadata),
+    with spaces or underscores, plus :data:`SECTION_ALIASES`."""
+    groups = {str(f.metadata["group"]) for f in fields(TrainConfig)}
+    names = groups | {g.replace(" ", "_") for g in groups} | set(SECTION_ALIASES) | set(LEGACY_GROUPS)
+    return frozenset(names)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -286,10 +398,27 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
     flat: dict[str, Any] = {}
+    sections = known_sections()
     for key, value in data.items():
-        if isinstance(value, dict):
-            flat.update(value)
+        if isinstance(value, dict) and key not in FIELD_NAMES:
+            if key not in sections:
+                close = difflib.get_close_matches(key, sorted(sections), n=1, cutoff=0.6)
+                hint = f"did you mean [{close[0]}]?" if close else "allowed: " + ", ".join(
+                    sorted(s for s in sections if " " not in s)
+                )
+                raise ValueError(f"config file {str(path)!r}: unknown section [{key}]; {hint}")
+            for name, inner in value.items():
+                if isinstance(inner, dict):
+                    raise ValueError(
+                        f"config file {str(path)!r}: [{key}.{name}] is a table; allowed: settings "
+                        "directly under a group section"
+                    )
+                if name in flat:
+                    raise ValueError(f"config file {str(path)!r}: setting {name!r} is given twice")
+                flat[name] = inner
         else:
+            if key in flat:
+                raise ValueError(f"config file {str(path)!r}: setting {key!r} is given twice")
             flat[key] = value
     return flat
 

@@ -46,6 +46,7 @@ import torch
 from apex_pong.agents import Policy, apex_epsilons
 from apex_pong.config import TrainConfig, config_from_dict
 from apex_pong.replay import NStepAdder, batch_size, concat_batches
+from apex_pong.replay.batches import FrameSender
 from apex_pong.replay.wire import pack_batch
 
 __all__ = [
@@ -148,6 +149,8 @@ class ActorCore:
         self.ep_reward = np.zeros(self.num_envs, dtype=np.float64)
         self.ep_length = np.zeros(self.num_envs, dtype=np.int64)
         self._pending: list[dict[str, np.ndarray]] = []
+        # Pixels: each frame goes to the shard once; later batches name it by id.
+        self.frame_sender = FrameSender()
         self._pending_n = 0
         self.max_batch = MAX_BATCH_FACTOR * cfg.actor_batch
         self.batch_target = int(cfg.actor_batch)  # grows and shrinks with the Ray share
@@ -195,7 +198,9 @@ class ActorCore:
         self._pending = []
         self._pending_n = 0
         batch["priority"] = self.policy.initial_priorities(batch)
-        self.transitions_sent += batch_size(batch)
+        n = batch_size(batch)
+        batch = self.frame_sender.strip(batch)  # after the priorities: they need every frame
+        self.transitions_sent += n
         self.batches_sent += 1
         transport.send(batch, self.progress())
 
@@ -519,6 +524,8 @@ class ApexActor:
         self.core = ActorCore(cfg, actor_id, num_actors, incarnation=incarnation)
         self.transport = RayActorTransport(replay, learner)
         self.incarnation = incarnation
+        # Where this incarnation runs: "ADDRESS/NODE_ID" (summary.json, actors.<i>.node).
+        self.node = f"{ray.util.get_node_ip_address()}/{ctx.get_node_id()}"
 
     def run_chunk(self, steps: int, chunk: int | None = None) -> dict[str, Any]:
         cpu = time.process_time()
@@ -526,6 +533,7 @@ class ApexActor:
         result["cpu_seconds"] = time.process_time() - cpu  # this process, all its threads
         result["incarnation"] = self.incarnation
         result["pid"] = os.getpid()
+        result["node"] = self.node
         return result
 
     def flush(self) -> int:
