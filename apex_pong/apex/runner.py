@@ -546,14 +546,22 @@ class _Runner:
         }
         m.replay(self.replay_totals["size"], self.replay_totals["inserts"], self.replay_totals["samples"])
         if self.run_log.due(self.env_steps):
-            epsilons = [s.epsilon for s in self.slots if s.env_steps]
             self.run_log.metrics(
                 self.env_steps, self.wall(), self.learner_updates, loss=learner_stats.get("loss"),
                 q_mean=learner_stats.get("q_mean"), grad_norm=learner_stats.get("grad_norm"),
                 noisy_sigma=learner_stats.get("noisy_sigma"), replay_size=self.replay_totals["size"],
-                epsilon=float(np.mean(epsilons)) if epsilons else None,
+                epsilon=self._mean_epsilon(),
             )  # fmt: skip
         self.progress.update(self.env_steps, self.learner_updates, self.run_dir.avg_reward_10)
+
+    def _mean_epsilon(self) -> float:
+        """The actors' mean exploration epsilon (fixed per actor in Ape-X; 0 for noisy nets)."""
+        if self.cfg.algo == "noisy":
+            return 0.0
+        from apex_pong.agents import apex_epsilons
+
+        cfg = self.cfg
+        return float(np.mean(apex_epsilons(cfg.num_actors, cfg.apex_epsilon_base, cfg.apex_epsilon_alpha)))
 
     # ------------------------------------------------------------------ main loop
     def _drive(self, flag: Any) -> bool:

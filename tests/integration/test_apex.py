@@ -663,3 +663,24 @@ def test_distributed_run_keeps_weights_and_episodes_in_redis(ray_runtime, tmp_pa
     held = load_checkpoint(run.checkpoint_path)["learner"]["online"]
     assert set(weights) == set(held)
     assert store.read_run()["status"] == "finished"
+
+
+def test_run_logs_on_disk(two_actor_run):
+    from itertools import pairwise
+
+    from apex_pong.training.runlog import read_csv
+
+    cfg, path, summary = two_actor_run
+    rows = read_csv(path / "metrics.csv")
+    steps = [int(r["env_steps"]) for r in rows]
+    assert steps == sorted(steps) and len(steps) >= cfg.env_steps // cfg.log_interval - 1
+    assert all(b // cfg.log_interval > a // cfg.log_interval for a, b in pairwise(steps))
+    trained = [r for r in rows if r["learner_updates"]]
+    assert trained and all(r["loss"] is not None and r["q_mean"] is not None for r in trained)
+    assert all(r["epsilon"] == pytest.approx((0.4 + 0.4**8) / 2, rel=1e-4) for r in rows)  # 6 digits
+    assert all(r["replay_size"] is not None for r in rows)
+    assert any(r["env_steps_per_s"] for r in rows[1:])
+    (final,) = read_csv(path / "evals.csv")  # eval_interval 0: the last evaluation only
+    assert int(final["env_steps"]) == cfg.env_steps and final["episodes"] == cfg.eval_episodes
+    assert final["mean_reward"] == summary["eval"]["mean_reward"]
+    assert list(path.glob("events.out.tfevents.*"))
