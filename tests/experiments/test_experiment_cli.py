@@ -1,0 +1,167 @@
+"""Fast tests of `apex-pong experiment` / `apex-pong plot` input checks and of the run plan."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from apex_pong.cli import main
+from apex_pong.experiments.paper import ALGORITHMS, BUDGETS
+from apex_pong.experiments.runner import make_experiment
+
+
+def one_line_error(capsys, argv, match):
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own usage errors
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0], err
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--seeds", "0"], "seeds=0"),
+        (["--algos", "dqn,rainbow"], "'dqn,rainbow' is invalid"),
+        (["--num-actors", "1,2"], "--num-actors takes one count"),
+        (["--num-actors", "0"], "num_actors=0"),
+        (["--budget", "huge"], "invalid choice"),
+        (["--env-steps", "0"], "env_steps=0"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2_with_nothing_written(tmp_path, capsys, argv, match):
+    out = tmp_path / "exp"
+    one_line_error(capsys, ["experiment", "fig4", "--out", str(out), *argv], match)
+    assert not out.exists()
+
+
+def test_a_folder_of_other_settings_is_refused(tmp_path, capsys):
+    exp = make_experiment("fig4", tmp_path, "smoke", seeds=1)
+    (tmp_path / "fig4").mkdir()
+    saved = {**exp.identity(), "budget": "short"}
+    (tmp_path / "fig4" / "experiment.json").write_text(json.dumps({"identity": saved}))
+    one_line_error(
+        capsys,
+        ["experiment", "fig4", "--out", str(tmp_path), "--budget", "smoke", "--seeds", "1"],
+        "budget='short'",
+    )
+    assert sorted(p.name for p in (tmp_path / "fig4").iterdir()) == ["experiment.json"]
+
+
+def test_plot_refuses_a_folder_without_a_run(tmp_path, capsys):
+    one_line_error(capsys, ["plot", str(tmp_path), "--out", str(tmp_path / "f.png")], "no episodes.csv")
+    one_line_error(capsys, ["plot", str(tmp_path), "--out", str(tmp_path / "f.jpg")], "suffix")
+    assert not (tmp_path / "f.png").exists()
+
+
+def test_plan_runs_every_algorithm_and_seed_with_the_budget():
+    exp = make_experiment("fig5", "/tmp/x", "short", seeds=3, num_actors=4)
+    specs = exp.plan()
+    assert len(specs) == 4 * 3
+    for s in specs:
+        a = ALGORITHMS[s.algorithm]
+        assert s.overrides["algo"] == a.algo
+        assert s.overrides["num_actors"] == (4 if a.distributed else 0)
+        assert s.overrides["env_preset"] == "half-speed"
+        assert s.env_steps == BUDGETS["short"].env_steps
+        assert s.overrides["metrics_port"] == 0
+    assert {s.path.name for s in specs} >= {"dqn__seed0", "apex-noisy__seed2"}
+
+
+def test_scaling_plans_each_actor_count_and_zero_is_the_sequential_counterpart():
+    exp = make_experiment(
+        "scaling", "/tmp/x", "smoke", seeds=2, actor_counts=(0, 1, 10), algos=("apex-noisy",)
+    )
+    specs = exp.plan()
+    assert [(s.num_actors, s.seed) for s in specs] == [(0, 0), (0, 1), (1, 0), (1, 1), (10, 0), (10, 1)]
+    assert all(s.overrides["algo"] == "noisy" for s in specs)
+
+
+def _summary(path, rows):
+    from apex_pong.experiments.runner import write_csv
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = []
+    for algo, stats in rows.items():
+        row = {"algorithm": algo}
+        for key, (mean, lo, hi, n, of) in stats.items():
+            row.update(
+                {f"{key}_mean": mean, f"{key}_ci_low": lo, f"{key}_ci_high": hi, f"{key}_n": f"{n}/{of}"}
+            )
+        out.append(row)
+    write_csv(path, out)
+
+
+def test_claims_read_the_summaries_and_judge_by_the_intervals(tmp_path, capsys):
+    from apex_pong.experiments.claims import NOT_REPRODUCED, NOT_RESOLVED, REPRODUCED, claim_rows, compare
+
+    nan = float("nan")
+    _summary(
+        tmp_path / "fig4" / "summary.csv",
+        {
+            "dqn": {"episodes_to_target": (nan, nan, nan, 0, 3), "final_avg_reward": (2.0, 1.0, 3.0, 3, 3)},
+            "noisy": {
+                "episodes_to_target": (40.0, 30.0, 50.0, 3, 3),
+                "final_avg_reward": (9.0, 8.0, 10.0, 3, 3),
+            },
+            "apex-dqn": {
+                "episodes_to_target": (nan, nan, nan, 0, 3),
+                "final_avg_reward": (2.5, 0.0, 5.0, 3, 3),
+            },
+            "apex-noisy": {
+                "episodes_to_target": (30.0, 20.0, 40.0, 3, 3),
+                "final_avg_reward": (5.0, 4.0, 6.0, 3, 3),
+            },
+        },
+    )
+    rows = {r["claim"]: r for r in claim_rows(tmp_path)}
+    assert rows["fig4: noisy-net converges faster than DQN"]["verdict"] == REPRODUCED
+    assert rows["fig4: noisy-net reaches a higher final reward than DQN"]["verdict"] == REPRODUCED
+    assert rows["fig4: distributed DQN reaches a higher final reward than DQN"]["verdict"].startswith(
+        NOT_RESOLVED
+    )
+    assert (
+        rows["fig4: distributed noisy reaches a higher final reward than noisy"]["verdict"] == NOT_REPRODUCED
+    )
+    assert rows["fig6 (changing medium): noisy-net beats DQN"]["verdict"] == NOT_RESOLVED  # not run
+    assert "never (0/3 seeds)" in rows["fig4: noisy-net converges faster than DQN"]["measured"]
+    # Only some seeds reached the level: undecided.
+    assert (
+        compare(
+            {"mean": 5, "lo": 4, "hi": 6, "n": 2, "of": 3},
+            {"mean": 9, "lo": 8, "hi": 10, "n": 3, "of": 3},
+            "lower",
+        )
+        == NOT_RESOLVED
+    )
+    assert main(["experiment", "claims", "--out", str(tmp_path)]) == 0
+    assert "| fig4: noisy-net converges faster than DQN |" in capsys.readouterr().out
+    assert (tmp_path / "claims.md").is_file()
+    one_line_error(
+        capsys, ["experiment", "claims", "--out", str(tmp_path / "none")], "no experiment's summary"
+    )
+
+
+def test_run_state_and_the_paper_budgets_extension(tmp_path):
+    from apex_pong.experiments.runner import _extended_env_steps, run_state
+
+    exp = make_experiment("fig4", tmp_path, "paper", seeds=1, algos=("dqn",))
+    (spec,) = exp.plan()
+    assert spec.episodes_target == 1_000 and run_state(spec) == "new"
+    spec.path.mkdir(parents=True)
+    (spec.path / "config.toml").write_text("")
+    assert run_state(spec) == "stale"  # cut off before its first checkpoint
+    (spec.path / "checkpoint.pt").write_bytes(b"")
+    assert run_state(spec) == "resume"
+    summary = {"interrupted": False, "error": None, "env_steps": 200_000, "episodes": 100}
+    (spec.path / "summary.json").write_text(json.dumps(summary))
+    assert run_state(spec) == "resume"  # at its env steps, short of its episodes
+    # 2,000 env steps an episode so far: 900 more episodes, with 10% to spare.
+    assert _extended_env_steps(spec) == 200_000 + int(900 * 2_000 * 1.1)
+    (spec.path / "summary.json").write_text(json.dumps({**summary, "episodes": 1_000}))
+    assert run_state(spec) == "done"
+    (spec.path / "summary.json").write_text(json.dumps({**summary, "episodes": 1_000, "interrupted": True}))
+    assert run_state(spec) == "resume"
