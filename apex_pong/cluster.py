@@ -231,6 +231,10 @@ def _project(args: argparse.Namespace, need_engine: bool = True) -> Project:
     if getattr(args, "ray_dashboard", False):
         files.append(directory / "deploy" / "compose" / "ray-dashboard.yml")
     env_file = Path(args.env_file) if args.env_file else directory / ".env"
+    if env_file.is_dir():
+        raise ClusterError(f"--env-file={str(env_file)!r} is a folder; allowed: a file")
+    if not env_file.parent.is_dir():
+        raise ClusterError(f"--env-file={str(env_file)!r}: folder {str(env_file.parent)!r} does not exist")
     project = Project(directory, env_file, args.project_name, files)
     if need_engine:
         project.compose = compose_command()
@@ -322,6 +326,16 @@ def _up(args: argparse.Namespace) -> int:
         raise ClusterError(f"--workers={args.workers} is out of range; allowed: an integer >= 1")
     if args.worker_cpus <= 0 or args.head_cpus <= 0:
         raise ClusterError("--worker-cpus and --head-cpus must be > 0")
+    if not args.timeout > 0:
+        raise ClusterError(f"--timeout={args.timeout} is out of range; allowed: seconds > 0 (or --no-wait)")
+    try:  # an address of this machine (the ports are published on it)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind((args.publish_host, 0))
+    except OSError as exc:
+        raise ClusterError(
+            f"--publish-host={args.publish_host!r} is not an address of this machine "
+            f"({getattr(exc, 'strerror', None) or exc}); allowed: 127.0.0.1, 0.0.0.0 or one of its addresses"
+        ) from None
     ports = {"GRAFANA_PORT": args.grafana_port, "PROMETHEUS_PORT": args.prometheus_port,
              "APEX_METRICS_PUBLISH_PORT": args.metrics_publish_port}  # fmt: skip
     if args.ray_dashboard:
@@ -390,6 +404,8 @@ def _status(args: argparse.Namespace) -> int:
 
 
 def _logs(args: argparse.Namespace) -> int:
+    if args.tail != "all" and not (args.tail.isdigit()):
+        raise ClusterError(f"--tail={args.tail!r} is invalid; allowed: a number of lines >= 0, or all")
     project = _project(args)
     cmd = ["logs", "--no-color", "--tail", str(args.tail)]
     if args.follow:
@@ -398,6 +414,8 @@ def _logs(args: argparse.Namespace) -> int:
 
 
 def _down(args: argparse.Namespace) -> int:
+    if args.stop_timeout < 0:
+        raise ClusterError(f"--stop-timeout={args.stop_timeout} is out of range; allowed: seconds >= 0")
     project = _project(args)
     if not project.env_file.exists():  # compose needs the secrets' names to parse the file
         ensure_env(project.env_file, {})

@@ -127,6 +127,12 @@ def run(args: argparse.Namespace) -> int:
         kw["algos"] = tuple(args.algos or ALGORITHM_KEYS)
     try:
         exp = make_experiment(args.experiment, args.out, args.budget, **kw).validate()
+        if exp.ray_address:  # joined (or refused) before DIR/<experiment>/ is written
+            from types import SimpleNamespace
+
+            from apex_pong.apex.session import check_ray_address
+
+            check_ray_address(SimpleNamespace(ray_address=exp.ray_address))
     except ValueError as exc:
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2

@@ -35,6 +35,14 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--window={args.window} is out of range; allowed: an integer >= 1")
         if not str(args.out).lower().endswith(".png"):
             raise ValueError(f"--out={args.out!r} has an unsupported suffix; allowed: .png")
+        from pathlib import Path
+
+        out = Path(args.out)
+        if out.is_dir():
+            raise ValueError(f"--out={args.out!r} is a folder; allowed: a file name")
+        above = next((p for p in out.parents if p.exists()), None)  # missing folders are made
+        if above is not None and not above.is_dir():
+            raise ValueError(f"--out={args.out!r}: {str(above)!r} is a file, not a folder")
         groups = plots.groups_from_run_dirs(args.run_dirs)
     except (ValueError, OSError, KeyError) as exc:
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)

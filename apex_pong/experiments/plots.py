@@ -191,8 +191,13 @@ def groups_from_run_dirs(run_dirs: Sequence[str | Path]) -> Groups:
         d = Path(d)
         if not (d / "episodes.csv").is_file() or not (d / "config.toml").is_file():
             raise ValueError(f"run directory {str(d)!r} has no episodes.csv and config.toml")
-        cfg = load_toml(d / "config.toml")
-        rows = read_episodes(d)
+        try:
+            cfg = load_toml(d / "config.toml")
+            rows = read_episodes(d)
+        except KeyError as exc:
+            raise ValueError(f"run directory {str(d)!r}: episodes.csv lacks the column {exc}") from None
+        except ValueError as exc:
+            raise ValueError(f"run directory {str(d)!r}: {str(exc).splitlines()[0]}") from None
         found.append((cfg, rows))
     presets = {cfg.get("env_preset", "baseline") for cfg, _ in found}
     groups: Groups = {}

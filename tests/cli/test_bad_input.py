@@ -32,8 +32,9 @@ class Case:
     id: str
     args: tuple[str, ...]
     message: str  # a piece of the one stderr line
-    files: tuple[tuple[str, str], ...] = ()  # (name, kind): what to make in {tmp} first
+    files: tuple[tuple[str, str], ...] = ()  # (name, text): what to make in {tmp} first
     no_cuda: bool = False
+    docker: str | None = None  # PATH holds only: "none" (no docker at all), "fake" (an engine that answers)
 
 
 def _toml(text: str):
@@ -82,6 +83,13 @@ T = ("train", "--metrics-port", "0", "--no-progress")
 HELD_CONFIG_ONLY = (("held/config.toml", 'algo = "dqn"\n'),)  # a folder with only a config.toml
 R = ("train", "--resume", "{run}", "--env-steps", "9999")
 E = ("eval", "--checkpoint", "{ckpt}")
+X = ("experiment", "fig4", "--out", "{tmp}/exp", "--budget", "smoke")
+XS = ("experiment", "scaling", "--out", "{tmp}/exp", "--budget", "smoke")
+P = ("export", "--checkpoint")
+EPISODES = "episode,actor,reward,length,env_steps,learner_updates,medium_speed,wall_time_s\n"
+PD = ("--project-dir", "{tmp}/proj")  # cluster rows: a project folder with a docker-compose.yml
+C = ("cluster", "up", *PD)
+CF = (*C, "--grafana-port", "{closed}", "--prometheus-port", "{closed}", "--metrics-publish-port", "{closed}")
 CASES = [
     # --- train: values
     Case("algo", (*T, "--algo", "ppo"), "algo='ppo'"),
@@ -154,6 +162,82 @@ CASES = [
     Case("bench-negative", ("bench", "env", "--seconds", "-1"), "seconds=-1.0"),
     Case("bench-replay-capacity", ("bench", "replay", "--capacity", "-5"), "capacity=-5"),
     Case("bench-actors-zero", ("bench", "actors", "--num-actors", "0"), "integers >= 1"),
+    # --- experiment (every row on the smoke budget: a row that wrongly starts trains briefly)
+    Case("experiment-unknown", ("experiment", "fig9", "--out", "{tmp}/x"), "invalid choice"),
+    Case("experiment-no-out", ("experiment", "fig4"), "required: --out"),
+    Case("experiment-budget", (*X, "--budget", "huge"), "invalid choice: 'huge'"),
+    Case("experiment-seeds-zero", (*X, "--seeds", "0"), "seeds=0"),
+    Case("experiment-seeds-type", (*X, "--seeds", "two"), "invalid int value"),
+    Case("experiment-actors-list", (*X, "--num-actors", "2,4"), "takes one count"),
+    Case("experiment-actors-zero", (*X, "--num-actors", "0"), "num_actors=0"),
+    Case("experiment-actors-type", (*XS, "--num-actors", "1,x"), "'1,x' is invalid"),
+    Case("experiment-scaling-negative", (*XS, "--num-actors", "-1"), "num_actors=[-1]"),
+    Case("experiment-algos", (*X, "--algos", "apex-ppo"), "'apex-ppo' is invalid"),
+    Case("experiment-env-steps", (*X, "--env-steps", "-5"), "env_steps=-5"),
+    Case("experiment-replay-ratio", (*X, "--samples-per-insert", "-1"), "samples_per_insert=-1.0"),
+    Case("experiment-out-file", ("experiment", "fig4", "--out", "{tmp}/f", "--budget", "smoke"), "is a file",
+         files=(("f", "x"),)),
+    Case("experiment-ray-unreachable", (*X, "--ray-address", "127.0.0.1:{closed}"), "127.0.0.1:"),
+    Case("experiment-claims-empty", ("experiment", "claims", "--out", "{tmp}"), "holds no experiment"),
+    # --- plot
+    Case("plot-no-runs", ("plot", "--out", "{tmp}/p.png"), "required: RUN_DIR"),
+    Case("plot-no-out", ("plot", "{run}"), "required: --out"),
+    Case("plot-missing-run", ("plot", "{tmp}/none", "--out", "{tmp}/p.png"), "has no episodes.csv"),
+    Case("plot-suffix", ("plot", "{run}", "--out", "{tmp}/p.jpg"), "unsupported suffix"),
+    Case("plot-window", ("plot", "{run}", "--out", "{tmp}/p.png", "--window", "0"), "window=0"),
+    Case("plot-out-under-a-file", ("plot", "{run}", "--out", "{ckpt}/p.png"), "is a file, not a folder"),
+    Case("plot-out-is-folder", ("plot", "{run}", "--out", "{tmp}/d.png"), "is a folder",
+         files=(("d.png/keep", ""),)),
+    Case("plot-bad-episodes", ("plot", "{tmp}/r", "--out", "{tmp}/p.png"), "lacks the column 'actor'",
+         files=(("r/config.toml", 'algo = "dqn"\n'), ("r/episodes.csv", "episode,reward\n1,abc\n")),
+    ),
+    Case("plot-bad-number", ("plot", "{tmp}/r", "--out", "{tmp}/p.png"), "could not convert string to float",
+         files=(("r/config.toml", "algo = 'dqn'\n"), ("r/episodes.csv", EPISODES + "1,0,x,9,9,0,1,1\n")),
+    ),
+    Case("plot-bad-config", ("plot", "{tmp}/r", "--out", "{tmp}/p.png"), "config.toml",
+         files=(("r/config.toml", "algo = \n"), ("r/episodes.csv", "episode,reward,length\n"))),
+    # --- export
+    Case("export-missing", (*P, "{tmp}/none", "--format", "onnx", "--out", "{tmp}/p.onnx"), "does not exist"),
+    Case("export-format", (*P, "{run}", "--format", "tflite", "--out", "{tmp}/p"), "invalid choice"),
+    Case("export-no-out", (*P, "{run}", "--format", "onnx"), "required: --out"),
+    Case("export-out-folder-missing", (*P, "{run}", "--format", "onnx", "--out", "{tmp}/no/p.onnx"),
+         "does not exist"),
+    Case("export-out-exists", (*P, "{run}", "--format", "onnx", "--out", "{tmp}/p.onnx"), "already exists",
+         files=(("p.onnx", "mine"),)),
+    Case("export-out-is-folder", (*P, "{run}", "--format", "torchscript", "--out", "{tmp}"), "is a folder"),
+    *[
+        Case(f"export-{kind}", (*P, "{file:" + kind + ".pt}", "--format", "torchscript", "--out", "{tmp}/p"),
+             message)
+        for kind, message in (
+            ("truncated", "corrupt"),
+            ("garbage", "corrupt"),
+            ("foreign", "never loaded"),
+            ("no-learner", "'learner' is missing"),
+        )
+    ],
+    # --- cluster (PATH holds no docker, or a stand-in engine: nothing is started)
+    Case("cluster-no-command", ("cluster",), "required: cluster_command"),
+    Case("cluster-no-docker", (*C, "--num-actors", "2"), "no Docker", docker="none"),
+    Case("cluster-actors-zero", (*C, "--num-actors", "0"), "--num-actors=0", docker="none"),
+    Case("cluster-workers-zero", (*C, "--workers", "0"), "--workers=0", docker="none"),
+    Case("cluster-cpus", (*C, "--worker-cpus", "0"), "--worker-cpus", docker="none"),
+    Case("cluster-port-range", (*C, "--grafana-port", "70000"), "GRAFANA_PORT=70000", docker="none"),
+    Case("cluster-owned-flag", (*C, "--redis-url", "redis://h:1/0"), "set by the cluster", docker="none"),
+    Case("cluster-train-value", (*C, "--lr", "-1"), "lr=-1.0", docker="none"),
+    Case("cluster-timeout", (*C, "--timeout", "0"), "--timeout=0.0", docker="none"),
+    Case("cluster-no-compose-file", ("cluster", "up", "--project-dir", "{tmp}"), "has no docker-compose.yml",
+         docker="fake"),
+    Case("cluster-extra-compose-file", (*CF, "--compose-file", "{tmp}/none.yml"), "does not exist",
+         docker="fake"),
+    Case("cluster-port-taken", (*CF, "--prometheus-port", "{port}"), "already taken", docker="fake"),
+    Case("cluster-publish-host", (*CF, "--publish-host", "no-such-host.invalid"), "not an address of",
+         docker="fake"),
+    Case("cluster-env-file-folder-missing", (*CF, "--env-file", "{tmp}/no/.env"), "does not exist",
+         docker="fake"),
+    Case("cluster-env-file-is-folder", (*CF, "--env-file", "{tmp}/proj"), "is a folder", docker="fake"),
+    Case("cluster-logs-tail", ("cluster", "logs", *PD, "--tail", "many"), "--tail='many'", docker="fake"),
+    Case("cluster-down-timeout", ("cluster", "down", *PD, "--stop-timeout", "-1"), "--stop-timeout=-1",
+         docker="fake"),
     # --- the program
     Case("unknown-command", ("frobnicate",), "invalid choice"),
     Case("no-command", (), "required: command"),
@@ -183,6 +267,23 @@ def _closed_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+ENGINE_OK = 'case "$1" in version) echo 27.0.0; exit 0;; compose) exit 1;; *) exit 0;; esac'
+
+
+def _docker_path(case: Case, tmp: Path) -> str:
+    """The PATH of a cluster row: a folder with no docker, or with stand-ins (an engine that
+    answers and a compose tool that succeeds and lists no container); beside it the project."""
+    (tmp / "proj").mkdir()
+    (tmp / "proj" / "docker-compose.yml").write_text("services: {}\n")
+    folder = tmp / "bin"
+    folder.mkdir()
+    if case.docker == "fake":
+        for name, body in (("docker", ENGINE_OK), ("docker-compose", "exit 0")):
+            (folder / name).write_text("#!/bin/sh\n" + body + "\n")
+            (folder / name).chmod(0o755)
+    return str(folder)
 
 
 def _prepare(case: Case, tmp: Path, run: Path, port: int) -> list[str]:
@@ -220,7 +321,7 @@ def _check(code: int, err: str, case: Case, before: dict, after: dict) -> None:
 def test_the_table_is_large_enough():
     assert len(CASES) >= 30 and len({c.id for c in CASES}) == len(CASES)
     commands = {c.args[0] for c in CASES if c.args}
-    assert {"train", "eval", "bench"} <= commands
+    assert {"train", "eval", "bench", "experiment", "plot", "export", "cluster"} <= commands
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
@@ -228,6 +329,8 @@ def test_bad_input_in_process(case, finished_run, tmp_path, monkeypatch, capsys)
     monkeypatch.chdir(tmp_path)  # a default runs/ folder would land here (and be seen)
     if case.no_cuda:
         monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    if case.docker:
+        monkeypatch.setenv("PATH", _docker_path(case, tmp_path))
     with _busy_port() as port:
         args = _prepare(case, tmp_path, finished_run, port)
         before = _snapshot(tmp_path, finished_run)
