@@ -238,7 +238,7 @@ def join_ray(trainer_pid: int, token_env: dict[str, str], timeout_s: float = 300
     """Connect this test process to a trainer's local Ray (as a second driver); returns ``ray``."""
     import ray
 
-    from apex_pong.apex.runner import _loopback_environment
+    from apex_pong.apex.session import _loopback_environment
 
     address = wait_for(lambda: gcs_address(trainer_pid), timeout_s, "the trainer's local Ray")
     os.environ.update(token_env)
