@@ -512,6 +512,8 @@ class _Runner:
             self._add_errors_seen[s] = errors
         total = errors + self._shard_base[s]["add_errors"]
         if int(stats.get("add_errors_in_a_row", 0)) >= MAX_ADD_ERRORS_IN_A_ROW or total >= MAX_ADD_ERRORS:
+            if s < len(self.shard_stats):  # the summary counts these errors too
+                self.shard_stats[s] = stats
             raise RunFailed(
                 f"replay adds keep failing: shard {s}, {total} failed "
                 f"({stats.get('add_errors_in_a_row', 0)} in a row), first: {stats.get('add_error')}"

@@ -242,6 +242,11 @@ def join_ray(trainer_pid: int, token_env: dict[str, str], timeout_s: float = 300
 
     address = wait_for(lambda: gcs_address(trainer_pid), timeout_s, "the trainer's local Ray")
     os.environ.update(token_env)
+    if "ray._raylet" in sys.modules:  # Ray caches the token it read first: read this one
+        from ray._raylet import AuthenticationTokenLoader, Config
+
+        Config.initialize("")
+        AuthenticationTokenLoader.instance().reset_cache()
     _loopback_environment()
     if ray.is_initialized():
         ray.shutdown()
