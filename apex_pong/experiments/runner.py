@@ -653,7 +653,7 @@ def run_experiment(exp: Experiment, log: Callable[[str], None] | None = None) ->
     started_ray = False
     try:
         if any(s.num_actors >= 1 and run_state(s) != "done" for s in specs):
-            from apex_pong.apex.runner import start_ray
+            from apex_pong.apex.session import start_ray
 
             started_ray = start_ray(address=exp.ray_address)
         for spec in specs:
@@ -665,9 +665,9 @@ def run_experiment(exp: Experiment, log: Callable[[str], None] | None = None) ->
         raise
     finally:
         if started_ray:
-            import ray
+            from apex_pong.apex.session import stop_ray
 
-            ray.shutdown()
+            stop_ray()
     return write_outputs(exp, specs, log, invocation_wall_s=time.perf_counter() - t0)
 
 
