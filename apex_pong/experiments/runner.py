@@ -650,13 +650,14 @@ def run_experiment(exp: Experiment, log: Callable[[str], None] | None = None) ->
     exp.folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     write_experiment_json(exp, specs, {"status": "running"})
-    started_ray = False
+    started_ray, asked_ray = False, False
     try:
-        if any(s.num_actors >= 1 and run_state(s) != "done" for s in specs):
-            from apex_pong.apex.session import start_ray
-
-            started_ray = start_ray(address=exp.ray_address)
         for spec in specs:
+            if spec.num_actors >= 1 and not asked_ray and run_state(spec) != "done":
+                # Once, at the first distributed run that trains: later runs join it.
+                from apex_pong.apex.session import start_ray
+
+                started_ray, asked_ray = start_ray(address=exp.ray_address), True
             execute(spec, log)
     except ExperimentInterrupted:
         write_experiment_json(
