@@ -92,7 +92,7 @@ C = ("cluster", "up", *PD)
 CF = (*C, "--grafana-port", "{closed}", "--prometheus-port", "{closed}", "--metrics-publish-port", "{closed}")
 CASES = [
     # --- train: values
-    Case("algo", (*T, "--algo", "ppo"), "algo='ppo'"),
+    Case("algo", (*T, "--algo", "ppo"), "invalid choice: 'ppo'"),
     Case("env-steps-negative", (*T, "--env-steps", "-5"), "env_steps=-5"),
     Case("env-steps-zero", (*T, "--env-steps", "0"), "env_steps=0"),
     Case("envs-zero", (*T, "--envs", "0"), "envs=0"),
@@ -363,11 +363,12 @@ def test_ray_join_failing_after_the_checks_leaves_nothing_behind(tmp_path, monke
     """Joining Ray fails (e.g. a wrong token) after the run directory was made: the run's files
     go again, so the same --run-dir is taken by the next try (not 'already holds a run')."""
     import apex_pong.apex.runner as runner
+    import apex_pong.apex.session as session
 
     def refuse(*args, **kwargs):
         raise ValueError("ray_address='127.0.0.1:1' could not be joined: the token does not match")
 
-    monkeypatch.setattr(runner, "check_ray_address", lambda cfg, *a, **k: None)
+    monkeypatch.setattr(session, "check_ray_address", lambda cfg, *a, **k: None)  # the early check
     monkeypatch.setattr(runner, "start_ray", refuse)
     run_dir = tmp_path / "nested" / "run"
     args = [*T, "--num-actors", "1", "--ray-address", "127.0.0.1:1", "--run-dir", str(run_dir)]
@@ -382,11 +383,12 @@ def test_a_resume_that_cannot_start_gets_its_config_back(finished_run, tmp_path,
     import shutil
 
     import apex_pong.apex.runner as runner
+    import apex_pong.apex.session as session
 
     run = tmp_path / "copy"
     shutil.copytree(finished_run, run)
     before = _snapshot(run)
-    monkeypatch.setattr(runner, "check_ray_address", lambda cfg, *a, **k: None)
+    monkeypatch.setattr(session, "check_ray_address", lambda cfg, *a, **k: None)  # the early check
     monkeypatch.setattr(runner, "start_ray", lambda *a, **k: (_ for _ in ()).throw(ValueError("no join")))
     code = main(["train", "--resume", str(run), "--env-steps", "900", "--num-actors", "1",
                  "--ray-address", "127.0.0.1:1"])  # fmt: skip
