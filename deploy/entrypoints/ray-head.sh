@@ -76,10 +76,25 @@ else
     log "head is up; APEX_TRAIN=0, not training. Waiting until stopped."
     child=$ray_pid
 fi
+# Wait for the first of the two to end: the trainer (its status is ours) or the Ray head. A head
+# that dies under the trainer (or under its wait for the workers) fails the container at once,
+# rather than leaving the trainer to wait out its timeouts.
 status=0
-wait "$child" || status=$?
-# `wait` returns early when a trapped signal arrives: wait for the child to finish for real.
-while kill -0 "$child" 2>/dev/null; do
-    wait "$child" || status=$?
+while :; do
+    wait -n "$ray_pid" "$child" 2>/dev/null || true  # also returns when a trapped signal arrives
+    if ! kill -0 "$child" 2>/dev/null; then
+        wait "$child" 2>/dev/null || status=$?
+        break
+    fi
+    if ! kill -0 "$ray_pid" 2>/dev/null; then
+        ray_status=0
+        wait "$ray_pid" 2>/dev/null || ray_status=$?
+        ray_pid=""
+        log "the Ray head exited (status $ray_status) while the trainer ran; stopping it" \
+            "(Ray's logs: $RAY_TEMP_DIR/session_latest/logs)"
+        kill -TERM "$child" 2>/dev/null || true
+        wait "$child" 2>/dev/null || true
+        exit 1
+    fi
 done
 exit "$status"
