@@ -177,6 +177,16 @@ class TrainConfig:
         """Plain dict (TOML- and msgpack-able); None values are left out."""
         return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
 
+    def to_saved_dict(self) -> dict[str, Any]:
+        """:meth:`to_dict` as a run saves it (config.toml, the checkpoint, the Redis record): the
+        ``redis_url`` without its password, which comes from REDIS_PASSWORD when the run resumes."""
+        values = self.to_dict()
+        if values.get("redis_url"):
+            from apex_pong.store.redis_store import strip_password
+
+            values["redis_url"] = strip_password(values["redis_url"])
+        return values
+
     def validate(self) -> TrainConfig:
         """Raise ValueError naming the first bad value and its allowed range."""
         _choice("algo", self.algo, ALGOS)
@@ -437,7 +447,7 @@ def dump_toml(cfg: TrainConfig) -> str:
     import tomli_w
 
     groups: dict[str, dict[str, Any]] = {}
-    values = cfg.to_dict()
+    values = cfg.to_saved_dict()
     for f in fields(TrainConfig):
         if f.name in values:
             groups.setdefault(f.metadata["group"].replace(" ", "_"), {})[f.name] = values[f.name]

@@ -225,7 +225,7 @@ class _Runner:
         save_checkpoint(
             self.run_dir.checkpoint_path,
             {
-                "config": self.cfg_dict,
+                "config": self.cfg.to_saved_dict(),
                 "learner": self.learner_state,
                 "counters": {
                     "env_steps": self.env_steps,

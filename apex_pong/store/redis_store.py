@@ -40,7 +40,7 @@ import numpy as np
 
 from apex_pong.replay.wire import pack_batch, unpack_batch
 
-__all__ = ["EPISODE_FIELDS", "RedisStore", "check_redis_url", "open_store", "redact_url"]
+__all__ = ["EPISODE_FIELDS", "RedisStore", "check_redis_url", "open_store", "redact_url", "strip_password"]
 
 EPISODE_FIELDS = (
     "episode", "actor", "reward", "length", "env_steps", "learner_updates", "medium_speed", "wall_time_s"
@@ -69,6 +69,25 @@ def redact_url(url: str) -> str:
     text = f"{scheme}://{auth}{at}{host}"
     if "password=" in text:  # unix://PATH?password=...
         text = re.sub(r"password=[^&]*", "password=***", text)
+    return text
+
+
+def strip_password(url: str) -> str:
+    """``url`` without its password (``redis://:PW@HOST:PORT/DB`` -> ``redis://HOST:PORT/DB``; a
+    user name is kept, a ``password=`` query parameter dropped): what a run saves, so that no file
+    nor record holds the secret. The password then comes from ``REDIS_PASSWORD`` at run time."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        return url
+    auth, at, host = rest.rpartition("@")
+    if at:
+        user = auth.split(":", 1)[0]
+        rest = f"{user}@{host}" if user else host
+    text = f"{scheme}://{rest}"
+    if "password=" in text:
+        text = re.sub(r"[?&]password=[^&]*", "", text)
+        if "?" not in text and "&" in text:
+            text = text.replace("&", "?", 1)
     return text
 
 
@@ -216,7 +235,7 @@ def open_store(cfg: Any, run_name: str) -> RedisStore | None:
     if not getattr(cfg, "redis_url", None):
         return None
     store = RedisStore(cfg.redis_url, run_name)
-    store.write_run(cfg.to_dict(), status="running")
+    store.write_run(cfg.to_saved_dict(), status="running")
     return store
 
 

@@ -204,7 +204,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         save_checkpoint(
             run.checkpoint_path,
             {
-                "config": cfg.to_dict(),
+                "config": cfg.to_saved_dict(),
                 "learner": learner.state_dict(),
                 "counters": {
                     "env_steps": env_steps,

@@ -4,6 +4,7 @@ missing one with one line, and never prints it."""
 
 from __future__ import annotations
 
+import os
 import secrets
 import socket
 import subprocess
@@ -92,3 +93,46 @@ def test_train_cli_refuses_a_wrong_password_with_exit_2(locked_redis, tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and wrong not in proc.stderr and "***" in lines[0]
     assert not run_dir.exists()
+
+
+def _holds(path: Path, secret: bytes) -> bool:
+    return path.is_file() and secret in path.read_bytes()
+
+
+def test_a_password_in_the_url_is_saved_nowhere_and_a_resume_takes_it_from_the_environment(
+    locked_redis, tmp_path
+):
+    """config.toml, summary.json, the checkpoint, every other file of the run and the Redis
+    ``run`` record keep the URL without its password; resuming that run reads the password from
+    REDIS_PASSWORD (the saved URL has none)."""
+    port, password = locked_redis
+    run_dir = tmp_path / "run"
+    common = ["--obs", "state", "--points-to-win", "2", "--hidden", "32", "--learning-starts", "100",
+              "--eval-episodes", "0", "--checkpoint-interval", "200", "--metrics-port", "0",
+              "--no-progress"]  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k != "REDIS_PASSWORD"}
+    first = subprocess.run(
+        [sys.executable, "-m", "apex_pong.cli", "train", *common, "--env-steps", "400",
+         "--redis-url", f"redis://:{password}@127.0.0.1:{port}/0", "--run-dir", str(run_dir)],
+        capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert password not in first.stdout + first.stderr
+    files = [p for p in run_dir.rglob("*") if p.is_file()]
+    assert {"config.toml", "summary.json", "checkpoint.pt"} <= {p.name for p in files}
+    assert [p.name for p in files if _holds(p, password.encode())] == []
+    assert f'redis_url = "redis://127.0.0.1:{port}/0"' in (run_dir / "config.toml").read_text()
+    import redis
+
+    client = redis.Redis(host="127.0.0.1", port=port, password=password)
+    record = client.hgetall(f"apex-pong:{run_dir.name}:run")
+    client.close()
+    assert record and not [k for k, v in record.items() if password.encode() in v], record.keys()
+
+    # The resume: no password on the command line nor in the saved URL; REDIS_PASSWORD has it.
+    again = subprocess.run(
+        [sys.executable, "-m", "apex_pong.cli", "train", "--resume", str(run_dir), "--env-steps", "600"],
+        capture_output=True, text=True, timeout=300, env={**env, "REDIS_PASSWORD": password},
+    )  # fmt: skip
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert [p.name for p in run_dir.rglob("*") if _holds(p, password.encode())] == []
