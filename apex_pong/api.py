@@ -57,7 +57,14 @@ def prepare_run(
             raise ValueError("pass either a TrainConfig or a config_file, not both")
         cfg = config_from_dict(overrides, dataclasses.replace(cfg)).validate()
     check_services(cfg)
-    return cfg, RunDir.create(cfg), None
+    records = None
+    if cfg.init_from is not None:
+        from apex_pong.training.init_from import RECORD_TABLE, resolve_init_from
+
+        source = resolve_init_from(cfg)  # a mismatch is refused before anything is written
+        cfg.init_from = str(source.path)
+        records = {RECORD_TABLE: source.record}
+    return cfg, RunDir.create(cfg, records), None
 
 
 def check_services(cfg: TrainConfig) -> None:

@@ -27,6 +27,9 @@ PIN_MODES = ("auto", "off")  # apex_pong.apex.placement
 MEDIUM_SYNC = ("none", "shared")  # apex_pong.apex.shared_medium
 #: Older names of TOML tables, still read (settings are flat keys; tables only group them).
 LEGACY_GROUPS = {"environment": "env"}
+#: Tables of a run's config.toml that record facts, not settings (never read back as settings):
+#: ``init_from_source`` says where fine-tuned weights came from (apex_pong.training.init_from).
+RECORD_TABLES = ("init_from_source",)
 
 # The env knobs below start from the env's own defaults (one source of the values).
 _ENV_DEFAULTS = ENV_DEFAULTS
@@ -141,6 +144,12 @@ class TrainConfig:
         "OS niceness added to actor processes, so the learner and replay win a busy CPU (0..19)",
         "distributed",
     )
+    medium_sync: str = _f(
+        "none",
+        "none: each game has its own medium; shared: one medium for the whole run, one clock "
+        "(run env steps / games), seen by every game of every actor (random_walk or schedule)",
+        "distributed",
+    )
     pin_cpus: str = _f(
         "auto",
         "local Ray: auto gives the learner CPUs of its own and actors/shards the rest (Linux); off",
@@ -151,6 +160,13 @@ class TrainConfig:
     seed: int = _f(0, "seed of envs, networks and replay", "run")
     run_dir: str | None = _f(None, "run directory (default runs/<preset>__<algo>__<seed>__<time>)", "run")
     device: str = _f("auto", "auto, cpu or cuda (learner)", "run")
+    init_from: str | None = _f(
+        None,
+        "fine-tune: start from the online and target weights of this run directory or checkpoint "
+        "(same obs, algo and network); DQN exploration starts from this run's own epsilon0 "
+        "schedule (new medium, new data)",
+        "run",
+    )
     redis_url: str | None = _f(
         None, "keep the run's newest weights and episode stream in this Redis (redis://HOST:PORT/DB)", "run"
     )
@@ -178,6 +194,7 @@ class TrainConfig:
         _choice("device", self.device, DEVICES)
         _choice("precision", self.precision, PRECISIONS)
         _choice("pin_cpus", self.pin_cpus, PIN_MODES)
+        _choice("medium_sync", self.medium_sync, MEDIUM_SYNC)
         from apex_pong.envs import ENV_PRESETS
 
         _choice("env_preset", self.env_preset, tuple(ENV_PRESETS))
@@ -239,6 +256,13 @@ class TrainConfig:
         if not isinstance(self.layer, (list, tuple)) or len(self.layer) != 2:
             raise ValueError(f"layer={self.layer!r} is not a pair x0,x1; allowed: 0 <= x0 < x1 <= 1")
         self.env_kwargs()  # the env's own checks (medium_sigma, layer, opponent_*): one place
+        from apex_pong.apex.shared_medium import check_medium_sync
+
+        check_medium_sync(self)
+        if self.init_from is not None and (not isinstance(self.init_from, str) or not self.init_from):
+            raise ValueError(
+                f"init_from={self.init_from!r} is invalid; allowed: a run directory or checkpoint"
+            )
         return self
 
     def env_kwargs(self, preset: str | None = None) -> dict[str, Any]:
@@ -331,6 +355,8 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
     flat: dict[str, Any] = {}
     for key, value in data.items():
+        if key in RECORD_TABLES:
+            continue
         if isinstance(value, dict):
             flat.update(value)
         else:
@@ -347,8 +373,18 @@ def resolve_config(file: str | Path | None, overrides: dict[str, Any]) -> TrainC
     return cfg.validate()
 
 
-def dump_toml(cfg: TrainConfig) -> str:
-    """The resolved settings as TOML text, grouped as in the dataclass."""
+def load_records(path: str | Path) -> dict[str, dict[str, Any]]:
+    """The record tables (``RECORD_TABLES``) of a run's config.toml ({} when it has none)."""
+    path = Path(path)
+    if not path.exists():
+        return {}
+    data = tomllib.loads(path.read_text())
+    return {k: dict(v) for k, v in data.items() if k in RECORD_TABLES and isinstance(v, dict)}
+
+
+def dump_toml(cfg: TrainConfig, records: dict[str, dict[str, Any]] | None = None) -> str:
+    """The resolved settings as TOML text, grouped as in the dataclass; ``records`` (tables of
+    ``RECORD_TABLES``) are written after them."""
     import tomli_w
 
     groups: dict[str, dict[str, Any]] = {}
@@ -356,4 +392,8 @@ def dump_toml(cfg: TrainConfig) -> str:
     for f in fields(TrainConfig):
         if f.name in values:
             groups.setdefault(f.metadata["group"].replace(" ", "_"), {})[f.name] = values[f.name]
+    for name, table in (records or {}).items():
+        if name not in RECORD_TABLES:
+            raise ValueError(f"record table {name!r} is not allowed; allowed: {', '.join(RECORD_TABLES)}")
+        groups[name] = dict(table)
     return tomli_w.dumps(groups)

@@ -324,9 +324,19 @@ class DQNLearnerCore:
                 f"checkpoint format={state.get('format') if isinstance(state, Mapping) else type(state)!r} "
                 f"is invalid; allowed: {_CHECKPOINT_FORMAT}"
             )
+        self._check_network(state)
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.num_updates = int(state["num_updates"])
+        self._weights_cache = None
+
+    def _check_network(self, state: Mapping[str, Any], skip: tuple[str, ...] = ()) -> None:
         net = dict(state["network"])
         mine = self._net_kwargs
         for key in mine:
+            if key in skip:
+                continue
             theirs = net.get(key)
             if isinstance(theirs, (list, tuple)):
                 theirs = [type(x)(x) for x in theirs]
@@ -334,10 +344,16 @@ class DQNLearnerCore:
                 raise ValueError(
                     f"checkpoint network {key}={theirs!r} is invalid for this learner; allowed: {mine[key]!r}"
                 )
+
+    def load_weights(self, state: Mapping[str, Any]) -> None:
+        """Take only the online and target networks of a :meth:`state_dict` (fine-tuning: the
+        optimizer and the update counter stay this learner's); the network must match, except
+        noisy layers' initial sigma_0, which only shaped the source's initialisation."""
+        if not isinstance(state, Mapping) or state.get("format") != _CHECKPOINT_FORMAT:
+            raise ValueError(f"checkpoint format is invalid; allowed: {_CHECKPOINT_FORMAT}")
+        self._check_network(state, skip=("sigma_0",))
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.num_updates = int(state["num_updates"])
         self._weights_cache = None
 
     @classmethod

@@ -26,8 +26,13 @@ This module owns three layers, thinnest last:
 - :class:`ApexActor`: the Ray actor shell (``torch.set_num_threads(1)``; built by
   :func:`apex_actor_class` with fractional CPUs and ``max_restarts``).
 
-Exploration: DQN actor i of N uses Ape-X's fixed eps_i = base^(1 + alpha i / (N - 1)); noisy-net
-actors act greedily on their own noise (the policy's seed differs per actor and per restart).
+Exploration: Ape-X gives every one of its explorers a fixed epsilon; here an explorer is a game,
+so game j of DQN actor i of N (K games each) uses eps_g = base^(1 + alpha g / (N K - 1)) with
+g = i K + j (one epsilon per row of ``Policy.act``). Noisy-net actors act greedily on their own
+noise (the policy's seed differs per actor and per restart).
+
+The acting itself (policy, vector env, n-step adder, episode bookkeeping) is
+:class:`apex_pong.training.acting.ActingLoop`, the loop the sequential trainer runs too.
 """
 
 from __future__ import annotations
@@ -47,13 +52,14 @@ from apex_pong.agents import Policy, apex_epsilons
 from apex_pong.config import TrainConfig, config_from_dict
 from apex_pong.replay import NStepAdder, batch_size, concat_batches
 from apex_pong.replay.wire import pack_batch
+from apex_pong.training.acting import ActingLoop
 
 __all__ = [
     "ActorCore",
     "ActorTransport",
     "ApexActor",
     "RayActorTransport",
-    "actor_epsilon",
+    "actor_epsilons",
     "apex_actor_class",
 ]
 
@@ -61,11 +67,14 @@ __all__ = [
 MAX_BATCH_FACTOR = 8  # an add carries at most 8 x actor_batch transitions
 
 
-def actor_epsilon(cfg: TrainConfig, actor_id: int, num_actors: int) -> float:
-    """Ape-X's per-actor epsilon for DQN; 0 for noisy-net (greedy on its own noise)."""
+def actor_epsilons(cfg: TrainConfig, actor_id: int, num_actors: int) -> np.ndarray:
+    """Epsilons ``(K,)`` of actor ``actor_id``'s games: Ape-X's spread over all N x K games (game j
+    of actor i takes index i K + j); zeros for noisy-net (greedy on its own noise)."""
+    k = int(cfg.envs)
     if cfg.algo == "noisy":
-        return 0.0
-    return float(apex_epsilons(num_actors, cfg.apex_epsilon_base, cfg.apex_epsilon_alpha)[actor_id])
+        return np.zeros(k)
+    spread = apex_epsilons(num_actors * k, cfg.apex_epsilon_base, cfg.apex_epsilon_alpha)
+    return spread[actor_id * k : (actor_id + 1) * k].copy()
 
 
 def actor_seed(cfg: TrainConfig, actor_id: int, incarnation: int = 0) -> int:
@@ -114,11 +123,18 @@ class ActorCore:
         actor_id: 0..N-1.
         num_actors: N (for the Ape-X epsilons).
         incarnation: 0 at first start, another number after a restart (fresh seeds).
+        trace_medium: record every vector step's medium step and speeds (:meth:`take_trace`).
     """
 
     def __init__(
-        self, cfg: TrainConfig | Mapping[str, Any], actor_id: int, num_actors: int, incarnation: int = 0
+        self,
+        cfg: TrainConfig | Mapping[str, Any],
+        actor_id: int,
+        num_actors: int,
+        incarnation: int = 0,
+        trace_medium: bool = False,
     ) -> None:
+        from apex_pong.apex.shared_medium import shared_medium_view
         from apex_pong.envs.vector import RefractivePongVectorEnv
 
         cfg = _as_config(cfg)
@@ -128,7 +144,11 @@ class ActorCore:
         self.actor_id = int(actor_id)
         self.num_actors = int(num_actors)
         self.seed = actor_seed(cfg, actor_id, incarnation)
-        self.venv = RefractivePongVectorEnv(cfg.envs, **cfg.env_kwargs())
+        env_kwargs = cfg.env_kwargs()
+        self.medium = shared_medium_view(cfg, env_kwargs)  # None unless medium_sync is shared
+        if self.medium is not None:
+            env_kwargs["medium"] = self.medium
+        self.venv = RefractivePongVectorEnv(cfg.envs, **env_kwargs)
         self.num_envs = int(cfg.envs)
         obs_shape = tuple(self.venv.single_observation_space.shape)
         self.policy = Policy(
@@ -141,21 +161,18 @@ class ActorCore:
             seed=self.seed,
         )
         self.adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
-        self.epsilon = actor_epsilon(cfg, actor_id, num_actors)
-        self.obs, _ = self.venv.reset(seed=self.seed)
-        self.adder.reset(self.obs)
-        self.ep_reward = np.zeros(self.num_envs, dtype=np.float64)
-        self.ep_length = np.zeros(self.num_envs, dtype=np.int64)
+        self.epsilon = actor_epsilons(cfg, actor_id, num_actors)
+        self.loop = ActingLoop(self.venv, self.policy, self.adder, seed=self.seed, medium=self.medium)
         self._pending: list[dict[str, np.ndarray]] = []
         self._pending_n = 0
         self.max_batch = MAX_BATCH_FACTOR * cfg.actor_batch
         self.batch_target = int(cfg.actor_batch)  # grows and shrinks with the Ray share
         self.env_steps = 0
-        self.episodes = 0
         self.transitions_sent = 0
         self.batches_sent = 0
         self._next_sync = 0
         self._newest_seen = -1
+        self.trace: list[tuple[int, list[float]]] | None = [] if trace_medium else None
 
     # ------------------------------------------------------------------ weights
     def _apply(self, pulled: tuple[Mapping[str, np.ndarray], int, int] | None) -> int:
@@ -185,11 +202,24 @@ class ActorCore:
         transport.flush()
 
     # ------------------------------------------------------------------ the chunk
-    def run_chunk(self, steps: int, transport: ActorTransport) -> dict[str, Any]:
+    @property
+    def episodes(self) -> int:
+        """Games this actor finished since it started."""
+        return self.loop.episodes
+
+    def run_chunk(
+        self, steps: int, transport: ActorTransport, medium_step: int | None = None
+    ) -> dict[str, Any]:
         """Play at least ``steps`` env steps (whole vector steps); returns episodes and counters.
 
+        ``medium_step``: with a shared medium, the medium step the chunk's first vector step plays
+        at (the runner's clock; :mod:`apex_pong.apex.shared_medium`); each further vector step
+        plays the next one.
+
         The result: ``actor``, ``steps`` (this chunk), ``env_steps`` (since the actor started),
-        ``episodes`` (``[reward, length, medium_speed]`` per finished game), ``epsilon``,
+        ``episodes`` (``[reward, length, medium_speed, medium_step, step, seconds]`` per finished
+        game: ``step`` and ``seconds`` are the env steps and time into the chunk when it ended),
+        ``epsilons`` (one per game), ``medium_steps`` (first and last played, or None),
         ``weights_version``, ``max_weights_lag`` (largest newest-minus-held version seen at a
         pull), ``wall_seconds``, ``ray_seconds``, ``throttled_seconds`` (this chunk's), the
         cumulative ``transitions_sent`` and ``weight_pulls``.
@@ -201,12 +231,19 @@ class ActorCore:
         if self.policy.version < 0:  # first chunk: act with the learner's weights, not a random init
             self._apply(transport.fetch_weights(self.policy.version))
             self._next_sync = self.env_steps + self.cfg.weight_sync_interval
+        medium_range = None
+        if self.medium is not None:
+            if medium_step is not None:
+                self.medium.seek(int(medium_step))
+            medium_range = [self.medium.t + 1]
         start = self.env_steps
         target = start + int(steps)
-        episodes: list[list[float]] = []
+        loop = self.loop
+        loop_start = loop.env_steps
         max_lag = 0
         cfg = self.cfg
         k = self.num_envs
+        epsilon = self.epsilon
         while self.env_steps < target:
             if self.env_steps >= self._next_sync:
                 transport.request_weights(self.policy.version)
@@ -214,16 +251,8 @@ class ActorCore:
             pulled = transport.poll_weights()
             if pulled is not None:
                 max_lag = max(max_lag, self._apply(pulled))
-            actions = self.policy.act(self.obs, self.epsilon)
-            self.obs, reward, terminated, truncated, info = self.venv.step(actions)
+            batch = loop.step(epsilon)
             self.env_steps += k
-            self.ep_reward += reward
-            self.ep_length += 1
-            done = terminated | truncated
-            any_done = bool(done.any())
-            batch = self.adder.add(
-                actions, reward, terminated, truncated, self.obs, info.get("final_obs") if any_done else None
-            )
             if batch is not None:
                 self._pending.append(batch)
                 self._pending_n += batch_size(batch)
@@ -233,13 +262,14 @@ class ActorCore:
                 n = self._pending_n
                 if n >= self.max_batch or (n >= self.batch_target and transport.ready()):
                     self._send(transport)
-            if any_done:
-                speeds = np.broadcast_to(np.asarray(info.get("medium_speed", 1.0), dtype=np.float64), (k,))
-                for i in np.flatnonzero(done):
-                    episodes.append([float(self.ep_reward[i]), int(self.ep_length[i]), float(speeds[i])])
-                self.ep_reward[done] = 0.0
-                self.ep_length[done] = 0
-                self.episodes += int(done.sum())
+            if self.trace is not None:
+                self.trace.append((loop.medium_step, _step_speeds(loop.info)))
+        episodes = [
+            [ep.reward, ep.length, ep.medium_speed, ep.medium_step, ep.env_steps - loop_start, ep.time - t0]
+            for ep in loop.take_finished()
+        ]
+        if medium_range is not None:
+            medium_range.append(self.medium.t)
         after = transport.counters()
         wall = time.perf_counter() - t0
         self._adapt_batch(
@@ -251,7 +281,8 @@ class ActorCore:
             "steps": int(self.env_steps - start),
             "env_steps": int(self.env_steps),
             "episodes": episodes,
-            "epsilon": self.epsilon,
+            "epsilons": self.epsilon.tolist(),
+            "medium_steps": medium_range,
             "weights_version": int(self.policy.version),
             "newest_version_seen": int(self._newest_seen),
             "max_weights_lag": int(max_lag),
@@ -268,6 +299,14 @@ class ActorCore:
             "weight_pulls": int(after["weight_pulls"]),
         }
 
+    def take_trace(self) -> list[tuple[int, list[float]]]:
+        """``(medium_step, [speed of each game])`` of every vector step since the last call
+        (recorded only when the actor was made with ``trace_medium``; for tests)."""
+        if self.trace is None:
+            return []
+        out, self.trace = self.trace, []
+        return out
+
     def _adapt_batch(self, ray_seconds: float, busy_seconds: float) -> None:
         """Grow the batch by half while Ray took more than the budget of the chunk's unthrottled
         time, shrink it back (never below ``actor_batch``) while it took under half the budget."""
@@ -282,6 +321,15 @@ class ActorCore:
 
     def close(self) -> None:
         self.venv.close()
+
+
+def _step_speeds(info: Mapping[str, Any]) -> list[float]:
+    """The layer speed each game played its last step at (an ended game's from ``final_info``)."""
+    speeds = np.array(info["medium_speed"], dtype=np.float64)
+    if "final_info" in info:
+        done = info["_final_info"]
+        speeds[done] = np.asarray(info["final_info"]["medium_speed"], dtype=np.float64)[done]
+    return speeds.tolist()
 
 
 class RayActorTransport:
@@ -450,6 +498,7 @@ class ApexActor:
         replay: Any,
         learner: Any,
         cpus: list[int] | None = None,
+        trace_medium: bool = False,
     ) -> None:
         import ray
 
@@ -468,13 +517,15 @@ class ApexActor:
         incarnation = (
             int.from_bytes(os.urandom(2), "little") + 1 if ctx.was_current_actor_reconstructed else 0
         )
-        self.core = ActorCore(cfg, actor_id, num_actors, incarnation=incarnation)
+        self.core = ActorCore(cfg, actor_id, num_actors, incarnation=incarnation, trace_medium=trace_medium)
         self.transport = RayActorTransport(replay, learner)
         self.incarnation = incarnation
 
-    def run_chunk(self, steps: int) -> dict[str, Any]:
+    def run_chunk(self, steps: int, medium_step: int | None = None) -> dict[str, Any]:
         cpu = time.process_time()
-        result = self.core.run_chunk(steps, self.transport)
+        result = self.core.run_chunk(steps, self.transport, medium_step)
+        if self.core.trace is not None:
+            result["trace"] = self.core.take_trace()
         result["cpu_seconds"] = time.process_time() - cpu  # this process, all its threads
         result["incarnation"] = self.incarnation
         result["pid"] = os.getpid()

@@ -39,12 +39,11 @@ import os
 import socket
 import sys
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
+from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line
 from apex_pong.config import TrainConfig
+from apex_pong.training.records import checkpoint_payload, run_summary
 from apex_pong.training.rundir import RunDir, save_checkpoint
 
 __all__ = ["actor_name", "check_ray_address", "start_ray", "train_distributed"]
@@ -53,11 +52,6 @@ LOOPBACK = "127.0.0.1"
 LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 CHUNK_STEPS = 2000  # env steps per run_chunk call: ~0.1-1 s of an actor's time
 POLL_S = 0.5
-MAX_FAILURES_IN_A_ROW = 20  # an actor that never finishes a chunk again is given up on
-
-
-class RunFailed(Exception):
-    """A replay shard or the learner failed: the run ends (checkpoint and summary still written)."""
 
 
 # ---------------------------------------------------------------------- Ray setup
@@ -175,52 +169,13 @@ def actor_name(run_name: str, actor_id: int) -> str:
     return f"apex-pong/{run_name}/actor-{actor_id}"
 
 
-@dataclass
-class _ActorSlot:
-    actor_id: int
-    handle: Any
-    ref: Any = None
-    steps: int = 0
-    alive: bool = True
-    restarting: bool = False
-    failures_in_a_row: int = 0
-    retry_at: float = 0.0
-    env_steps: int = 0
-    episodes: int = 0
-    epsilon: float = 0.0
-    weights_version: int = -1
-    max_weights_lag: int = 0
-    weight_pulls: int = 0
-    transitions_sent: int = 0
-    wall_seconds: float = 0.0
-    ray_seconds: float = 0.0
-    throttled_seconds: float = 0.0
-    refused: int = 0
-    restarts: int = 0
-    pulls_before: int = 0
-    sent_before: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def report(self) -> dict[str, Any]:
-        return {
-            "env_steps": self.env_steps,
-            "episodes": self.episodes,
-            "epsilon": self.epsilon,
-            "weights_version": self.weights_version,
-            "max_weights_lag": self.max_weights_lag,
-            "weight_pulls": self.weight_pulls + self.pulls_before,
-            "transitions_sent": self.transitions_sent + self.sent_before,
-            "ray_call_share": self.ray_seconds / self.wall_seconds if self.wall_seconds else None,
-            "throttled_share": self.throttled_seconds / self.wall_seconds if self.wall_seconds else None,
-            "refused_adds": self.refused,
-            "restarts": self.restarts,
-            "alive": self.alive,
-        }
-
-
 class _Runner:
-    def __init__(self, cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None) -> None:
+    def __init__(
+        self, cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None, trace_medium: bool = False
+    ) -> None:
         self.cfg = cfg
+        self.trace_medium = trace_medium  # tests: actors record every step's medium (medium_traces)
+        self.medium_traces: dict[int, list[Any]] = {}
         self.run_dir = run
         self.resume = resume
         self.cfg_dict = cfg.to_dict()
@@ -229,12 +184,15 @@ class _Runner:
         self.wall_offset = 0.0
         self.resumes = 0
         self.actor_restarts = 0
+        self.medium_next: list[int] | None = None
+        self.medium_clock: Any = None
         if resume is not None:
             counters = resume["counters"]
             self.env_steps = int(counters["env_steps"])
             self.wall_offset = float(counters["wall_time_s"])
             self.resumes = int(counters.get("resumes", 0)) + 1
             self.actor_restarts = int(counters.get("actor_restarts", 0))
+            self.medium_next = counters.get("medium_next")
         self.start_env_steps = self.env_steps
         self.learner_updates = int(resume["learner"]["num_updates"]) if resume else 0
         self.weights_version = self.learner_updates
@@ -261,6 +219,16 @@ class _Runner:
         self.obs_shape = tuple(int(d) for d in probe.observation_space.shape)
         self.num_actions = int(probe.action_space.n)
         probe.close()
+        if self.resume is None and cfg.init_from:  # fine-tuning: the source's online and target weights
+            import dataclasses
+
+            from apex_pong.training.init_from import fine_tune_state
+            from apex_pong.training.rundir import load_checkpoint
+            from apex_pong.training.sequential import make_learner
+
+            core = make_learner(dataclasses.replace(cfg, device="cpu"), self.obs_shape, self.num_actions)
+            fine_tune_state(core, load_checkpoint(cfg.init_from))
+            self.learner_state = core.state_dict()
         node_id = ray.get_runtime_context().get_node_id()
         total_cpus = float(ray.cluster_resources().get("CPU", 1.0))
         n = cfg.num_actors
@@ -287,14 +255,28 @@ class _Runner:
         self.actor_cpus = actor_cpus
         actor_cls = apex_actor_class(actor_cpus)
         self.slots = [
-            _ActorSlot(
+            ActorSlot(
                 i,
                 actor_cls.options(name=actor_name(run_name, i)).remote(
-                    self.cfg_dict, i, n, self.shard_names[i % len(self.shards)], self.learner_name, others
+                    self.cfg_dict,
+                    i,
+                    n,
+                    self.shard_names[i % len(self.shards)],
+                    self.learner_name,
+                    others,
+                    self.trace_medium,
                 ),
             )
             for i in range(n)
         ]
+        self.supervisor = Supervisor(
+            self.slots,
+            cfg.envs,
+            on_restart=self.metrics.actor_restart,
+            write=self.progress.write,
+            check_infrastructure=self._check_infrastructure,
+            restarts=self.actor_restarts,
+        )
         try:
             ray.get([s.ping.remote() for s in self.shards] + [self.learner.ping.remote()], timeout=300)
         except Exception as exc:
@@ -316,21 +298,23 @@ class _Runner:
     def _checkpoint(self) -> None:
         if self.learner_state is None:
             return
+        counters = {
+            "env_steps": self.env_steps,
+            "learner_updates": int(self.learner_state["num_updates"]),
+            "wall_time_s": self.wall(),
+            "episodes": self.run_dir.num_episodes,
+            "resumes": self.resumes,
+            "actor_restarts": self.restarts(),
+        }
+        if self.medium_clock is not None:
+            counters["medium_next"] = list(self.medium_clock.next)
         save_checkpoint(
-            self.run_dir.checkpoint_path,
-            {
-                "config": self.cfg_dict,
-                "learner": self.learner_state,
-                "counters": {
-                    "env_steps": self.env_steps,
-                    "learner_updates": int(self.learner_state["num_updates"]),
-                    "wall_time_s": self.wall(),
-                    "episodes": self.run_dir.num_episodes,
-                    "resumes": self.resumes,
-                    "actor_restarts": self.actor_restarts,
-                },
-            },
+            self.run_dir.checkpoint_path, checkpoint_payload(self.cfg, self.learner_state, counters)
         )
+
+    def restarts(self) -> int:
+        sup = getattr(self, "supervisor", None)
+        return sup.actor_restarts if sup is not None else self.actor_restarts
 
     def _publish_weights(self) -> None:
         """The learner's newest published weights to the run's Redis store, when they changed."""
@@ -396,89 +380,48 @@ class _Runner:
         try:
             self.last_eval = fut.result()
         except Exception as exc:  # a failed evaluation is reported, the run goes on
-            self.progress.write(f"apex-pong: warning: evaluation failed: {_first_line(exc)}")
+            self.progress.write(f"apex-pong: warning: evaluation failed: {first_line(exc)}")
             return
         reward = self.last_eval["mean_reward"]
         at = self.last_eval["env_steps"]
         self.progress.write(f"eval at {at} env steps: mean reward {reward:+.2f}")
 
     # ------------------------------------------------------------------ chunks
-    def _issue(self, slot: _ActorSlot, steps: int) -> None:
-        k = self.cfg.envs
-        slot.steps = max(k, math.ceil(steps / k) * k)
-        slot.ref = slot.handle.run_chunk.remote(slot.steps)
+    def _issue(self, slot: ActorSlot, steps: int) -> int:
+        args = ()
+        if self.medium_clock is not None:
+            args = (self.medium_clock.chunk_start(slot.actor_id, self.env_steps),)
+        return self.supervisor.issue(slot, steps, self.env_steps, *args)
 
-    def _on_chunk(self, slot: _ActorSlot) -> int:
-        """Handle a finished chunk; returns the env steps it counted (0 if the actor died)."""
-        import ray
-
-        ref, slot.ref = slot.ref, None
-        try:
-            res = ray.get(ref)
-        except ray.exceptions.RayTaskError as exc:  # raised inside the actor: it is alive
-            self._check_infrastructure()
-            raise RunFailed(f"actor {slot.actor_id} failed: {_first_line(exc)}") from None
-        except ray.exceptions.RayActorError as exc:
-            self._on_actor_death(slot, exc)
-            return 0
-        if slot.restarting:
-            slot.pulls_before += slot.weight_pulls
-            slot.sent_before += slot.transitions_sent
-        slot.restarting = False
-        slot.failures_in_a_row = 0
-        self._record(slot, res)
-        return int(res["steps"])
-
-    def _on_actor_death(self, slot: _ActorSlot, exc: Exception) -> None:
-        slot.failures_in_a_row += 1
-        slot.retry_at = time.perf_counter() + min(5.0, 0.2 * slot.failures_in_a_row)
-        if not slot.restarting:
-            slot.restarting = True
-            slot.restarts += 1
-            self.actor_restarts += 1
-            self.metrics.actor_restart(slot.actor_id)
-            self.progress.write(
-                f"apex-pong: actor {slot.actor_id} died ({_first_line(exc)}); Ray restarts it"
-            )
-        if slot.failures_in_a_row >= MAX_FAILURES_IN_A_ROW:
-            slot.alive = False
-            self.progress.write(
-                f"apex-pong: warning: actor {slot.actor_id} keeps failing; going on without it"
-            )
-            if not any(s.alive for s in self.slots):
-                raise RunFailed("every actor keeps dying")
-
-    def _record(self, slot: _ActorSlot, res: dict[str, Any]) -> None:
+    def _record(self, slot: ActorSlot, res: dict[str, Any]) -> None:
+        """A finished chunk: its env steps, metrics, episodes (each stamped when it ended)."""
         i = slot.actor_id
         steps = int(res["steps"])
         self.env_steps += steps
-        slot.env_steps += steps
-        slot.epsilon = float(res["epsilon"])
-        slot.weights_version = int(res["weights_version"])
-        slot.max_weights_lag = max(slot.max_weights_lag, int(res["max_weights_lag"]))
-        slot.weight_pulls = int(res["weight_pulls"])
-        slot.transitions_sent = int(res["transitions_sent"])
-        slot.wall_seconds += float(res["wall_seconds"])
-        slot.ray_seconds += float(res["ray_seconds"])
-        slot.throttled_seconds += float(res["throttled_seconds"])
-        slot.refused += int(res["refused"])
         m = self.metrics
         m.actor_steps(i, steps)
         m.actor_epsilon(i, slot.epsilon)
         m.actor_weights_lag(i, max(0, self.weights_version - slot.weights_version))
         for seconds in res["weight_pull_seconds"]:
             m.weight_pull(i, seconds)
-        speeds = []
-        for reward, length, speed in res["episodes"]:
-            slot.episodes += 1
-            self.run_dir.log_episode(
-                i, reward, int(length), self.env_steps, self.learner_updates, speed, self.wall()
-            )
-            m.episode(i, float(reward), int(length))
-            self.progress.episode(float(reward))
-            speeds.append(speed)
-        if speeds:
-            m.medium_speed(float(np.mean(speeds)))
+        if self.medium_clock is not None:
+            self.medium_clock.chunk_done(i, res.get("medium_steps"), self.env_steps)
+        if self.trace_medium and res.get("trace"):
+            self.medium_traces.setdefault(i, []).extend(res["trace"])
+        episodes = res["episodes"]
+        if not episodes:
+            return
+        # When each game ended, on this process's clocks: the chunk began wall_seconds before it
+        # came back, and the run's env steps went from issued_env_steps (when it was handed
+        # out) to self.env_steps (now, this chunk included) meanwhile; a game that ended `step`
+        # env steps into the chunk is stamped that far along (per actor the stamps increase;
+        # rows of different actors interleave in the order their chunks came back).
+        began = time.perf_counter() - float(res["wall_seconds"])
+        issued = slot.issued_env_steps
+        span = (self.env_steps - issued) / max(1, steps)
+        stamps = [issued + round(span * int(ep[4])) for ep in episodes]
+        walls = [self.wall_offset + began + float(ep[5]) - self.t0 for ep in episodes]
+        self.episode_log.log(i, episodes, stamps, self.learner_updates, walls)
 
     # ------------------------------------------------------------------ polling
     def _check_infrastructure(self) -> None:
@@ -491,7 +434,7 @@ class _Runner:
             try:
                 ray.get(handle.ping.remote(), timeout=30)
             except Exception as exc:
-                raise RunFailed(f"{name} died: {_first_line(exc)}") from None
+                raise RunFailed(f"{name} died: {first_line(exc)}") from None
 
     def _poll(self, force: bool = False) -> None:
         import ray
@@ -510,13 +453,13 @@ class _Runner:
         try:
             learner_stats = ray.get(refs[0], timeout=10)
         except Exception as exc:
-            raise RunFailed(f"learner died: {_first_line(exc)}") from None
+            raise RunFailed(f"learner died: {first_line(exc)}") from None
         shard_stats = []
         for s, ref in enumerate(refs[1:]):
             try:
                 shard_stats.append(ray.get(ref, timeout=10))
             except Exception as exc:
-                raise RunFailed(f"replay shard {s} died: {_first_line(exc)}") from None
+                raise RunFailed(f"replay shard {s} died: {first_line(exc)}") from None
         if learner_stats.get("error"):
             self._check_infrastructure()  # a dead shard is the usual cause: name it
             raise RunFailed(f"learner failed: {learner_stats['error']}")
@@ -549,33 +492,28 @@ class _Runner:
     # ------------------------------------------------------------------ main loop
     def _drive(self, flag: Any) -> bool:
         """Hand out chunks until the budget is played (or Ctrl-C); returns True if interrupted."""
-        import ray
-
         cfg = self.cfg
+        sup = self.supervisor
         next_eval = self.env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
         next_ckpt = self.env_steps + cfg.checkpoint_interval
         issued = self.env_steps
         while True:
-            now = time.perf_counter()
-            for slot in self.slots:
-                idle = slot.alive and slot.ref is None and now >= slot.retry_at
-                if idle and not flag.stop and issued < cfg.env_steps:
-                    self._issue(slot, min(CHUNK_STEPS, cfg.env_steps - issued))
-                    issued += slot.steps
-            busy = [s for s in self.slots if s.ref is not None]
-            if not busy:
+            for slot in sup.idle(time.perf_counter()):
+                if not flag.stop and issued < cfg.env_steps:
+                    issued += self._issue(slot, min(CHUNK_STEPS, cfg.env_steps - issued))
+            if not sup.busy():
                 if flag.stop or issued >= cfg.env_steps:
                     break
                 time.sleep(0.05)  # every live actor waits to be retried after a death
                 continue
-            ready, _ = ray.wait([s.ref for s in busy], num_returns=1, timeout=0.2)
-            if ready:
-                ready, _ = ray.wait([s.ref for s in busy], num_returns=len(busy), timeout=0)
-                ready_set = set(ready)
-                for slot in busy:
-                    if slot.ref in ready_set:
-                        planned = slot.steps
-                        issued += self._on_chunk(slot) - planned  # a lost chunk is played again
+            for slot in sup.finished(timeout_s=0.2):
+                planned = slot.steps
+                res = sup.collect(slot)
+                if res is None:
+                    issued -= planned  # a lost chunk is played again
+                else:
+                    issued += int(res["steps"]) - planned
+                    self._record(slot, res)
             self._poll()
             if self.env_steps >= next_ckpt:
                 next_ckpt += cfg.checkpoint_interval
@@ -593,7 +531,7 @@ class _Runner:
 
         from apex_pong.store import open_store
         from apex_pong.telemetry.progress import Progress
-        from apex_pong.training.sequential import _StopFlag, open_metrics
+        from apex_pong.training.records import EpisodeLog, StopFlag, open_metrics
 
         cfg = self.cfg
         self.metrics = open_metrics(cfg, self.run_dir.path.name, actors=list(range(cfg.num_actors)))
@@ -604,7 +542,19 @@ class _Runner:
         self._next_poll = 0.0
         self.learner_stats: dict[str, Any] = {}
         self.shard_stats: list[dict[str, Any]] = []
-        self.slots: list[_ActorSlot] = []
+        self.slots: list[ActorSlot] = []
+        self.episode_log = EpisodeLog(self.run_dir, self.metrics, self.progress)
+        if cfg.medium_sync == "shared":
+            from apex_pong.apex.shared_medium import MediumClock, medium_walk
+
+            self.medium_clock = MediumClock(
+                medium_walk(cfg),
+                cfg.num_actors * cfg.envs,
+                cfg.num_actors,
+                self.run_dir.path / "medium.csv",
+                store=self.store,
+                next_steps=self.medium_next,
+            )
         self.last_eval: dict[str, Any] | None = None
         self._eval_future: concurrent.futures.Future | None = None
         self._eval_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="apex-eval")
@@ -616,7 +566,7 @@ class _Runner:
                 self._fetch_learner_state()
                 self._checkpoint()  # a usable checkpoint exists from the start
             ray.get(self.learner.start.remote())
-            with _StopFlag() as flag:
+            with StopFlag() as flag:
                 interrupted = self._drive(flag)
             self._poll(force=True)
             self._finish_eval(wait=True)
@@ -643,6 +593,8 @@ class _Runner:
             self.progress.close()
             self._teardown()
         self.run_dir.flush()
+        if self.medium_clock is not None:
+            self.medium_clock.close()
         if not keep_checkpoint:
             self._checkpoint()
         summary = self._summary(self.last_eval, interrupted)
@@ -668,49 +620,32 @@ class _Runner:
 
     def _summary(self, last_eval: dict[str, Any] | None, interrupted: bool) -> dict[str, Any]:
         cfg = self.cfg
-        elapsed = time.perf_counter() - self.t0
-        return {
-            "algo": cfg.algo,
-            "num_actors": cfg.num_actors,
-            "replay_shards": cfg.replay_shards,
-            "env_preset": cfg.env_preset,
-            "obs": cfg.obs,
-            "env_steps": self.env_steps,
-            "learner_updates": self.learner_updates,
-            "weights_version": self.weights_version,
-            "episodes": self.run_dir.num_episodes,
-            "wall_time_s": self.wall(),
-            "env_steps_per_s": (self.env_steps - self.start_env_steps) / max(1e-9, elapsed),
-            "final_avg_reward_10": self.run_dir.avg_reward_10,
-            "eval": {"mean_reward": last_eval["mean_reward"], "episodes": last_eval["episodes"]}
-            if last_eval
-            else None,
-            "interrupted": interrupted,
-            "replay_inserts": self.replay_totals["inserts"],
-            "replay_samples": self.replay_totals["samples"],
-            "samples_per_insert": cfg.samples_per_insert,
-            "last_loss": self.last_loss,
-            "actor_restarts": self.actor_restarts,
-            "actor_cpus": getattr(self, "actor_cpus", None),
-            "cpu_plan": getattr(self, "cpu_plan", None),
-            "actors": {str(s.actor_id): s.report() for s in self.slots},
-            "learner": {
+        return run_summary(
+            cfg,
+            env_steps=self.env_steps,
+            start_env_steps=self.start_env_steps,
+            started=self.t0,
+            learner_updates=self.learner_updates,
+            weights_version=self.weights_version,
+            run=self.run_dir,
+            wall_time_s=self.wall(),
+            last_eval=last_eval,
+            interrupted=interrupted,
+            replay_inserts=self.replay_totals["inserts"],
+            last_loss=self.last_loss,
+            replay_shards=cfg.replay_shards,
+            replay_samples=self.replay_totals["samples"],
+            actor_restarts=self.restarts(),
+            actor_cpus=getattr(self, "actor_cpus", None),
+            cpu_plan=getattr(self, "cpu_plan", None),
+            actors={str(s.actor_id): s.report() for s in self.slots},
+            learner={
                 k: self.learner_stats.get(k) for k in ("busy_fraction", "refused_samples", "noisy_sigma")
             },
-            "replay_refused_inserts": sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
-            "replay_parked": sum(int(st.get("parked", 0)) for st in self.shard_stats),
-            "error": self.error,
-        }
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    # A RayTaskError's text starts with a header; the cause's own line is the informative one.
-    for line in reversed(lines):
-        if not line.startswith(("File ", "Traceback", "^", "~")):
-            return line[:300]
-    return type(exc).__name__
+            replay_refused_inserts=sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
+            replay_parked=sum(int(st.get("parked", 0)) for st in self.shard_stats),
+            error=self.error,
+        )
 
 
 def train_distributed(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None = None) -> dict[str, Any]:

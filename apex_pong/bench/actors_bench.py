@@ -223,6 +223,7 @@ def run_actors_benchmark(
         actor_batch=actor_batch,
         actor_ray_budget=actor_ray_budget,
         samples_per_insert=0.0,
+        num_actors=1,  # Ape-X settings (the bench starts its own actor counts)
         learning_starts=max(batch_size, 5000),
         replay_capacity=200_000,
         metrics_port=0,

@@ -14,9 +14,13 @@ the prefix ``apex-pong:<run name>:``:
   :meth:`RedisStore.episodes` (or ``XRANGE`` / ``XREAD`` from any client: plots, dashboards).
 - ``run``: a hash with the run's settings (msgpack of ``TrainConfig.to_dict()``) and its state.
 
+- ``medium``: with ``--medium-sync shared``, a hash with the shared medium's clock: ``step`` (the
+  medium step of the run's env steps) and ``speed`` (its speed), msgpack values, written by the
+  medium's owner (the runner) with every chunk it counts (:mod:`apex_pong.apex.shared_medium`);
+  read with :meth:`RedisStore.medium`.
+
 Without ``--redis-url`` a run keeps the same records in its run directory (``episodes.csv``,
-``checkpoint.pt``, ``config.toml``). The medium shared by every actor of a changing environment,
-which DESIGN.md also places here, is not built yet.
+``checkpoint.pt``, ``config.toml``, ``medium.csv``).
 
 Nothing read from Redis is unpickled: weights decode through
 :func:`~apex_pong.replay.wire.unpack_batch` (numeric dtypes only, sizes checked) and episode
@@ -37,7 +41,8 @@ from apex_pong.replay.wire import pack_batch, unpack_batch
 __all__ = ["EPISODE_FIELDS", "RedisStore", "check_redis_url", "open_store"]
 
 EPISODE_FIELDS = (
-    "episode", "actor", "reward", "length", "env_steps", "learner_updates", "medium_speed", "wall_time_s"
+    "episode", "actor", "reward", "length", "env_steps", "learner_updates", "medium_speed", "medium_step",
+    "wall_time_s",
 )
 _SCHEMES = ("redis://", "rediss://", "unix://")
 
@@ -151,6 +156,24 @@ class RedisStore:
         except Exception as exc:
             print(f"apex-pong: warning: run state not written to Redis ({exc})", file=sys.stderr)
         self.close()
+
+    # ------------------------------------------------------------------ shared medium
+    def set_medium(self, step: int, speed: float) -> None:
+        """The shared medium's clock now: its ``step`` and ``speed``."""
+        self.client.hset(
+            self.key("medium"),
+            mapping={
+                "step": msgpack.packb(int(step), use_bin_type=True),
+                "speed": msgpack.packb(float(speed), use_bin_type=True),
+            },
+        )
+
+    def medium(self) -> dict[str, Any] | None:
+        """``{"step": int, "speed": float}`` of the shared medium, or None (no shared medium)."""
+        raw = self.client.hgetall(self.key("medium"))
+        if not raw:
+            return None
+        return {k.decode(): msgpack.unpackb(v, raw=False) for k, v in raw.items()}
 
     # ------------------------------------------------------------------ episodes
     def add_episodes(self, rows: Iterable[Mapping[str, Any]]) -> int:

@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from apex_pong.config import TrainConfig, dump_toml, load_toml
+from apex_pong.config import TrainConfig, dump_toml, load_records, load_toml
 
 EPISODE_FIELDS = (
     "episode",
@@ -30,6 +30,7 @@ EPISODE_FIELDS = (
     "env_steps",
     "learner_updates",
     "medium_speed",
+    "medium_step",
     "wall_time_s",
 )
 CHECKPOINT_FORMAT = 1
@@ -108,11 +109,13 @@ class RunDir:
         self.recent_rewards: deque[float] = deque(maxlen=10)
         self.num_episodes = 0
         self.store: Any = None  # a RedisStore that also gets every episode (``--redis-url``)
+        self.records: dict[str, dict[str, Any]] = {}  # config.toml's record tables
 
     @classmethod
-    def create(cls, cfg: TrainConfig) -> RunDir:
+    def create(cls, cfg: TrainConfig, records: dict[str, dict[str, Any]] | None = None) -> RunDir:
         path = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
         run = cls(path)
+        run.records = dict(records or {})
         existing = [p.name for p in (run.checkpoint_path, run.episodes_path, run.summary_path) if p.exists()]
         if existing:
             raise ValueError(
@@ -120,7 +123,7 @@ class RunDir:
                 "use --resume to continue it or pick another --run-dir"
             )
         path.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(run.config_path, dump_toml(cfg))
+        atomic_write_text(run.config_path, dump_toml(cfg, run.records))
         run._open_episodes(append=False)
         return run
 
@@ -132,21 +135,38 @@ class RunDir:
             raise ValueError(f"run directory {str(run.path)!r} does not exist")
         payload = load_checkpoint(run.checkpoint_path)
         settings = load_toml(run.config_path) if run.config_path.exists() else dict(payload["config"])
+        run.records = load_records(run.config_path)
         run._open_episodes(append=True)
         run._reload_recent_rewards()
         return run, settings, payload
 
     def write_config(self, cfg: TrainConfig) -> None:
-        atomic_write_text(self.config_path, dump_toml(cfg))
+        atomic_write_text(self.config_path, dump_toml(cfg, self.records))
 
     # -------------------------------------------------------------- episodes
     def _open_episodes(self, append: bool) -> None:
         new = not (append and self.episodes_path.exists())
+        if not new:
+            self._upgrade_episodes()
         self._episodes_fh = open(self.episodes_path, "a" if not new else "w", newline="")  # noqa: SIM115
         self._writer = csv.writer(self._episodes_fh)
         if new:
             self._writer.writerow(EPISODE_FIELDS)
             self._episodes_fh.flush()
+
+    def _upgrade_episodes(self) -> None:
+        """An episodes.csv of an older version (fewer columns) gets today's header; the
+        columns it lacks stay empty in its old rows."""
+        with open(self.episodes_path, newline="") as fh:
+            rows = list(csv.reader(fh))
+        if not rows or tuple(rows[0]) == EPISODE_FIELDS:
+            return
+        header = rows[0]
+        out = [",".join(EPISODE_FIELDS)]
+        for row in rows[1:]:
+            values = dict(zip(header, row))
+            out.append(",".join(values.get(name, "") for name in EPISODE_FIELDS))
+        atomic_write_text(self.episodes_path, "\n".join(out) + "\n")
 
     def _reload_recent_rewards(self) -> None:
         with open(self.episodes_path, newline="") as fh:
@@ -163,6 +183,7 @@ class RunDir:
         env_steps: int,
         learner_updates: int,
         medium_speed: float,
+        medium_step: int,
         wall_time_s: float,
     ) -> None:
         self.num_episodes += 1
@@ -176,6 +197,7 @@ class RunDir:
                 int(env_steps),
                 int(learner_updates),
                 f"{medium_speed:.6g}",
+                int(medium_step),
                 f"{wall_time_s:.3f}",
             )
         )
@@ -190,6 +212,7 @@ class RunDir:
                 "env_steps": int(env_steps),
                 "learner_updates": int(learner_updates),
                 "medium_speed": float(medium_speed),
+                "medium_step": int(medium_step),
                 "wall_time_s": float(wall_time_s),
             }
             try:
@@ -236,6 +259,7 @@ def read_episodes(path: str | Path) -> list[dict[str, Any]]:
                 "env_steps": int(row["env_steps"]),
                 "learner_updates": int(row["learner_updates"]),
                 "medium_speed": float(row["medium_speed"]),
+                "medium_step": int(row["medium_step"]) if row.get("medium_step") else None,
                 "wall_time_s": float(row["wall_time_s"]),
             }
         )

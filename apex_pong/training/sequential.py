@@ -11,8 +11,6 @@ target network is copied every `target_update_interval` updates; a greedy evalua
 from __future__ import annotations
 
 import math
-import signal
-import sys
 import time
 from typing import Any
 
@@ -31,9 +29,10 @@ from apex_pong.config import TrainConfig
 from apex_pong.envs.vector import RefractivePongVectorEnv
 from apex_pong.replay import NStepAdder, make_replay
 from apex_pong.store import open_store
-from apex_pong.telemetry.metrics import Metrics
 from apex_pong.telemetry.progress import Progress
+from apex_pong.training.acting import ActingLoop
 from apex_pong.training.evaluate import evaluate
+from apex_pong.training.records import EpisodeLog, StopFlag, checkpoint_payload, open_metrics, run_summary
 from apex_pong.training.rundir import RunDir, save_checkpoint
 
 
@@ -79,20 +78,6 @@ def acting_seed(seed: int) -> int:
     return int(np.random.SeedSequence([int(seed), 0xAC7]).generate_state(1)[0])
 
 
-def open_metrics(cfg: TrainConfig, run_name: str, actors: list[int]) -> Metrics:
-    """The run's exporter; a busy port is a warning (the run goes on without an exporter)."""
-    try:
-        return Metrics(
-            run=run_name, algo=cfg.algo, port=cfg.metrics_port, host=cfg.metrics_host, actors=actors
-        )
-    except OSError as exc:
-        print(
-            f"apex-pong: warning: no metrics exporter on {cfg.metrics_host}:{cfg.metrics_port} ({exc})",
-            file=sys.stderr,
-        )
-        return Metrics(run=run_name, algo=cfg.algo, port=0, actors=actors)
-
-
 def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int | None = None, seed: int = 0):
     return make_replay(
         obs_type=cfg.obs,
@@ -115,30 +100,6 @@ def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
     return linear_epsilon(env_steps, cfg.epsilon0, cfg.epsilon_floor, cfg.epsilon_decay_steps)
 
 
-class _StopFlag:
-    """Ctrl-C ends the run cleanly (checkpoint and summary written); a second one aborts."""
-
-    def __init__(self) -> None:
-        self.stop = False
-        self._old: Any = None
-
-    def __enter__(self) -> _StopFlag:
-        def handler(signum, frame):
-            if self.stop:
-                raise KeyboardInterrupt
-            self.stop = True
-
-        try:
-            self._old = signal.signal(signal.SIGINT, handler)
-        except ValueError:  # not the main thread
-            self._old = None
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-
-
 def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train until `cfg.env_steps`; returns the summary also written to summary.json.
 
@@ -152,6 +113,11 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     obs_shape = tuple(venv.single_observation_space.shape)
     num_actions = int(venv.single_action_space.n)
     learner = make_learner(cfg, obs_shape, num_actions)
+    if resume is None and cfg.init_from:  # fine-tuning: the source's online and target weights
+        from apex_pong.training.init_from import fine_tune_state
+        from apex_pong.training.rundir import load_checkpoint
+
+        fine_tune_state(learner, load_checkpoint(cfg.init_from))
     policy = make_acting_policy(cfg, learner)
     replay = make_run_replay(cfg, obs_shape, seed=cfg.seed)
     beta_horizon = max(1, cfg.env_steps)
@@ -165,16 +131,17 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         env_steps = int(resume["counters"]["env_steps"])
         wall_offset = float(resume["counters"]["wall_time_s"])
         seed_offset = int(resume["counters"].get("resumes", 0)) + 1
+    start_env_steps = env_steps
     counters = {"resumes": seed_offset}
 
     metrics = open_metrics(cfg, run.path.name, actors=[0])
     store = open_store(cfg, run.path.name)  # None without --redis-url
     run.store = store
     progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=env_steps)
-    obs, info = venv.reset(seed=cfg.seed + 1000 * seed_offset)
-    adder.reset(obs)
-    ep_reward = np.zeros(cfg.envs, dtype=np.float64)
-    ep_length = np.zeros(cfg.envs, dtype=np.int64)
+    episodes = EpisodeLog(run, metrics, progress)
+    loop = ActingLoop(
+        venv, policy, adder, seed=cfg.seed + 1000 * seed_offset, vector_steps=env_steps // cfg.envs
+    )
     update_credit = 0.0
     updates_per_insert = cfg.samples_per_insert / cfg.batch_size
     last_eval: dict[str, Any] | None = None
@@ -183,6 +150,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     stats: dict[str, Any] = {}
     t0 = time.perf_counter()
     inserted_total = 0
+    learning = False
 
     def wall() -> float:
         return wall_offset + time.perf_counter() - t0
@@ -192,47 +160,42 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
             store.offer_weights(learner.num_updates, learner.get_weights)
         save_checkpoint(
             run.checkpoint_path,
-            {
-                "config": cfg.to_dict(),
-                "learner": learner.state_dict(),
-                "counters": {
+            checkpoint_payload(
+                cfg,
+                learner.state_dict(),
+                {
                     "env_steps": env_steps,
                     "learner_updates": learner.num_updates,
                     "wall_time_s": wall(),
                     "episodes": run.num_episodes,
                     **counters,
                 },
-            },
+            ),
         )
 
-    with _StopFlag() as flag:
+    with StopFlag() as flag:
         while env_steps < cfg.env_steps and not flag.stop:
             epsilon = epsilon_at(cfg, env_steps)
-            actions = policy.act(obs, epsilon)
-            obs, reward, terminated, truncated, info = venv.step(actions)
+            batch = loop.step(epsilon)
             env_steps += cfg.envs
-            ep_reward += reward
-            ep_length += 1
-            done = terminated | truncated
-            final_obs = info.get("final_obs") if done.any() else None
-            batch = adder.add(actions, reward, terminated, truncated, obs, final_obs)
             inserted = 0
             if batch is not None:
                 inserted = replay.add(batch)
                 inserted_total += inserted
             metrics.actor_steps(0, cfg.envs)
-            if done.any():
-                speeds = np.asarray(info["medium_speed"], dtype=np.float64)
-                for i in np.flatnonzero(done):
-                    run.log_episode(
-                        0, ep_reward[i], ep_length[i], env_steps, learner.num_updates, speeds[i], wall()
-                    )
-                    metrics.episode(0, float(ep_reward[i]), int(ep_length[i]))
-                    progress.episode(float(ep_reward[i]))
-                ep_reward[done] = 0.0
-                ep_length[done] = 0
-                metrics.medium_speed(float(speeds.mean()))
-            if len(replay) >= max(cfg.learning_starts, cfg.batch_size):
+            if loop.finished:
+                ended = loop.take_finished()
+                base = env_steps - loop.env_steps  # the loop counts from this process's start
+                episodes.log(
+                    0,
+                    ended,
+                    [base + ep.env_steps for ep in ended],
+                    learner.num_updates,
+                    [wall_offset + ep.time - t0 for ep in ended],
+                )
+            if not learning:
+                learning = len(replay) >= max(cfg.learning_starts, cfg.batch_size)
+            if learning:
                 update_credit += inserted * updates_per_insert
                 replay.set_beta_progress(env_steps / beta_horizon)
                 while update_credit >= 1.0:
@@ -276,27 +239,20 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         )
     run.flush()
     checkpoint()
-    summary = {
-        "algo": cfg.algo,
-        "num_actors": 0,
-        "env_preset": cfg.env_preset,
-        "obs": cfg.obs,
-        "env_steps": env_steps,
-        "learner_updates": learner.num_updates,
-        "weights_version": learner.num_updates,
-        "episodes": run.num_episodes,
-        "wall_time_s": wall(),
-        "env_steps_per_s": (env_steps - (int(resume["counters"]["env_steps"]) if resume else 0))
-        / max(1e-9, time.perf_counter() - t0),
-        "final_avg_reward_10": run.avg_reward_10,
-        "eval": {"mean_reward": last_eval["mean_reward"], "episodes": last_eval["episodes"]}
-        if last_eval
-        else None,
-        "interrupted": interrupted,
-        "replay_inserts": inserted_total,
-        "samples_per_insert": cfg.samples_per_insert,
-        "last_loss": stats.get("loss"),
-    }
+    summary = run_summary(
+        cfg,
+        env_steps=env_steps,
+        start_env_steps=start_env_steps,
+        started=t0,
+        learner_updates=learner.num_updates,
+        weights_version=learner.num_updates,
+        run=run,
+        wall_time_s=wall(),
+        last_eval=last_eval,
+        interrupted=interrupted,
+        replay_inserts=inserted_total,
+        last_loss=stats.get("loss"),
+    )
     run.write_summary(summary)
     run.close()
     if store is not None:
@@ -304,4 +260,3 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     metrics.close()
     venv.close()
     return summary
-

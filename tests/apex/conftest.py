@@ -135,6 +135,7 @@ def small_cfg() -> TrainConfig:
         replay_capacity=5000,
         actor_batch=50,
         weight_sync_interval=100,
+        num_actors=2,
         samples_per_insert=0.0,
         target_update_interval=50,
         weights_publish_interval=5,

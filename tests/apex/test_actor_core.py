@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from apex_pong.agents import apex_epsilons
-from apex_pong.apex.actor import ActorCore, actor_epsilon
+from apex_pong.apex.actor import ActorCore, actor_epsilons
 from apex_pong.apex.replay_actor import ReplayShard
 from tests.apex.conftest import LocalShardTransport, WeightServer
 
@@ -65,21 +65,36 @@ def test_episodes_are_reported_with_their_length(small_cfg):
     core, _, _, transport = _setup(small_cfg)
     episodes = []
     for _ in range(10):
-        episodes += core.run_chunk(1000, transport)["episodes"]
+        start = core.env_steps
+        res = core.run_chunk(1000, transport)
+        episodes += [(start, res["wall_seconds"], e) for e in res["episodes"]]
         if episodes:
             break
     assert episodes, "no game of 3 points finished in 10,000 steps"
-    reward, length, speed = episodes[0]
+    start, wall, (reward, length, speed, medium_step, step, seconds) = episodes[0]
     assert -3 <= reward <= 3 and abs(reward) >= 1 and length > 0 and speed == pytest.approx(1.0)
+    # Stamped when it ended: env steps and seconds into its chunk, the actor's own medium clock.
+    assert 0 < step <= 1000 and step % small_cfg.envs == 0
+    assert 0 <= seconds <= wall
+    assert medium_step * small_cfg.envs == start + step
 
 
-def test_per_actor_epsilons(small_cfg):
-    n = 4
-    eps = [actor_epsilon(small_cfg, i, n) for i in range(n)]
-    np.testing.assert_allclose(eps, apex_epsilons(n, 0.4, 7.0))
-    assert len(set(eps)) == n
+def test_epsilons_spread_over_every_game_of_every_actor(small_cfg):
+    n, k = 3, small_cfg.envs
+    eps = [actor_epsilons(small_cfg, i, n) for i in range(n)]
+    assert all(e.shape == (k,) for e in eps)
+    np.testing.assert_allclose(np.concatenate(eps), apex_epsilons(n * k, 0.4, 7.0))
+    assert len(set(np.concatenate(eps).tolist())) == n * k
+    core = ActorCore(small_cfg, 1, n)
+    np.testing.assert_allclose(core.epsilon, eps[1])
     noisy = dataclasses.replace(small_cfg, algo="noisy")
-    assert {actor_epsilon(noisy, i, n) for i in range(n)} == {0.0}
+    assert not np.any(actor_epsilons(noisy, 0, n))
+
+
+def test_chunk_reports_its_games_epsilons(small_cfg):
+    core, _, _, transport = _setup(small_cfg, actor_id=0, num_actors=2)
+    res = core.run_chunk(40, transport)
+    np.testing.assert_allclose(res["epsilons"], apex_epsilons(2 * small_cfg.envs)[: small_cfg.envs])
 
 
 def test_noisy_actors_use_their_own_noise(small_cfg):
@@ -152,3 +167,29 @@ def test_sends_wait_for_the_batch_target(small_cfg):
     sizes = [len(b["action"]) for b in transport.sent]
     assert sizes and all(s >= 3 * small_cfg.actor_batch for s in sizes)
     assert res["batch_target"] == core.batch_target and res["batches_sent"] == len(sizes)
+
+
+def test_episodes_report_the_ended_games_medium_speed(small_cfg):
+    cfg = dataclasses.replace(small_cfg, env_preset="changing", medium_sigma=0.2)
+    core, _, _, transport = _setup(cfg)
+    ended: list[float] = []
+    step = core.venv.step
+
+    def recording_step(actions):
+        out = step(actions)
+        info = out[4]
+        if "final_info" in info:
+            done = info["_final_info"]
+            ended.extend(float(s) for s in np.asarray(info["final_info"]["medium_speed"])[done])
+        return out
+
+    core.venv.step = recording_step
+    episodes = []
+    for _ in range(10):
+        episodes += core.run_chunk(1000, transport)["episodes"]
+        if len(episodes) >= 3:
+            break
+    assert len(episodes) >= 3
+    speeds = [float(e[2]) for e in episodes]
+    assert speeds == pytest.approx(ended[: len(speeds)])
+    assert any(s != 1.0 for s in speeds)  # after the autoreset every game starts at 1.0

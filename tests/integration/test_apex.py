@@ -92,7 +92,10 @@ def test_both_actors_episodes_arrive(two_actor_run):
     assert len(rows) == summary["episodes"]
     assert all(abs(row["reward"]) <= cfg.points_to_win for row in rows)
     steps = [row["env_steps"] for row in rows]
-    assert steps == sorted(steps) and steps[-1] <= cfg.env_steps
+    assert max(steps) <= cfg.env_steps
+    for actor in (0, 1):  # rows of different actors interleave in the order chunks came back
+        mine = [row["env_steps"] for row in rows if row["actor"] == actor]
+        assert mine == sorted(mine)
     assert sum(a["env_steps"] for a in summary["actors"].values()) == cfg.env_steps
 
 
@@ -155,10 +158,34 @@ def test_weights_reach_actors_with_bounded_lag(two_actor_run):
         assert actor["max_weights_lag"] <= max(0.5 * final, 50 * cfg.weights_publish_interval)
 
 
-def test_actors_epsilons_differ(two_actor_run):
-    _, _, summary = two_actor_run
-    eps = [summary["actors"][str(i)]["epsilon"] for i in range(2)]
-    assert eps == pytest.approx([0.4, 0.4**8])
+def test_epsilons_spread_over_every_game_of_every_actor(two_actor_run):
+    from apex_pong.agents import apex_epsilons
+
+    cfg, _, summary = two_actor_run
+    actors = [summary["actors"][str(i)] for i in range(2)]
+    games = np.concatenate([a["epsilons"] for a in actors])
+    np.testing.assert_allclose(games, apex_epsilons(2 * cfg.envs, 0.4, 7.0))
+    assert actors[0]["epsilon_max"] == pytest.approx(0.4)
+    assert actors[1]["epsilon_min"] == pytest.approx(0.4**8)
+
+
+def test_episodes_are_stamped_when_they_ended_not_per_chunk(two_actor_run):
+    cfg, path, summary = two_actor_run
+    rows = read_episodes(path)
+    assert len(rows) >= 20
+    # A chunk of 2,000 env steps ends several games: stamped once per chunk, they would share
+    # env_steps and wall_time_s.
+    assert len({row["env_steps"] for row in rows}) >= 0.8 * len(rows)
+    assert len({row["wall_time_s"] for row in rows}) >= 0.9 * len(rows)
+    walls = [row["wall_time_s"] for row in rows]
+    assert min(walls) >= 0 and max(walls) <= summary["wall_time_s"]
+    # Per actor the stamps follow the order its games ended in.
+    for actor in (0, 1):
+        mine = [row for row in rows if row["actor"] == actor]
+        assert [r["wall_time_s"] for r in mine] == sorted(r["wall_time_s"] for r in mine)
+        # Non-shared medium: medium_step is the actor's own vector steps, increasing.
+        steps = [r["medium_step"] for r in mine]
+        assert steps == sorted(steps) and steps[-1] <= summary["actors"][str(actor)]["env_steps"] // cfg.envs
 
 
 def test_checkpoint_has_the_sequential_shape(two_actor_run):
@@ -189,6 +216,79 @@ def test_checkpoint_has_the_sequential_shape(two_actor_run):
     )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1])["episodes"] == 1
+
+
+def test_shared_medium_every_game_of_every_actor_plays_medium_csv(ray_runtime, tmp_path):
+    """Two actors on one medium: every game's per-step speed is medium.csv's at that medium step."""
+    from apex_pong.apex.runner import _Runner
+    from apex_pong.apex.shared_medium import read_medium
+
+    cfg = _cfg(
+        tmp_path, env_preset="changing", medium_sync="shared", medium_sigma=0.05, env_steps=12_000,
+        algo="noisy",
+    )  # fmt: skip
+    run = RunDir.create(cfg)
+    runner = _Runner(cfg, run, None, trace_medium=True)
+    summary = runner.run()
+    assert summary["error"] is None and summary["env_steps"] == cfg.env_steps
+    medium = read_medium(Path(cfg.run_dir))
+    assert sorted(medium) == list(range(len(medium)))  # every step, in order, from 0
+    assert len(set(medium.values())) > 100  # it changed
+    traces = runner.medium_traces
+    assert set(traces) == {0, 1}
+    for actor, trace in traces.items():
+        steps = [m for m, _ in trace]
+        assert steps == sorted(steps) and len(set(steps)) == len(steps)  # never back, never twice
+        assert len(trace) == summary["actors"][str(actor)]["env_steps"] // cfg.envs
+        for m, speeds in trace:
+            assert len(speeds) == cfg.envs
+            assert speeds == pytest.approx([medium[m]] * cfg.envs, rel=1e-8), (actor, m)
+    # Both actors walked the same stretch of the medium (one clock, not one each).
+    common = {m for m, _ in traces[0]} & {m for m, _ in traces[1]}
+    assert len(common) > 0.5 * min(len(traces[0]), len(traces[1]))
+    # The clock: no actor ran far from the run's env steps / games.
+    assert max(medium) <= cfg.env_steps // cfg.envs
+    for row in read_episodes(Path(cfg.run_dir)):
+        assert row["medium_speed"] == pytest.approx(medium[row["medium_step"]], rel=1e-5)  # 6 digits
+
+
+def test_distributed_init_from_starts_from_the_sources_weights(two_actor_run, tmp_path):
+    import torch
+
+    _, source_dir, source = two_actor_run
+    # No learner update here (replay never reaches learning_starts): the final weights are the
+    # ones the run started from.
+    tuned_cfg = _cfg(
+        tmp_path, init_from=str(source_dir), env_preset="half-speed", env_steps=4000,
+        learning_starts=20_000,
+    )  # fmt: skip
+    from apex_pong.api import prepare_run
+
+    tuned_cfg, run, _ = prepare_run(tuned_cfg)
+    summary = train_distributed(tuned_cfg, run)
+    assert summary["error"] is None and summary["learner_updates"] == 0
+    mine = load_checkpoint(Path(tuned_cfg.run_dir))["learner"]
+    theirs = load_checkpoint(source_dir)["learner"]
+    for net in ("online", "target"):
+        for key, value in theirs[net].items():
+            assert torch.equal(mine[net][key], value), (net, key)
+    text = (Path(tuned_cfg.run_dir) / "config.toml").read_text()
+    assert str((source_dir / "checkpoint.pt").resolve()) in text
+    assert f"learner_updates = {source['learner_updates']}" in text
+
+
+def test_shared_medium_needs_actors_and_a_changing_medium(tmp_path):
+    with pytest.raises(ValueError, match=r"medium_sync='shared' needs num_actors >= 1"):
+        TrainConfig(env_preset="changing", medium_sync="shared", num_actors=0).validate()
+    with pytest.raises(ValueError, match=r"needs a changing medium; env_preset='baseline'"):
+        TrainConfig(medium_sync="shared", num_actors=2).validate()
+    out = subprocess.run(
+        [sys.executable, "-m", "apex_pong.cli", "train", "--medium-sync", "shared", "--num-actors", "2",
+         "--run-dir", str(tmp_path / "r")],
+        capture_output=True, text=True, timeout=120, cwd=REPO,
+    )  # fmt: skip
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+    assert "medium_sync" in out.stderr and not (tmp_path / "r").exists()
 
 
 def _state_batch(n, rng, reward=0.0):
@@ -252,7 +352,7 @@ def test_priorities_change_sampling(ray_runtime):
     from apex_pong.apex.replay_actor import replay_shard_actor
 
     cfg = TrainConfig(
-        obs="state", hidden=[32, 32], batch_size=64, learning_starts=256, samples_per_insert=0.0
+        obs="state", hidden=[32, 32], batch_size=64, learning_starts=256, samples_per_insert=0.0, num_actors=1
     )
     cfg = cfg.validate()
     shard = replay_shard_actor().remote(cfg.to_dict(), (6,), 0)
@@ -663,3 +763,24 @@ def test_distributed_run_keeps_weights_and_episodes_in_redis(ray_runtime, tmp_pa
     held = load_checkpoint(run.checkpoint_path)["learner"]["online"]
     assert set(weights) == set(held)
     assert store.read_run()["status"] == "finished"
+
+
+def test_shared_medium_is_published_to_redis(ray_runtime, tmp_path, redis_url):
+    """--medium-sync shared with --redis-url: apex-pong:<run>:medium holds the clock's step and speed."""
+    from apex_pong.apex.shared_medium import read_medium
+    from apex_pong.store import RedisStore
+
+    cfg = _cfg(
+        tmp_path, env_steps=8_000, redis_url=redis_url, env_preset="changing", medium_sync="shared",
+        medium_sigma=0.05,
+    )  # fmt: skip
+    run = RunDir.create(cfg)
+    summary = train_distributed(cfg, run)
+    assert summary["error"] is None
+    store = RedisStore(redis_url, run.path.name)
+    medium = store.medium()
+    assert medium is not None and set(medium) == {"step", "speed"}
+    assert medium["step"] == cfg.env_steps // (cfg.num_actors * cfg.envs)  # the clock at the end
+    assert medium["speed"] == pytest.approx(read_medium(run.path)[medium["step"]], rel=1e-8)
+    raw = store.client.hgetall(f"apex-pong:{run.path.name}:medium")
+    assert all(not v.startswith(b"\x80") for v in raw.values())  # msgpack, not a pickle

@@ -13,7 +13,7 @@ from apex_pong.training.rundir import RunDir, load_checkpoint, read_episodes, sa
 
 def test_create_writes_config_and_header(tmp_path):
     run = RunDir.create(TrainConfig(run_dir=str(tmp_path / "r")))
-    run.log_episode(0, -3.0, 120, 120, 0, 1.0, 0.5)
+    run.log_episode(0, -3.0, 120, 120, 0, 1.0, 15, 0.5)
     run.flush()
     rows = read_episodes(run.path)
     assert rows == [
@@ -25,6 +25,7 @@ def test_create_writes_config_and_header(tmp_path):
             "env_steps": 120,
             "learner_updates": 0,
             "medium_speed": 1.0,
+            "medium_step": 15,
             "wall_time_s": 0.5,
         }
     ]
@@ -70,3 +71,27 @@ def test_summary_is_atomic_json(tmp_path):
     run.write_summary({"env_steps": 10})
     assert json.loads(run.summary_path.read_text()) == {"env_steps": 10}
     run.close()
+
+
+def test_resume_upgrades_an_older_episodes_csv(tmp_path):
+    import csv
+
+    from apex_pong.training.rundir import EPISODE_FIELDS, save_checkpoint
+
+    run = RunDir.create(TrainConfig(run_dir=str(tmp_path / "r")))
+    run.close()
+    old = (
+        "episode,actor,reward,length,env_steps,learner_updates,medium_speed,wall_time_s\n"
+        "1,0,-2,90,90,0,1,0.25\n"
+    )
+    (run.path / "episodes.csv").write_text(old)
+    save_checkpoint(run.checkpoint_path, {"config": TrainConfig().to_dict(), "learner": {}, "counters": {}})
+    again, _, _ = RunDir.open_for_resume(run.path)
+    again.log_episode(1, 1.0, 50, 140, 3, 1.2, 35, 0.5)
+    again.close()
+    with open(run.path / "episodes.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert tuple(rows[0]) == EPISODE_FIELDS
+    assert rows[0]["medium_step"] == "" and rows[0]["reward"] == "-2"
+    assert rows[1]["medium_step"] == "35"
+    assert [r["episode"] for r in read_episodes(run.path)] == [1, 2]

@@ -82,3 +82,87 @@ def test_sequential_acting_noise_is_not_the_learners_noise():
     # Still reproducible: the same seed gives the same acting stream.
     again = make_acting_policy(cfg, make_learner(cfg, (6,), 3))
     assert torch.equal(torch.randn(64, generator=again._torch_gen), acting)
+
+
+# ---------------------------------------------------------------- 0a: the ended game's medium speed
+def test_sequential_episodes_log_the_ended_games_medium_speed(tmp_path):
+    cfg = tiny(tmp_path, env_preset="changing", medium_sigma=0.2, env_steps=3000)
+    train(cfg)
+    from apex_pong.training.rundir import read_episodes
+
+    speeds = [row["medium_speed"] for row in read_episodes(tmp_path / "run")]
+    assert len(speeds) >= 4
+    # Every new game restarts the walk at 1.0: a speed read after the autoreset is always 1.0.
+    assert sum(s != 1.0 for s in speeds) >= len(speeds) - 1, speeds
+    assert all(0.5 <= s <= 2.0 for s in speeds)
+
+
+# ---------------------------------------------------------------- 1: fine-tuning (--init-from)
+def _weights(run_dir):
+    from apex_pong.training.rundir import load_checkpoint
+
+    learner = load_checkpoint(run_dir)["learner"]
+    return learner["online"], learner["target"], learner["num_updates"]
+
+
+def test_init_from_starts_from_the_sources_online_and_target_weights(tmp_path):
+    import tomllib
+    import torch
+
+    source = train(tiny(tmp_path, "source", env_steps=1600, target_update_interval=7))
+    assert source["learner_updates"] > 0
+    # No learner update in the new run (replay never reaches learning_starts): its final
+    # weights are exactly the ones it started from.
+    cfg = tiny(
+        tmp_path, "tuned", init_from=str(tmp_path / "source"), env_preset="double-speed",
+        env_steps=400, learning_starts=5000,
+    )  # fmt: skip
+    tuned = train(cfg)
+    assert tuned["learner_updates"] == 0
+    online, target, updates = _weights(tmp_path / "tuned")
+    src_online, src_target, _ = _weights(tmp_path / "source")
+    assert updates == 0
+    for key in src_online:
+        assert torch.equal(online[key], src_online[key])
+        assert torch.equal(target[key], src_target[key])
+    assert any(not torch.equal(src_online[k], src_target[k]) for k in src_online)  # both were taken
+    recorded = tomllib.loads((tmp_path / "tuned" / "config.toml").read_text())
+    checkpoint = str((tmp_path / "source" / "checkpoint.pt").resolve())
+    assert recorded["run"]["init_from"] == checkpoint
+    assert recorded["init_from_source"] == {
+        "checkpoint": checkpoint, "env_steps": source["env_steps"],
+        "learner_updates": source["learner_updates"], "env_preset": "baseline", "algo": "dqn",
+    }  # fmt: skip
+    assert tuned["init_from"] == checkpoint
+    # Resuming the fine-tuned run continues from its own checkpoint and keeps the record.
+    cfg2, run, payload = prepare_run(resume=tmp_path / "tuned", overrides={"env_steps": 800})
+    run_training(cfg2, run, payload)
+    again = tomllib.loads((tmp_path / "tuned" / "config.toml").read_text())
+    assert again["init_from_source"] == recorded["init_from_source"]
+
+
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [({"hidden": [64, 64]}, "hidden"), ({"algo": "noisy"}, "algo"), ({"obs": "pixels"}, "obs"),
+     ({"dueling": False}, "dueling")],
+)  # fmt: skip
+def test_init_from_a_mismatched_run_is_refused_before_anything_is_written(tmp_path, change, named):
+    train(tiny(tmp_path, "source", env_steps=400))
+    cfg = tiny(tmp_path, "tuned", init_from=str(tmp_path / "source"), **change)
+    with pytest.raises(ValueError, match=rf"init_from=.*does not match this run: .*{named}"):
+        prepare_run(cfg)
+    assert not (tmp_path / "tuned").exists()
+
+
+def test_init_from_cli_mismatch_and_missing_are_one_line_exit_2(tmp_path, capsys):
+    from apex_pong.cli import main
+
+    train(tiny(tmp_path, "source", env_steps=400))
+    for source, named in ((tmp_path / "source", "does not match"), (tmp_path / "nowhere", "does not exist")):
+        code = main(
+            ["train", "--init-from", str(source), "--obs", "state", "--hidden", "16", "--no-progress",
+             "--metrics-port", "0", "--run-dir", str(tmp_path / "tuned")]
+        )  # fmt: skip
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and named in err[0] and "init_from" in err[0], err
+        assert not (tmp_path / "tuned").exists()
