@@ -64,8 +64,11 @@ class TrainConfig:
     batch_size: int = _f(64, "learner batch size (transitions)", "learning rule")
     grad_clip: float = _f(10.0, "gradient-norm clip (Ape-X: 40; 10 here, smaller nets)", "learning rule")
     target_update_interval: int = _f(1000, "learner updates between target-network copies", "learning rule")
+    # Measured (noisy, state, seed 0, 150k env steps; docs/internals.md "Replay ratio"): a 10-game
+    # average of +10 at 73k env steps with 64, 114k with 16, not within 150k with 8; 16 costs a
+    # quarter of 64's learner updates, so an Ape-X learner keeps up with 4x the actors' steps.
     samples_per_insert: float = _f(
-        8.0,
+        16.0,
         "replay ratio of both trainers: transitions the learner samples per inserted transition "
         "(sequential: batch_size/this env steps per update; Ape-X: the rate limiter, 0 turns it off)",
         "learning rule",

@@ -41,6 +41,9 @@ def test_sequential_agent_beats_the_opponent(tmp_path, capsys, algo, budget):
         "train", "--algo", algo, "--num-actors", "0", "--obs", "state", "--env-preset", "baseline",
         "--env-steps", str(budget), "--seed", "0", "--run-dir", str(run_dir), "--metrics-port", "0",
         "--eval-interval", "0", "--eval-episodes", str(EVAL_EPISODES), "--no-progress",
+        # The ratio this budget was tuned at: at the default 16 a noisy run was still losing at
+        # 53k env steps (-9) and reached +10 only at 114k (docs/internals.md, "Replay ratio").
+        "--samples-per-insert", "64",
     ]  # fmt: skip
     assert main(args) == 0
     summary = json.loads((run_dir / "summary.json").read_text())
