@@ -1,4 +1,4 @@
-"""`apex-pong`: train, eval, bench.
+"""`apex-pong`: train, eval, export and benchmark Ape-X DQN / noisy-net agents on a refractive Pong.
 
 Bad input (unknown values, negative counts, a missing or corrupt checkpoint, an unreachable Ray
 or Redis address) ends with one line on stderr and exit status 2; nothing on disk is touched.
@@ -9,20 +9,53 @@ flags are the same names (dashes for underscores).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import os
 import sys
 from dataclasses import fields
 from typing import Any
 
-from apex_pong.config import TrainConfig
+from apex_pong import __version__
+from apex_pong.argparsing import OneLineParser
+from apex_pong.config import ALGOS, DEVICES, EPSILON_SCHEDULES, OBS_TYPES, PIN_MODES, PRECISIONS, TrainConfig
+
+# Settings with a fixed set of values: --help shows them as {a,b} and argparse refuses others.
+CHOICES: dict[str, tuple[str, ...]] = {
+    "algo": ALGOS,
+    "obs": OBS_TYPES,
+    "epsilon_schedule": EPSILON_SCHEDULES,
+    "device": DEVICES,
+    "precision": PRECISIONS,
+    "pin_cpus": PIN_MODES,
+}
+
+EXAMPLES = {
+    "train": """examples:
+  apex-pong train --algo noisy --num-actors 2 --obs state --env-steps 200000
+  apex-pong train --num-actors 0 --env-preset changing --seed 1 --run-dir runs/mine
+  apex-pong train --config my.toml --lr 3e-4
+  apex-pong train --resume runs/mine --env-steps 400000
+  apex-pong train --json ... > summary.json     # the summary as JSON on stdout""",
+    "eval": """examples:
+  apex-pong eval --checkpoint runs/mine --episodes 10
+  apex-pong eval --checkpoint runs/mine/checkpoint.pt --env-preset changing --json
+  apex-pong eval --checkpoint runs/mine --video game.gif""",
+    "bench": """examples:
+  apex-pong bench env --json
+  apex-pong bench policy --json
+  apex-pong bench learner -- --help""",
+}
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error as one line and exit status 2."""
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the examples' line breaks; wider option column."""
 
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
+    def __init__(self, prog: str) -> None:
+        super().__init__(prog, max_help_position=32)
+
+_Parser = OneLineParser  # one line and exit 2 on bad usage; no prefix abbreviations of flags
 
 
 class CliError(Exception):
@@ -53,9 +86,21 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         group = groups.get(group_name) or groups.setdefault(group_name, parser.add_argument_group(group_name))
         flag = "--" + f.name.replace("_", "-")
         shown = f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
-        help_text = f"{f.metadata['help']} (default: {shown})"
+        if isinstance(shown, bool):
+            shown = "on" if shown else "off"
+        elif isinstance(shown, list):
+            shown = ",".join(str(v) for v in shown)
+        help_text = f.metadata["help"]
+        if "default" not in help_text:  # say the default once
+            help_text += f" (default: {'unset' if shown is None else shown})"
         kw: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text}
-        if f.type == "bool":
+        if f.name in CHOICES:
+            group.add_argument(flag, type=str, choices=CHOICES[f.name], **kw)
+        elif f.name == "env_preset":
+            from apex_pong.envs import ENV_PRESETS
+
+            group.add_argument(flag, type=str, choices=tuple(ENV_PRESETS), **kw)
+        elif f.type == "bool":
             group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
         elif f.name == "hidden":
             group.add_argument(flag, type=_parse_hidden, metavar="N,N", **kw)
@@ -70,17 +115,39 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="apex-pong", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="apex-pong",
+        description=__doc__.splitlines()[0].strip("`").replace("apex-pong`: ", ""),
+        epilog="examples:\n  apex-pong train --algo noisy --num-actors 2 --env-steps 200000\n"
+        "  apex-pong eval --checkpoint runs/<run> --video game.gif\n"
+        "  apex-pong export --checkpoint runs/<run> --format onnx --out policy.onnx\n"
+        "  apex-pong <command> --help",
+        formatter_class=_Formatter,
+    )
+    parser.add_argument("--version", action="version", version=f"apex-pong {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     train = sub.add_parser(
-        "train", help="train DQN or noisy-net, sequential (--num-actors 0) or Ape-X on Ray"
+        "train",
+        help="train DQN or noisy-net, sequential (--num-actors 0) or Ape-X on Ray",
+        description="Train one run. Every setting below is also a key of the --config TOML file.",
+        epilog=EXAMPLES["train"],
+        formatter_class=_Formatter,
     )
     train.add_argument("--config", metavar="FILE.toml", help="settings file; CLI flags override it")
     train.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
+    train.add_argument(
+        "--json", action="store_true", help="print the summary as JSON on stdout (default: a short text)"
+    )
     _add_config_flags(train)
 
-    ev = sub.add_parser("eval", help="greedy evaluation of a checkpoint")
+    ev = sub.add_parser(
+        "eval",
+        help="greedy evaluation of a checkpoint",
+        description="Play greedy games with a checkpoint (noisy nets on their mean weights).",
+        epilog=EXAMPLES["eval"],
+        formatter_class=_Formatter,
+    )
     ev.add_argument("--checkpoint", required=True, metavar="PATH", help="checkpoint.pt or a run directory")
     ev.add_argument("--env-preset", default=None, help="evaluate on another preset (default: the run's)")
     ev.add_argument("--refraction-speed", type=float, default=None, help="override the layer speed ratio")
@@ -88,16 +155,40 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=12345, help="seed of the evaluation games")
     ev.add_argument("--device", default="auto", help="auto, cpu or cuda")
     ev.add_argument("--json", action="store_true", help="print the result as JSON")
-    ev.add_argument("--video", metavar="FILE", help="also record one game as GIF or MP4 (by suffix)")
+    ev.add_argument(
+        "--video",
+        metavar="FILE",
+        help="also record one whole game as GIF or MP4 (by suffix; MP4 needs imageio-ffmpeg)",
+    )
+    ev.add_argument(
+        "--video-max-frames", type=int, default=0, metavar="N",
+        help="stop the video after N frames (default: 0, the whole game)",
+    )  # fmt: skip
 
-    bench = sub.add_parser("bench", help="benchmarks (JSON figures, each with its same-run baseline)")
-    bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer"])
+    from apex_pong import export
+
+    export.add_parser(sub, formatter_class=_Formatter)
+
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks (JSON figures, each with its same-run baseline)",
+        epilog=EXAMPLES["bench"],
+        formatter_class=_Formatter,
+    )
+    bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer", "policy"])
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
+    from apex_pong import cluster
+
+    cluster.add_parser(sub)
+    from apex_pong.experiments import experiment_cmd, plot_cmd
+
+    for module in (experiment_cmd, plot_cmd):
+        module.add_parser(sub)
     return parser
 
 
 def _train(args: argparse.Namespace) -> int:
-    from apex_pong.api import prepare_run, run_training
+    from apex_pong.api import NotStarted, prepare_run, run_training
 
     overrides = {k: v for k, v in vars(args).items() if k in TrainConfig.__dataclass_fields__}
     if args.resume and args.config:
@@ -107,10 +198,40 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     print(f"apex-pong: run directory {run.path}", file=sys.stderr)
-    summary = run_training(cfg, run, payload)
+    try:
+        with stdout_to_stderr():  # Ray and its processes print to stdout: keep it for the result
+            summary = run_training(cfg, run, payload)
+    except NotStarted as exc:  # what the run had written was undone
+        raise CliError(str(exc)) from None
     summary.pop("run_dir", None)
-    print(json.dumps(summary, sort_keys=True))
+    if args.json:
+        print(json.dumps(summary, sort_keys=True))
+    else:
+        from apex_pong.training.report import summary_text
+
+        print(summary_text(summary, run.path, cfg))
     return 1 if summary.get("error") else 0
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Send this process's stdout (file descriptor 1, which Ray's processes inherit, and
+    ``sys.stdout``) to stderr while the block runs; the program's own output comes after."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no file descriptor 1 (embedded interpreters)
+        saved = None
+    if saved is not None:
+        os.dup2(2, 1)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        if saved is not None:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -121,6 +242,10 @@ def _eval(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise CliError(f"--episodes={args.episodes} is out of range; allowed: an integer >= 1")
+    if args.video_max_frames < 0:
+        raise CliError(
+            f"--video-max-frames={args.video_max_frames} is out of range; allowed: 0 (the whole game) or >= 1"
+        )
     overrides: dict[str, Any] = {"device": args.device}
     if args.env_preset is not None:
         overrides["env_preset"] = args.env_preset
@@ -132,20 +257,33 @@ def _eval(args: argparse.Namespace) -> int:
         device = resolve_device(cfg.device)
         if args.video and not str(args.video).lower().endswith((".gif", ".mp4")):
             raise ValueError(f"--video={args.video!r} has an unsupported suffix; allowed: .gif, .mp4")
+        if args.video and str(args.video).lower().endswith(".mp4"):
+            import importlib.util
+
+            if importlib.util.find_spec("imageio_ffmpeg") is None:
+                raise ValueError(
+                    "--video .mp4 needs imageio-ffmpeg (pip install imageio-ffmpeg); allowed: .gif"
+                )
+        from apex_pong.envs import RefractivePongEnv
+
+        probe = RefractivePongEnv(**cfg.env_kwargs())
+        learner = make_learner(cfg, tuple(probe.observation_space.shape), int(probe.action_space.n))
+        probe.close()
+        learner.load_state_dict(payload["learner"])
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    from apex_pong.envs import RefractivePongEnv
-
-    probe = RefractivePongEnv(**cfg.env_kwargs())
-    learner = make_learner(cfg, tuple(probe.observation_space.shape), int(probe.action_space.n))
-    probe.close()
-    learner.load_state_dict(payload["learner"])
+    except (KeyError, RuntimeError, TypeError) as exc:  # a state dict of another network or shape
+        raise CliError(
+            f"checkpoint {str(args.checkpoint)!r} does not fit the network its settings describe "
+            f"({_state_dict_reason(exc)})"
+        ) from None
     result = evaluate(learner.online, cfg.env_kwargs(), args.episodes, seed=args.seed, device=device)
     result.update({"checkpoint": str(args.checkpoint), "env_preset": cfg.env_preset, "algo": cfg.algo})
     if args.video:
         result["video"] = record_video(
-            learner.online, cfg.env_kwargs(), args.video, seed=args.seed, device=device
-        )
+            learner.online, cfg.env_kwargs(), args.video, seed=args.seed, device=device,
+            max_frames=args.video_max_frames,
+        )  # fmt: skip
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
@@ -153,7 +291,25 @@ def _eval(args: argparse.Namespace) -> int:
             f"{cfg.algo} on {cfg.env_preset}: mean reward {result['mean_reward']:+.2f} over "
             f"{result['episodes']} games {result['rewards']}"
         )
+        if args.video:
+            video = result["video"]
+            agent, opponent = video["score"] or (0, 0)
+            how = (
+                f"the whole game, {video['steps']} steps, {agent}-{opponent} for the agent (right paddle)"
+                if video["complete"]
+                else f"stopped at the frame cap of {args.video_max_frames} frames before the game ended "
+                f"({agent}-{opponent} so far); --video-max-frames 0 records the whole game"
+            )
+            print(f"video {video['video']}: {how}")
     return 0
+
+
+def _state_dict_reason(exc: BaseException) -> str:
+    """The informative line of a load_state_dict error (PyTorch's text spans several lines)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    detail = next((ln for ln in lines[1:] if ln.startswith(("size mismatch", "Missing", "Unexpected"))), None)
+    text = detail or (lines[0] if lines else type(exc).__name__)
+    return text[:200]
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -166,6 +322,8 @@ def _bench(args: argparse.Namespace) -> int:
         from apex_pong.bench.replay_bench import main as bench_main
     elif args.which == "trainer":
         from apex_pong.bench.trainer_bench import main as bench_main
+    elif args.which == "policy":
+        from apex_pong.bench.policy_bench import main as bench_main
     else:
         from apex_pong.bench.actors_bench import main as bench_main
     return int(bench_main(rest) or 0)
@@ -174,11 +332,24 @@ def _bench(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if hasattr(args, "run_command"):  # subcommands in their own modules
+        return int(args.run_command(args))
     try:
         if args.command == "train":
             return _train(args)
         if args.command == "eval":
             return _eval(args)
+        if args.command == "export":
+            from apex_pong import export
+
+            try:
+                return export.run(args)
+            except ValueError as exc:
+                raise CliError(str(exc)) from None
+        if args.command == "cluster":
+            from apex_pong import cluster
+
+            return cluster.run(args)
         return _bench(args)
     except CliError as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

@@ -9,6 +9,7 @@ keys are errors. Values that do not come from the paper say where they come from
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -174,12 +175,18 @@ class TrainConfig:
         None, "keep the run's newest weights and episode stream in this Redis (redis://HOST:PORT/DB)", "run"
     )
     precision: str = _f("fp32", "fp32 or bf16 (autocast; channels-last CNN)", "run")
+    compile_learner: bool = _f(
+        False, "torch.compile the learner's networks (autograd path: CNN, bf16); see benchmarks", "run"
+    )
     torch_threads: int = _f(
         0, "torch threads of the learner (0: auto, 1 for state observations, all cores for pixels)", "run"
     )
     eval_interval: int = _f(50_000, "env steps between greedy evaluations (0: only at the end)", "run")
     eval_episodes: int = _f(5, "games per greedy evaluation", "run")
     checkpoint_interval: int = _f(50_000, "env steps between checkpoints", "run")
+    log_interval: int = _f(
+        5_000, "env steps between rows of metrics.csv and TensorBoard scalars in the run directory", "run"
+    )
     metrics_port: int = _f(8000, "Prometheus exporter port (0: off)", "run")
     metrics_host: str = _f("127.0.0.1", "Prometheus exporter address", "run")
     progress: bool = _f(True, "progress bar on a terminal (a log line otherwise)", "run")
@@ -222,6 +229,7 @@ class TrainConfig:
         _int_at_least("eval_interval", self.eval_interval, 0)
         _int_at_least("eval_episodes", self.eval_episodes, 0)
         _int_at_least("checkpoint_interval", self.checkpoint_interval, 1)
+        _int_at_least("log_interval", self.log_interval, 1)
         _int_at_least("torch_threads", self.torch_threads, 0)
         _int_at_least("seed", self.seed, 0)
         if not isinstance(self.metrics_port, int) or not 0 <= self.metrics_port <= 65535:
@@ -266,6 +274,7 @@ class TrainConfig:
             raise ValueError(
                 f"init_from={self.init_from!r} is invalid; allowed: a run directory or checkpoint"
             )
+        _replay_fits(self)
         return self
 
     def env_kwargs(self, preset: str | None = None) -> dict[str, Any]:
@@ -312,15 +321,43 @@ def _at_least(name: str, value: Any, low: float) -> None:
         raise ValueError(f"{name}={value!r} is out of range; allowed: a number >= {low}")
 
 
+def _replay_fits(cfg: TrainConfig) -> None:
+    """A replay that can never hold a batch (or ``learning_starts`` transitions) never learns."""
+    need = max(cfg.batch_size, cfg.learning_starts)
+    if cfg.replay_capacity < need:
+        raise ValueError(
+            f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= {need} "
+            f"(batch_size={cfg.batch_size}, learning_starts={cfg.learning_starts}: "
+            "learning would never start)"
+        )
+    per_shard = math.ceil(cfg.replay_capacity / max(1, cfg.replay_shards))
+    if cfg.num_actors >= 1 and per_shard < cfg.batch_size:
+        raise ValueError(
+            f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= "
+            f"{cfg.batch_size * cfg.replay_shards} (each of the {cfg.replay_shards} replay shards "
+            f"must hold batch_size={cfg.batch_size} transitions)"
+        )
+
+
 FIELD_NAMES = tuple(f.name for f in fields(TrainConfig))
 
 
+def unknown_setting_message(key: str) -> str:
+    """``unknown setting 'lr_rate'; did you mean `lr`?`` (the closest name, difflib), one line."""
+    text = str(key).strip().lower().replace("-", "_")
+    close = difflib.get_close_matches(text, FIELD_NAMES, n=1, cutoff=0.6)
+    if not close:  # a known name as one word of it: lr_rate -> lr
+        close = [name for name in FIELD_NAMES if name in text.split("_")][:1]
+    hint = f"did you mean `{close[0]}`?" if close else "see `apex-pong train --help` for the settings"
+    return f"unknown setting {str(key)!r}; {hint}"
+
+
 def config_from_dict(values: dict[str, Any], base: TrainConfig | None = None) -> TrainConfig:
-    """Overlay `values` on `base` (defaults when None); unknown keys raise ValueError."""
+    """Overlay `values` on `base` (defaults when None); unknown keys and wrong types raise ValueError."""
     values = _legacy(values)
-    unknown = sorted(set(values) - set(FIELD_NAMES))
+    unknown = sorted(set(values) - set(FIELD_NAMES), key=str)
     if unknown:
-        raise ValueError(f"unknown setting(s) {', '.join(unknown)}; allowed: {', '.join(FIELD_NAMES)}")
+        raise ValueError(unknown_setting_message(unknown[0]))
     cfg = dataclasses.replace(base or TrainConfig(), **_coerce(values))
     return cfg
 
@@ -337,14 +374,45 @@ def _legacy(values: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+# What a field's declared type accepts from TOML or Python (ints where floats are expected).
+_TYPE_CHECKS: dict[str, tuple[str, Any]] = {
+    "bool": ("true or false", lambda v: isinstance(v, bool)),
+    "int": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "float": ("a number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)),
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "list": ("a list", lambda v: isinstance(v, list)),
+}
+
+
 def _coerce(values: dict[str, Any]) -> dict[str, Any]:
-    """Light type coercion for TOML values (ints where floats are expected)."""
+    """Check each value against its field's type; ints become floats where floats are expected."""
     out = dict(values)
-    types = {f.name: f.type for f in fields(TrainConfig)}
+    types = {f.name: str(f.type) for f in fields(TrainConfig)}
     for key, value in values.items():
-        if types[key] in ("float", "float | None") and isinstance(value, int) and not isinstance(value, bool):
+        declared = types[key]
+        optional = declared.endswith(" | None")
+        base = declared.removesuffix(" | None")
+        if value is None and optional:
+            continue
+        check = _TYPE_CHECKS.get(base)
+        if check is not None and not check[1](value):
+            allowed = check[0] + (" (or unset)" if optional else "")
+            raise ValueError(f"{key}={value!r} has the wrong type; allowed: {allowed}")
+        if base == "float" and isinstance(value, int):
             out[key] = float(value)
     return out
+
+
+# Section names of an older layout still read, old name -> current group (e.g. a renamed group).
+SECTION_ALIASES: dict[str, str] = LEGACY_GROUPS
+
+
+def known_sections() -> frozenset[str]:
+    """TOML section names a settings file may use: the field groups (from the field metadata),
+    with spaces or underscores, plus :data:`SECTION_ALIASES`."""
+    groups = {str(f.metadata["group"]) for f in fields(TrainConfig)}
+    names = groups | {g.replace(" ", "_") for g in groups} | set(SECTION_ALIASES) | set(LEGACY_GROUPS)
+    return frozenset(names)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -357,12 +425,29 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
     flat: dict[str, Any] = {}
+    sections = known_sections()
     for key, value in data.items():
         if key in RECORD_TABLES:
             continue
-        if isinstance(value, dict):
-            flat.update(value)
+        if isinstance(value, dict) and key not in FIELD_NAMES:
+            if key not in sections:
+                close = difflib.get_close_matches(key, sorted(sections), n=1, cutoff=0.6)
+                hint = f"did you mean [{close[0]}]?" if close else "allowed: " + ", ".join(
+                    sorted(s for s in sections if " " not in s)
+                )
+                raise ValueError(f"config file {str(path)!r}: unknown section [{key}]; {hint}")
+            for name, inner in value.items():
+                if isinstance(inner, dict):
+                    raise ValueError(
+                        f"config file {str(path)!r}: [{key}.{name}] is a table; allowed: settings "
+                        "directly under a group section"
+                    )
+                if name in flat:
+                    raise ValueError(f"config file {str(path)!r}: setting {name!r} is given twice")
+                flat[name] = inner
         else:
+            if key in flat:
+                raise ValueError(f"config file {str(path)!r}: setting {key!r} is given twice")
             flat[key] = value
     return flat
 

@@ -69,6 +69,7 @@ class ActorSlot:
     restarts: int = 0
     pulls_before: int = 0
     sent_before: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)  # node: the node of the last chunk; nodes
 
     def update(self, res: dict[str, Any]) -> None:
         """Fold a chunk's result into the counters."""
@@ -88,6 +89,11 @@ class ActorSlot:
         self.ray_seconds += float(res["ray_seconds"])
         self.throttled_seconds += float(res["throttled_seconds"])
         self.refused += int(res["refused"])
+        node = res.get("node")  # "ADDRESS/NODE_ID" that played this chunk (a restart may move it)
+        if node:
+            self.extra["node"] = node
+            if node not in self.extra.setdefault("nodes", []):
+                self.extra["nodes"].append(node)
 
     @property
     def epsilon(self) -> float:
@@ -110,6 +116,8 @@ class ActorSlot:
             "refused_adds": self.refused,
             "restarts": self.restarts,
             "alive": self.alive,
+            "node": self.extra.get("node"),
+            "nodes": self.extra.get("nodes", []),
         }
 
 

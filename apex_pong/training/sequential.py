@@ -30,10 +30,12 @@ from apex_pong.envs.vector import RefractivePongVectorEnv
 from apex_pong.replay import NStepAdder, make_replay
 from apex_pong.store import open_store
 from apex_pong.telemetry.progress import Progress
+from apex_pong.training import records as _records
 from apex_pong.training.acting import ActingLoop
 from apex_pong.training.evaluate import evaluate
-from apex_pong.training.records import EpisodeLog, StopFlag, checkpoint_payload, open_metrics, run_summary
+from apex_pong.training.records import EpisodeLog, StopFlag, checkpoint_payload, run_summary
 from apex_pong.training.rundir import RunDir, save_checkpoint
+from apex_pong.training.runlog import RunLog
 
 
 def learner_threads(cfg: TrainConfig) -> int:
@@ -59,6 +61,7 @@ def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int)
         double_q=cfg.double_q,
         device=str(resolve_device(cfg.device)),
         precision=cfg.precision,
+        compile=cfg.compile_learner,
         seed=cfg.seed,
     )
 
@@ -76,6 +79,11 @@ def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Policy:
 def acting_seed(seed: int) -> int:
     """The sequential trainer's acting seed: an independent stream of the run's ``seed``."""
     return int(np.random.SeedSequence([int(seed), 0xAC7]).generate_state(1)[0])
+
+
+# Re-exported: the exporters bound before a run starts live in training/records.py.
+PREOPENED_METRICS = _records.PREOPENED_METRICS
+open_metrics = _records.open_metrics
 
 
 def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int | None = None, seed: int = 0):
@@ -142,6 +150,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     loop = ActingLoop(
         venv, policy, adder, seed=cfg.seed + 1000 * seed_offset, vector_steps=env_steps // cfg.envs
     )
+    run_log = RunLog.for_run(run.path, cfg, resume)  # metrics.csv, evals.csv, TensorBoard
     update_credit = 0.0
     updates_per_insert = cfg.samples_per_insert / cfg.batch_size
     last_eval: dict[str, Any] | None = None
@@ -215,6 +224,12 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                 if cfg.algo == "noisy":
                     metrics.noisy_sigma(learner.noisy_sigma_mean())
                 progress.update(env_steps, learner.num_updates, run.avg_reward_10)
+            if run_log.due(env_steps):
+                run_log.metrics(
+                    env_steps, wall(), learner.num_updates, loss=stats.get("loss"),
+                    q_mean=stats.get("q_mean"), grad_norm=stats.get("grad_norm"),
+                    noisy_sigma=learner.noisy_sigma_mean(), epsilon=epsilon, replay_size=len(replay),
+                )  # fmt: skip
             if env_steps >= next_eval:
                 next_eval += cfg.eval_interval
                 last_eval = evaluate(
@@ -225,6 +240,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                     device=learner.device,
                 )
                 last_eval["env_steps"] = env_steps
+                run_log.eval(env_steps, wall(), last_eval, learner.num_updates)
                 progress.write(f"eval at {env_steps} env steps: mean reward {last_eval['mean_reward']:+.2f}")
             if env_steps >= next_ckpt:
                 next_ckpt += cfg.checkpoint_interval
@@ -237,6 +253,8 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         last_eval = evaluate(
             learner.online, env_kwargs, cfg.eval_episodes, seed=cfg.seed + 10_000, device=learner.device
         )
+        run_log.eval(env_steps, wall(), last_eval, learner.num_updates)
+    run_log.close()
     run.flush()
     checkpoint()
     summary = run_summary(
