@@ -21,7 +21,7 @@ from apex_pong import __version__
 from apex_pong.argparsing import OneLineParser
 from apex_pong.config import ALGOS, DEVICES, EPSILON_SCHEDULES, OBS_TYPES, PIN_MODES, PRECISIONS, TrainConfig
 
-# Settings with a fixed set of values: --help shows them as {a,b} and argparse refuses others.
+# Settings with a fixed set of values: --help shows them as {a,b} (TrainConfig.validate refuses others).
 CHOICES: dict[str, tuple[str, ...]] = {
     "algo": ALGOS,
     "obs": OBS_TYPES,
@@ -94,12 +94,12 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         if "default" not in help_text:  # say the default once
             help_text += f" (default: {'unset' if shown is None else shown})"
         kw: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text}
-        if f.name in CHOICES:
-            group.add_argument(flag, type=str, choices=CHOICES[f.name], **kw)
-        elif f.name == "env_preset":
+        if f.name in CHOICES or f.name == "env_preset":
+            # Shown as {a,b}; the value is checked by TrainConfig.validate, whose message names it.
             from apex_pong.envs import ENV_PRESETS
 
-            group.add_argument(flag, type=str, choices=tuple(ENV_PRESETS), **kw)
+            allowed = CHOICES.get(f.name) or tuple(ENV_PRESETS)
+            group.add_argument(flag, type=str, metavar="{" + ",".join(allowed) + "}", **kw)
         elif f.type == "bool":
             group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
         elif f.name == "hidden":

@@ -20,7 +20,7 @@ from apex_pong.training.rundir import load_checkpoint
 
 TINY = dict(
     envs=4, points_to_win=2, learning_starts=64, batch_size=16, replay_capacity=2000, eval_episodes=1,
-    metrics_port=0, checkpoint_interval=200, progress=False, train_freq=4.0, hidden=[32, 32],
+    metrics_port=0, checkpoint_interval=200, progress=False, samples_per_insert=4.0, hidden=[32, 32],
 )  # fmt: skip
 
 

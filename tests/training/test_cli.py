@@ -87,8 +87,8 @@ def test_eval_json_and_video(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["train", "--algo", "ppo"], "invalid choice: 'ppo'"),
-        (["train", "--env-preset", "fast"], "invalid choice: 'fast'"),
+        (["train", "--algo", "ppo"], "algo='ppo' is not allowed; allowed: dqn, noisy"),
+        (["train", "--env-preset", "fast"], "env_preset='fast' is not allowed; allowed: baseline"),
         (["train", "--env-steps", "-5"], "env_steps=-5"),
         (["train", "--refraction-speed", "0"], "refraction_speed=0.0"),
         (["train", "--envs", "zero"], "invalid int value"),

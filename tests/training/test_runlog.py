@@ -14,7 +14,7 @@ from apex_pong.training.runlog import EVAL_FIELDS, METRIC_FIELDS, RunLog, read_c
 TINY = [
     "--env-steps", "400", "--envs", "4", "--points-to-win", "2", "--learning-starts", "64",
     "--batch-size", "16", "--replay-capacity", "2000", "--eval-episodes", "1", "--metrics-port", "0",
-    "--checkpoint-interval", "200", "--no-progress", "--train-freq", "4", "--hidden", "32,32",
+    "--checkpoint-interval", "200", "--no-progress", "--samples-per-insert", "4", "--hidden", "32,32",
 ]  # fmt: skip
 
 
