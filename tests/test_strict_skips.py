@@ -15,41 +15,31 @@ SKIP_AT_IMPORT = (
 )
 
 
-def run_skipping_test(
-    tmp_path: Path, strict: bool, source: str = SKIP_IN_TEST
-) -> subprocess.CompletedProcess:
+def run_skipping_tests(tmp_path: Path, strict: bool) -> subprocess.CompletedProcess:
+    """One pytest process over a test that skips itself, a module skipped while collected and a
+    test that passes (one process per mode: each costs a pytest start-up)."""
     shutil.copy(Path(__file__).parent / "conftest.py", tmp_path / "conftest.py")
-    (tmp_path / "test_skips.py").write_text(source)
+    (tmp_path / "test_skips.py").write_text(SKIP_IN_TEST)
+    (tmp_path / "test_skips_at_import.py").write_text(SKIP_AT_IMPORT)
     (tmp_path / "test_ok.py").write_text("def test_ok():\n    pass\n")  # something else runs
     env = {k: v for k, v in os.environ.items() if k != "APEX_PONG_STRICT"}
     if strict:
         env["APEX_PONG_STRICT"] = "1"
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--rootdir", str(tmp_path)]
-    cmd.append(str(tmp_path))
+    cmd = [sys.executable, "-m", "pytest", "-q", "-rA", "-p", "no:cacheprovider", "--rootdir", str(tmp_path)]
+    cmd += ["--continue-on-collection-errors", str(tmp_path)]  # the other files run after the failed one
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120, cwd=tmp_path)
 
 
-def test_a_skip_fails_under_strict(tmp_path):
-    proc = run_skipping_test(tmp_path, strict=True)
-    assert proc.returncode == 1, proc.stdout
-    assert "skipped under APEX_PONG_STRICT=1" in proc.stdout
-    assert "no redis-server on PATH" in proc.stdout
-
-
-def test_a_skip_is_a_skip_locally(tmp_path):
-    proc = run_skipping_test(tmp_path, strict=False)
-    assert proc.returncode == 0, proc.stdout
-    assert "1 skipped" in proc.stdout
-
-
-def test_a_module_skipped_at_collection_fails_under_strict(tmp_path):
-    proc = run_skipping_test(tmp_path, strict=True, source=SKIP_AT_IMPORT)
+def test_a_skip_in_a_test_or_at_collection_fails_under_strict(tmp_path):
+    proc = run_skipping_tests(tmp_path, strict=True)
     assert proc.returncode != 0, proc.stdout
-    assert "skipped under APEX_PONG_STRICT=1" in proc.stdout
-    assert "no_such_module_for_apex" in proc.stdout
+    assert proc.stdout.count("skipped under APEX_PONG_STRICT=1") >= 2, proc.stdout
+    assert "no redis-server on PATH" in proc.stdout  # the test's own skip
+    assert "no_such_module_for_apex" in proc.stdout  # the module skipped at collection
+    assert "1 passed" in proc.stdout and "skipped" not in proc.stdout.strip().splitlines()[-1]
 
 
-def test_a_module_skipped_at_collection_is_a_skip_locally(tmp_path):
-    proc = run_skipping_test(tmp_path, strict=False, source=SKIP_AT_IMPORT)
+def test_skips_are_skips_locally(tmp_path):
+    proc = run_skipping_tests(tmp_path, strict=False)
     assert proc.returncode == 0, proc.stdout
-    assert "1 skipped" in proc.stdout
+    assert "1 passed, 2 skipped" in proc.stdout

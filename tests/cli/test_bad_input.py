@@ -242,7 +242,12 @@ CASES = [
     Case("unknown-command", ("frobnicate",), "invalid choice"),
     Case("no-command", (), "required: command"),
 ]
-SUBPROCESS_ROWS = ("device-cuda", "eval-truncated", "metrics-port-in-use")
+# Each costs ~3 s of CPU (a new interpreter imports torch): one in the fast run, all in CI.
+SUBPROCESS_ROWS = (
+    "device-cuda",
+    pytest.param("eval-truncated", marks=pytest.mark.slow),
+    pytest.param("metrics-port-in-use", marks=pytest.mark.slow),
+)
 
 
 def _snapshot(*roots: Path) -> dict[str, tuple[int, int, str]]:

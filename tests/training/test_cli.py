@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import re
 import subprocess
-import sys
 
 import pytest
 
@@ -20,10 +19,16 @@ TINY = [
 ]  # fmt: skip
 
 
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "apex_pong.cli", *args], capture_output=True, text=True, timeout=120
-    )
+def run_cli(capsys, *args: str) -> subprocess.CompletedProcess:
+    """The CLI in this process (a real process per case costs ~3 s of CPU for imports; the
+    bad-input table in tests/cli runs a few cases as processes too)."""
+    capsys.readouterr()
+    try:
+        code = main(list(args))
+    except SystemExit as exc:  # argparse's refusals
+        code = exc.code
+    captured = capsys.readouterr()
+    return subprocess.CompletedProcess(["apex-pong", *args], code, captured.out, captured.err)
 
 
 @pytest.mark.parametrize(
@@ -98,22 +103,22 @@ def test_eval_json_and_video(tmp_path, capsys):
         (["frobnicate"], "invalid choice"),
     ],
 )
-def test_bad_input_is_one_line_and_exit_2(args, message):
-    proc = run_cli(*args)
+def test_bad_input_is_one_line_and_exit_2(args, message, capsys):
+    proc = run_cli(capsys, *args)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], proc.stderr
 
 
-def test_corrupt_checkpoint_and_existing_run_dir(tmp_path):
+def test_corrupt_checkpoint_and_existing_run_dir(tmp_path, capsys):
     bad = tmp_path / "checkpoint.pt"
     bad.write_bytes(b"\x00garbage")
-    proc = run_cli("eval", "--checkpoint", str(bad))
+    proc = run_cli(capsys, "eval", "--checkpoint", str(bad))
     assert proc.returncode == 2 and "corrupt" in proc.stderr
     run_dir = tmp_path / "run"
     assert main(["train", "--run-dir", str(run_dir), *TINY]) == 0
     before = {p.name: p.read_bytes() for p in run_dir.iterdir()}
-    proc = run_cli("train", "--run-dir", str(run_dir), *TINY)
+    proc = run_cli(capsys, "train", "--run-dir", str(run_dir), *TINY)
     assert proc.returncode == 2 and "already holds a run" in proc.stderr
     assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before
 
