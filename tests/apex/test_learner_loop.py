@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 import threading
 import time
 
@@ -141,14 +142,16 @@ def test_stats_counters_are_cumulative_and_never_count_twice(small_cfg):
     shard = _filled_shard(small_cfg, 500)
     loop = LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([shard]), 16)
     thread = threading.Thread(target=loop.run_safely, kwargs={}, daemon=True)
-    readers_seen: list[int] = []
+    seen_by: list[list[int]] = [[], [], []]  # each reader's own views, in order
     stop = threading.Event()
 
-    def reader() -> None:
+    def reader(seen: list[int]) -> None:
         while not stop.is_set():
-            readers_seen.append(loop.stats()["updates_total"])
+            seen.append(loop.stats()["updates_total"])
 
-    readers = [threading.Thread(target=reader, daemon=True) for _ in range(3)]
+    readers = [threading.Thread(target=reader, args=(seen,), daemon=True) for seen in seen_by]
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # threads switch often: a read between two writes would be seen
     thread.start()
     for r in readers:
         r.start()
@@ -162,10 +165,12 @@ def test_stats_counters_are_cumulative_and_never_count_twice(small_cfg):
         stop.set()
         for r in readers:
             r.join(10)
+        sys.setswitchinterval(switch)
     final = loop.stats()
     assert final["updates_total"] == loop.core.num_updates >= 150
     # Cumulative: what each reader saw never goes down, and a second read adds nothing.
     assert loop.stats()["updates_total"] == final["updates_total"]
+    assert all(seen == sorted(seen) and seen for seen in seen_by)
     assert final["step_seconds_total"] > 0 and final["sample_waits_total"] == final["updates_total"]
 
 
