@@ -203,6 +203,16 @@ def _train(args: argparse.Namespace) -> int:
             summary = run_training(cfg, run, payload)
     except NotStarted as exc:  # what the run had written was undone
         raise CliError(str(exc)) from None
+    except OSError as exc:  # the run directory could not be written (a full disk, ...)
+        where = str(exc.filename or "")
+        if not where.startswith(str(run.path)):
+            raise
+        print(
+            f"apex-pong: error: could not write {where}: {exc.strerror or exc}; the run stopped and "
+            f"its last complete checkpoint is kept (continue with --resume {run.path})",
+            file=sys.stderr,
+        )
+        return 1
     summary.pop("run_dir", None)
     if args.json:
         print(json.dumps(summary, sort_keys=True))

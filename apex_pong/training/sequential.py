@@ -178,7 +178,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     counters = {"resumes": seed_offset}
 
     metrics = open_metrics(cfg, run.path.name, actors=[0])
-    store = open_store(cfg, run.path.name)  # None without --redis-url
+    store = open_store(cfg, run.path.name, on_error=metrics.store_error)  # None without --redis-url
     run.store = store
     progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=env_steps)
     run_log = RunLog.for_run(run.path, cfg, resume)  # metrics.csv, evals.csv, TensorBoard
@@ -204,7 +204,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
         save_checkpoint(
             run.checkpoint_path,
             {
-                "config": cfg.to_dict(),
+                "config": cfg.to_saved_dict(),
                 "learner": learner.state_dict(),
                 "counters": {
                     "env_steps": env_steps,
