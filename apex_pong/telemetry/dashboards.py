@@ -305,7 +305,6 @@ def _templating() -> dict[str, Any]:
                 "label": "Run",
                 "type": "query",
                 "datasource": DATASOURCE,
-                "definition": "label_values(apex_learner_updates_total, run)",
                 "query": {"query": "label_values(apex_learner_updates_total, run)", "refId": "run"},
                 "refresh": 2,
                 "includeAll": True,
