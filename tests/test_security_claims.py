@@ -71,10 +71,55 @@ def test_servers_default_to_loopback():
     assert "include_dashboard=False" in runner and '_node_ip_address=LOOPBACK' in runner
 
 
+COMPOSE_FILES = [ROOT / "docker-compose.yml", *sorted((ROOT / "deploy").rglob("*.yml"))]
+LOOPBACK_HOSTS = ("127.0.0.1", "${APEX_PUBLISH_HOST:-127.0.0.1}")
+
+
+def _compose(path: Path) -> dict:
+    import yaml
+
+    return yaml.safe_load(path.read_text()) or {}
+
+
 def test_compose_publishes_only_on_loopback():
-    compose = (ROOT / "docker-compose.yml").read_text()
-    published = re.findall(r'^\s*-\s*"([^"]+:\d+:\d+)"', compose, flags=re.M)
-    assert published and all(p.startswith("127.0.0.1:") for p in published), published
+    """Every published port of every compose file names its host address: 127.0.0.1, or
+    APEX_PUBLISH_HOST whose default is 127.0.0.1; the main file does not publish the Ray
+    dashboard (only deploy/compose/ray-dashboard.yml does, with `cluster up --ray-dashboard`)."""
+    published = []
+    for path in COMPOSE_FILES:
+        for name, service in (_compose(path).get("services") or {}).items():
+            for port in service.get("ports") or []:
+                text = str(port)
+                published.append((path.name, name, text))
+                assert text.startswith(tuple(f"{h}:" for h in LOOPBACK_HOSTS)), (path.name, name, text)
+    assert len(published) >= 4, published
+    main = _compose(ROOT / "docker-compose.yml")["services"]
+    assert not [p for p in main["ray-head"].get("ports", []) if str(p).endswith(":8265")]
+    assert main["ray-head"]["environment"]["RAY_DASHBOARD_HOST"] == "${RAY_DASHBOARD_HOST:-127.0.0.1}"
+
+
+def test_compose_requires_the_three_secrets_and_has_no_default_password():
+    """RAY_AUTH_TOKEN, REDIS_PASSWORD and GRAFANA_ADMIN_PASSWORD use compose's ``${VAR:?...}``
+    (compose refuses to start without them): no fallback value anywhere."""
+    text = (ROOT / "docker-compose.yml").read_text()
+    for secret in ("RAY_AUTH_TOKEN", "REDIS_PASSWORD", "GRAFANA_ADMIN_PASSWORD"):
+        uses = re.findall(r"\$\{" + secret + r"(:?[-?])?[^}]*\}", text)
+        assert uses and all(op == ":?" for op in uses), (secret, uses)
+    grafana = _compose(ROOT / "docker-compose.yml")["services"]["grafana"]["environment"]
+    assert grafana["GF_SECURITY_ADMIN_PASSWORD"].startswith("${GRAFANA_ADMIN_PASSWORD:?")
+    assert grafana["GF_USERS_ALLOW_SIGN_UP"] == "false"
+
+
+def test_compose_redis_requires_its_password_with_protected_mode_on():
+    redis = _compose(ROOT / "docker-compose.yml")["services"]["redis"]
+    command = " ".join(redis["command"]) if isinstance(redis["command"], list) else redis["command"]
+    assert "requirepass" in command and "$$REDIS_PASSWORD" in command
+    assert "--protected-mode yes" in command and "--protected-mode no" not in command
+    assert "ports" not in redis  # reachable inside the compose network only
+    assert "REDISCLI_AUTH" in " ".join(redis["healthcheck"]["test"])
+    # The trainer's URL carries no password (it reads REDIS_PASSWORD), so none is saved with the run.
+    head = _compose(ROOT / "docker-compose.yml")["services"]["ray-head"]["environment"]
+    assert "@" not in head["APEX_REDIS_URL"] and head["REDIS_PASSWORD"].startswith("${REDIS_PASSWORD:?")
 
 
 def test_local_ray_gets_a_random_token_of_its_own(trees):

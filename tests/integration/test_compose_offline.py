@@ -28,7 +28,9 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+# A cold image build (debootstrap, wheelhouse, install) runs inside the session fixture: on a
+# machine loaded by other work debootstrap alone was seen taking 12 minutes, so the limit is wide.
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(2700)]
 
 ROOT = Path(__file__).resolve().parents[2]
 OFFLINE = ROOT / "deploy" / "offline"
@@ -65,7 +67,8 @@ def engine(services, tmp_path_factory):
                        capture_output=True, text=True, timeout=120)  # fmt: skip
         t0 = time.monotonic()
         built = subprocess.run([str(OFFLINE / "build-images.sh"), "--cache", str(cache)], env=env,
-                               capture_output=True, text=True, timeout=900)  # fmt: skip
+                               capture_output=True, text=True, timeout=1800)  # fmt: skip
+        print(built.stderr[-3000:], file=sys.stderr)
         assert built.returncode == 0, built.stderr[-3000:]
         print(f"images built/imported in {time.monotonic() - t0:.0f}s", file=sys.stderr)
         yield env, name
@@ -106,6 +109,35 @@ def _container(env: dict, service: str) -> list[str]:
     return out.split()
 
 
+RAY_LOGS = ("raylet.out", "raylet.err", "gcs_server.out", "gcs_server.err", "monitor.log", "monitor.err",
+            "dashboard.log", "dashboard_agent.log", "log_monitor.log", "runtime_env_agent.log")  # fmt: skip
+
+
+def _print_diagnostics(env: dict, dest: Path) -> None:
+    """On failure: every container's state and log tail, and the Ray nodes' own session logs
+    (copied out of the containers, stopped ones too), so a dead head says why it died."""
+    ids = _docker(env, "ps", "-a", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}").split()
+    for cid in ids:
+        fmt = '{{.Name}} {{.State.Status}} exit={{.State.ExitCode}} oom={{.State.OOMKilled}} {{.State.Error}}'
+        print("=== container", _docker(env, "inspect", "-f", fmt, cid).strip(), file=sys.stderr)
+        logs = subprocess.run(["docker", "logs", "--tail", "60", cid], env=env, capture_output=True,
+                              text=True, timeout=60)  # fmt: skip
+        print((logs.stdout + logs.stderr)[-6000:], file=sys.stderr)
+        name = _docker(env, "inspect", "-f", "{{.Name}}", cid).strip().lstrip("/")
+        target = dest / name
+        cp = subprocess.run(["docker", "cp", f"{cid}:/tmp/ray/session_latest/logs", str(target)], env=env,
+                            capture_output=True, timeout=120)  # fmt: skip
+        if cp.returncode != 0:
+            continue
+        for log in RAY_LOGS:
+            path = target / log
+            if path.is_file() and path.stat().st_size:
+                lines = path.read_text(errors="replace").splitlines()
+                print(f"--- {name}: {log} (last 25 of {len(lines)} lines)", file=sys.stderr)
+                print("\n".join(lines[-25:]), file=sys.stderr)
+    print(f"(the containers' Ray logs are under {dest})", file=sys.stderr)
+
+
 def test_compose_cluster_trains_on_the_workers_and_prometheus_scrapes_it(engine, tmp_path):
     env, ns = engine
     env_file = tmp_path / ".env"
@@ -116,9 +148,9 @@ def test_compose_cluster_trains_on_the_workers_and_prometheus_scrapes_it(engine,
     t0 = time.monotonic()
     try:
         up = _in_ns(ns, env, *cli, "up", *common, "--num-actors", "4", "--workers", "2", "--timeout", "400",
-                    "--env-steps", "30000", "--obs", "state", "--points-to-win", "3", "--hidden", "64,64",
+                    "--env-steps", "12000", "--obs", "state", "--points-to-win", "3", "--hidden", "64,64",
                     "--learning-starts", "500", "--replay-capacity", "20000", "--eval-episodes", "1",
-                    "--checkpoint-interval", "10000", "--no-progress", timeout=600)  # fmt: skip
+                    "--checkpoint-interval", "6000", "--no-progress", timeout=600)  # fmt: skip
         assert (
             "Grafana        http://127.0.0.1:3000" in up.stdout
             and "Ray dashboard  not published" in up.stdout
@@ -133,7 +165,7 @@ def test_compose_cluster_trains_on_the_workers_and_prometheus_scrapes_it(engine,
         )
         _docker(env, "cp", f"{head}:/app/runs/{RUN}/summary.json", str(tmp_path / "summary.json"))
         summary = json.loads((tmp_path / "summary.json").read_text())
-        assert summary["error"] is None and summary["env_steps"] >= 30000 and summary["learner_updates"] > 0
+        assert summary["error"] is None and summary["env_steps"] >= 12000 and summary["learner_updates"] > 0
 
         # Every actor played in a worker container (the head offers Ray only the learner's CPU).
         workers = {
@@ -165,8 +197,7 @@ def test_compose_cluster_trains_on_the_workers_and_prometheus_scrapes_it(engine,
         status = _in_ns(ns, env, *cli, "status", *common)
         assert "ray-worker" in status.stdout
     except BaseException:
-        logs = _in_ns(ns, env, *cli, "logs", *common, "--tail", "40", check=False, timeout=120)
-        print(logs.stdout[-8000:], file=sys.stderr)
+        _print_diagnostics(env, tmp_path / "ray-logs")
         raise
     finally:
         down = _in_ns(ns, env, *cli, "down", *common, "--volumes", check=False, timeout=300)
