@@ -69,15 +69,22 @@ def mean_ci(values: Sequence[float | None], seed: int = 0) -> dict[str, float | 
 
     from rliable import library as rly
 
-    with warnings.catch_warnings():  # arch's notice that RandomState will give way to Generator
-        warnings.simplefilter("ignore", FutureWarning)
-        point, interval = rly.get_interval_estimates(
-            {"x": arr.reshape(-1, 1)},
-            lambda scores: np.array([np.mean(scores)]),
-            reps=BOOTSTRAP_REPS,
-            confidence_interval_size=CI_SIZE,
-            random_state=np.random.RandomState(seed),
-        )
+    # rliable 1.2 draws its resampling indices from numpy's global generator (its random_state
+    # reaches only arch's), so that generator is seeded here and restored afterwards.
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch's notice that RandomState will give way to Generator
+            warnings.simplefilter("ignore", FutureWarning)
+            point, interval = rly.get_interval_estimates(
+                {"x": arr.reshape(-1, 1)},
+                lambda scores: np.array([np.mean(scores)]),
+                reps=BOOTSTRAP_REPS,
+                confidence_interval_size=CI_SIZE,
+                random_state=np.random.RandomState(seed),
+            )
+    finally:
+        np.random.set_state(saved)
     lo, hi = interval["x"][:, 0]
     return {**out, "mean": float(point["x"][0]), "ci_low": float(lo), "ci_high": float(hi)}
 

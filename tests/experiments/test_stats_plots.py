@@ -45,10 +45,17 @@ def test_final_average_takes_the_last_window():
 
 def test_mean_ci_brackets_the_mean_and_is_reproducible():
     values = [3.0, 9.0, 4.0, 12.0, 7.0]
+    np.random.seed(1)
     ci = mean_ci(values)
     assert ci["mean"] == pytest.approx(np.mean(values))
     assert min(values) <= ci["ci_low"] < ci["mean"] < ci["ci_high"] <= max(values)
-    assert mean_ci(values) == ci  # fixed random state
+    # The same interval whatever numpy's global generator holds (rliable resamples from it),
+    # and that generator is left as it was.
+    np.random.seed(2)
+    expected_next = np.random.random()
+    np.random.seed(2)
+    assert mean_ci(values) == ci
+    assert np.random.random() == expected_next
     # Seeds that never reached a level are counted, not averaged.
     part = mean_ci([10.0, None, 30.0, math.nan])
     assert (part["n"], part["of"], part["mean"]) == (2, 4, 20.0)
