@@ -92,7 +92,7 @@ C = ("cluster", "up", *PD)
 CF = (*C, "--grafana-port", "{closed}", "--prometheus-port", "{closed}", "--metrics-publish-port", "{closed}")
 CASES = [
     # --- train: values
-    Case("algo", (*T, "--algo", "ppo"), "invalid choice: 'ppo'"),
+    Case("algo", (*T, "--algo", "ppo"), "algo='ppo' is not allowed"),
     Case("env-steps-negative", (*T, "--env-steps", "-5"), "env_steps=-5"),
     Case("env-steps-zero", (*T, "--env-steps", "0"), "env_steps=0"),
     Case("envs-zero", (*T, "--envs", "0"), "envs=0"),
