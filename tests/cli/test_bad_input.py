@@ -83,6 +83,7 @@ T = ("train", "--metrics-port", "0", "--no-progress")
 HELD_CONFIG_ONLY = (("held/config.toml", 'algo = "dqn"\n'),)  # a folder with only a config.toml
 R = ("train", "--resume", "{run}", "--env-steps", "9999")
 E = ("eval", "--checkpoint", "{ckpt}")
+FT = (*T, "--init-from", "{run}")  # fine-tuning from the finished tiny run (dqn, state, 32,32)
 X = ("experiment", "fig4", "--out", "{tmp}/exp", "--budget", "smoke")
 XS = ("experiment", "scaling", "--out", "{tmp}/exp", "--budget", "smoke")
 P = ("export", "--checkpoint")
@@ -131,6 +132,14 @@ CASES = [
     Case("resume-algo", (*R, "--algo", "noisy"), "algo='noisy'"),
     Case("resume-hidden", (*R, "--hidden", "8"), "hidden=[8]"),
     Case("resume-config", ("train", "--resume", "{run}", "--config", "{tmp}/c.toml"), "cannot be combined"),
+    # --- train: fine-tuning and the shared medium
+    Case("init-from-missing", (*T, "--init-from", "{tmp}/none"), "does not exist"),
+    Case("init-from-other-obs", (*FT, "--obs", "pixels"), "obs 'state' there, 'pixels' here"),
+    Case("init-from-other-algo", (*FT, "--algo", "noisy"), "algo 'dqn' there, 'noisy' here"),
+    Case("init-from-other-hidden", (*FT, "--hidden", "8"), "[32, 32] there, [8] here"),
+    Case("init-from-corrupt", (*T, "--init-from", "{file:garbage.pt}"), "corrupt"),
+    Case("medium-sync-no-actors", (*T, "--medium-sync", "shared"), "needs num_actors >= 1"),
+    Case("medium-sync-value", (*T, "--medium-sync", "all"), "medium_sync='all' is not allowed"),
     # --- train: services
     Case("metrics-port-in-use", ("train", "--no-progress", "--metrics-port", "{port}"), "cannot be used"),
     Case("ray-unreachable", (*T, "--num-actors", "1", "--ray-address", "127.0.0.1:{closed}"), "127.0.0.1:"),
