@@ -74,10 +74,17 @@ def prepare_run(
     check_device(cfg)
     check_actors(cfg)
     check_services(cfg)
+    records = None
+    if cfg.init_from is not None and payload is None:
+        from apex_pong.training.init_from import RECORD_TABLE, resolve_init_from
+
+        source = resolve_init_from(cfg)  # a mismatch is refused before anything is written
+        cfg.init_from = str(source.path)
+        records = {RECORD_TABLE: source.record}
     metrics = bind_metrics(cfg, path.name)
     try:
         if payload is None:
-            run = RunDir.create(cfg)
+            run = RunDir.create(cfg, records)
         else:
             run.reopen(payload)  # keeps config.toml's bytes, for discard()
             run.write_config(cfg)

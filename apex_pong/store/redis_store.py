@@ -18,9 +18,13 @@ A server with a password (``requirepass``, as the compose cluster's): the passwo
 URL (``redis://:PASSWORD@HOST:PORT/DB``) or, when the URL has none, from ``REDIS_PASSWORD`` in
 the environment. Messages show the URL with its password as ``***``.
 
+- ``medium``: with ``--medium-sync shared``, a hash with the shared medium's clock: ``step`` (the
+  medium step of the run's env steps) and ``speed`` (its speed), msgpack values, written by the
+  medium's owner (the runner) with every chunk it counts (:mod:`apex_pong.apex.shared_medium`);
+  read with :meth:`RedisStore.medium`.
+
 Without ``--redis-url`` a run keeps the same records in its run directory (``episodes.csv``,
-``checkpoint.pt``, ``config.toml``). The medium shared by every actor of a changing environment,
-which belongs here too, is not built yet.
+``checkpoint.pt``, ``config.toml``, ``medium.csv``).
 
 Nothing read from Redis is unpickled: weights decode through
 :func:`~apex_pong.replay.wire.unpack_batch` (numeric dtypes only, sizes checked) and episode
@@ -41,10 +45,11 @@ import numpy as np
 
 from apex_pong.replay.wire import pack_batch, unpack_batch
 
-__all__ = ["EPISODE_FIELDS", "RedisStore", "check_redis_url", "open_store", "redact_url"]
+__all__ = ["EPISODE_FIELDS", "RedisStore", "check_redis_url", "open_store", "redact_url", "strip_password"]
 
 EPISODE_FIELDS = (
-    "episode", "actor", "reward", "length", "env_steps", "learner_updates", "medium_speed", "wall_time_s"
+    "episode", "actor", "reward", "length", "env_steps", "learner_updates", "medium_speed", "medium_step",
+    "wall_time_s",
 )
 _SCHEMES = ("redis://", "rediss://", "unix://")
 
@@ -70,6 +75,25 @@ def redact_url(url: str) -> str:
     text = f"{scheme}://{auth}{at}{host}"
     if "password=" in text:  # unix://PATH?password=...
         text = re.sub(r"password=[^&]*", "password=***", text)
+    return text
+
+
+def strip_password(url: str) -> str:
+    """``url`` without its password (``redis://:PW@HOST:PORT/DB`` -> ``redis://HOST:PORT/DB``; a
+    user name is kept, a ``password=`` query parameter dropped): what a run saves, so that no file
+    nor record holds the secret. The password then comes from ``REDIS_PASSWORD`` at run time."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        return url
+    auth, at, host = rest.rpartition("@")
+    if at:
+        user = auth.split(":", 1)[0]
+        rest = f"{user}@{host}" if user else host
+    text = f"{scheme}://{rest}"
+    if "password=" in text:
+        text = re.sub(r"[?&]password=[^&]*", "", text)
+        if "?" not in text and "&" in text:
+            text = text.replace("&", "?", 1)
     return text
 
 
@@ -251,6 +275,24 @@ class RedisStore:
             print(f"apex-pong: warning: run state not written to Redis ({exc})", file=sys.stderr)
         self.close()
 
+    # ------------------------------------------------------------------ shared medium
+    def set_medium(self, step: int, speed: float) -> None:
+        """The shared medium's clock now: its ``step`` and ``speed``."""
+        self.client.hset(
+            self.key("medium"),
+            mapping={
+                "step": msgpack.packb(int(step), use_bin_type=True),
+                "speed": msgpack.packb(float(speed), use_bin_type=True),
+            },
+        )
+
+    def medium(self) -> dict[str, Any] | None:
+        """``{"step": int, "speed": float}`` of the shared medium, or None (no shared medium)."""
+        raw = self.client.hgetall(self.key("medium"))
+        if not raw:
+            return None
+        return {k.decode(): msgpack.unpackb(v, raw=False) for k, v in raw.items()}
+
     # ------------------------------------------------------------------ episodes
     def add_episodes(self, rows: Iterable[Mapping[str, Any]]) -> int:
         """Append finished games (the fields of ``episodes.csv``) to the stream; returns how many."""
@@ -284,7 +326,7 @@ def open_store(cfg: Any, run_name: str, on_error: Callable[[], None] | None = No
         return None
     store = RedisStore(cfg.redis_url, run_name)
     store.on_error = on_error
-    store.write_run(cfg.to_dict(), status="running")
+    store.write_run(cfg.to_saved_dict(), status="running")
     return store
 
 

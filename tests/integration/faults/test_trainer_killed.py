@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from apex_pong.apex.actor import actor_epsilon
+from apex_pong.apex.actor import actor_epsilons
 from apex_pong.config import TrainConfig
 from apex_pong.training.rundir import load_checkpoint, read_episodes
 from apex_pong.training.sequential import epsilon_at
@@ -103,9 +103,10 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
     values = faults.wait_for(scraped, 300, "the resumed run's exporter")
     # Weights continue from the checkpoint's version, not from 0.
     assert values[("apex_weights_version", None)] >= ckpt["learner_updates"]
-    if num_actors:  # Ape-X: each actor's fixed epsilon
+    if num_actors:  # Ape-X: each actor's gauge is the largest of its games' fixed epsilons
         for i in range(num_actors):
-            assert values[("apex_actor_epsilon", str(i))] == pytest.approx(actor_epsilon(cfg, i, num_actors))
+            expected = max(actor_epsilons(cfg, i, num_actors))
+            assert values[("apex_actor_epsilon", str(i))] == pytest.approx(expected)
     else:  # the decaying schedule goes on from the checkpoint's env steps
         eps = values[("apex_actor_epsilon", "0")]
         assert eps <= epsilon_at(cfg, ckpt["env_steps"]) + 1e-9, (eps, ckpt)
