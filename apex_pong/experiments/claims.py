@@ -62,6 +62,15 @@ def compare(a: dict[str, Any] | None, b: dict[str, Any] | None, better: str) -> 
             return REPRODUCED
         if b["n"] == b["of"] and a["n"] == 0:
             return NOT_REPRODUCED
+        # One side reached it with every seed, the other with some, and those were slower than
+        # the first side's whole interval: the rest, slower still, cannot change that.
+        def slowest(x):  # the lowest bound of the seeds that got there
+            return x["mean"] if math.isnan(x["lo"]) else x["lo"]
+
+        if b["n"] == b["of"] and 0 < a["n"] < a["of"] and slowest(a) > b["hi"]:
+            return NOT_REPRODUCED
+        if a["n"] == a["of"] and 0 < b["n"] < b["of"] and slowest(b) > a["hi"]:
+            return REPRODUCED
     if (
         a["n"] < a["of"]
         or b["n"] < b["of"]

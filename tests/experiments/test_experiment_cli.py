@@ -128,6 +128,12 @@ def test_claims_read_the_summaries_and_judge_by_the_intervals(tmp_path, capsys):
     )
     assert rows["fig6 (changing medium): noisy-net beats DQN"]["verdict"] == NOT_RESOLVED  # not run
     assert "never (0/3 seeds)" in rows["fig4: noisy-net converges faster than DQN"]["measured"]
+    # Some seeds of one side reached it, later than all of the other side's seeds did.
+    partial = {"mean": 54.0, "lo": float("nan"), "hi": float("nan"), "n": 1, "of": 3}
+    every = {"mean": 34.0, "lo": 32.0, "hi": 36.0, "n": 3, "of": 3}
+    assert compare(partial, every, "lower") == NOT_REPRODUCED
+    assert compare(every, partial, "lower") == REPRODUCED
+    assert compare({**partial, "mean": 30.0}, every, "lower") == NOT_RESOLVED
     # Only some seeds reached the level: undecided.
     assert (
         compare(
