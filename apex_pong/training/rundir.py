@@ -23,7 +23,7 @@ from typing import Any
 
 import torch
 
-from apex_pong.config import TrainConfig, dump_toml, load_toml
+from apex_pong.config import TrainConfig, dump_toml, load_records, load_toml
 
 EPISODE_FIELDS = (
     "episode",
@@ -33,6 +33,7 @@ EPISODE_FIELDS = (
     "env_steps",
     "learner_updates",
     "medium_speed",
+    "medium_step",
     "wall_time_s",
 )
 CHECKPOINT_FORMAT = 1
@@ -137,6 +138,7 @@ class RunDir:
         self._saved_config: bytes | None = None
         self._checkpoint_mtime: int | None = None
         self._episodes_at_open = 0
+        self.records: dict[str, dict[str, Any]] = {}  # config.toml's record tables
 
     @classmethod
     def check_new(cls, cfg: TrainConfig) -> Path:
@@ -156,13 +158,14 @@ class RunDir:
         return path
 
     @classmethod
-    def create(cls, cfg: TrainConfig) -> RunDir:
+    def create(cls, cfg: TrainConfig, records: dict[str, dict[str, Any]] | None = None) -> RunDir:
         path = cls.check_new(cfg)
         run = cls(path)
+        run.records = dict(records or {})
         missing = [p for p in (path, *path.parents) if not p.exists()]
         path.mkdir(parents=True, exist_ok=True)
         run._made_dirs = missing  # what discard() may remove again (innermost first)
-        atomic_write_text(run.config_path, dump_toml(cfg))
+        atomic_write_text(run.config_path, dump_toml(cfg, run.records))
         run._open_episodes(append=False)
         return run
 
@@ -174,6 +177,7 @@ class RunDir:
             raise ValueError(f"run directory {str(run.path)!r} does not exist")
         payload = load_checkpoint(run.checkpoint_path)
         settings = load_toml(run.config_path) if run.config_path.exists() else dict(payload["config"])
+        run.records = load_records(run.config_path)
         return run, settings, payload
 
     @classmethod
@@ -242,16 +246,32 @@ class RunDir:
         )
 
     def write_config(self, cfg: TrainConfig) -> None:
-        atomic_write_text(self.config_path, dump_toml(cfg))
+        atomic_write_text(self.config_path, dump_toml(cfg, self.records))
 
     # -------------------------------------------------------------- episodes
     def _open_episodes(self, append: bool) -> None:
         new = not (append and self.episodes_path.exists())
+        if not new:
+            self._upgrade_episodes()
         self._episodes_fh = open(self.episodes_path, "a" if not new else "w", newline="")  # noqa: SIM115
         self._writer = csv.writer(self._episodes_fh)
         if new:
             self._writer.writerow(EPISODE_FIELDS)
             self._episodes_fh.flush()
+
+    def _upgrade_episodes(self) -> None:
+        """An episodes.csv of an older version (fewer columns) gets today's header; the
+        columns it lacks stay empty in its old rows."""
+        with open(self.episodes_path, newline="") as fh:
+            rows = list(csv.reader(fh))
+        if not rows or tuple(rows[0]) == EPISODE_FIELDS:
+            return
+        header = rows[0]
+        out = [",".join(EPISODE_FIELDS)]
+        for row in rows[1:]:
+            values = dict(zip(header, row))
+            out.append(",".join(values.get(name, "") for name in EPISODE_FIELDS))
+        atomic_write_text(self.episodes_path, "\n".join(out) + "\n")
 
     def _reload_recent_rewards(self) -> None:
         with open(self.episodes_path, newline="") as fh:
@@ -269,6 +289,7 @@ class RunDir:
         env_steps: int,
         learner_updates: int,
         medium_speed: float,
+        medium_step: int,
         wall_time_s: float,
     ) -> None:
         self.num_episodes += 1
@@ -283,6 +304,7 @@ class RunDir:
                     int(env_steps),
                     int(learner_updates),
                     f"{medium_speed:.6g}",
+                    int(medium_step),
                     f"{wall_time_s:.3f}",
                 )
             )
@@ -299,6 +321,7 @@ class RunDir:
                 "env_steps": int(env_steps),
                 "learner_updates": int(learner_updates),
                 "medium_speed": float(medium_speed),
+                "medium_step": int(medium_step),
                 "wall_time_s": float(wall_time_s),
             }
             # Never raises: a Redis that went away is counted, warned about once and retried
@@ -343,6 +366,7 @@ def read_episodes(path: str | Path) -> list[dict[str, Any]]:
                 "env_steps": int(row["env_steps"]),
                 "learner_updates": int(row["learner_updates"]),
                 "medium_speed": float(row["medium_speed"]),
+                "medium_step": int(row["medium_step"]) if row.get("medium_step") else None,
                 "wall_time_s": float(row["wall_time_s"]),
             }
         )

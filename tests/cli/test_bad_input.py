@@ -83,6 +83,7 @@ T = ("train", "--metrics-port", "0", "--no-progress")
 HELD_CONFIG_ONLY = (("held/config.toml", 'algo = "dqn"\n'),)  # a folder with only a config.toml
 R = ("train", "--resume", "{run}", "--env-steps", "9999")
 E = ("eval", "--checkpoint", "{ckpt}")
+FT = (*T, "--init-from", "{run}")  # fine-tuning from the finished tiny run (dqn, state, 32,32)
 X = ("experiment", "fig4", "--out", "{tmp}/exp", "--budget", "smoke")
 XS = ("experiment", "scaling", "--out", "{tmp}/exp", "--budget", "smoke")
 P = ("export", "--checkpoint")
@@ -92,7 +93,7 @@ C = ("cluster", "up", *PD)
 CF = (*C, "--grafana-port", "{closed}", "--prometheus-port", "{closed}", "--metrics-publish-port", "{closed}")
 CASES = [
     # --- train: values
-    Case("algo", (*T, "--algo", "ppo"), "invalid choice: 'ppo'"),
+    Case("algo", (*T, "--algo", "ppo"), "algo='ppo' is not allowed"),
     Case("env-steps-negative", (*T, "--env-steps", "-5"), "env_steps=-5"),
     Case("env-steps-zero", (*T, "--env-steps", "0"), "env_steps=0"),
     Case("envs-zero", (*T, "--envs", "0"), "envs=0"),
@@ -131,6 +132,14 @@ CASES = [
     Case("resume-algo", (*R, "--algo", "noisy"), "algo='noisy'"),
     Case("resume-hidden", (*R, "--hidden", "8"), "hidden=[8]"),
     Case("resume-config", ("train", "--resume", "{run}", "--config", "{tmp}/c.toml"), "cannot be combined"),
+    # --- train: fine-tuning and the shared medium
+    Case("init-from-missing", (*T, "--init-from", "{tmp}/none"), "does not exist"),
+    Case("init-from-other-obs", (*FT, "--obs", "pixels"), "obs 'state' there, 'pixels' here"),
+    Case("init-from-other-algo", (*FT, "--algo", "noisy"), "algo 'dqn' there, 'noisy' here"),
+    Case("init-from-other-hidden", (*FT, "--hidden", "8"), "[32, 32] there, [8] here"),
+    Case("init-from-corrupt", (*T, "--init-from", "{file:garbage.pt}"), "corrupt"),
+    Case("medium-sync-no-actors", (*T, "--medium-sync", "shared"), "needs num_actors >= 1"),
+    Case("medium-sync-value", (*T, "--medium-sync", "all"), "medium_sync='all' is not allowed"),
     # --- train: services
     Case("metrics-port-in-use", ("train", "--no-progress", "--metrics-port", "{port}"), "cannot be used"),
     Case("ray-unreachable", (*T, "--num-actors", "1", "--ray-address", "127.0.0.1:{closed}"), "127.0.0.1:"),
@@ -242,7 +251,12 @@ CASES = [
     Case("unknown-command", ("frobnicate",), "invalid choice"),
     Case("no-command", (), "required: command"),
 ]
-SUBPROCESS_ROWS = ("device-cuda", "eval-truncated", "metrics-port-in-use")
+# Each costs ~3 s of CPU (a new interpreter imports torch): one in the fast run, all in CI.
+SUBPROCESS_ROWS = (
+    "device-cuda",
+    pytest.param("eval-truncated", marks=pytest.mark.slow),
+    pytest.param("metrics-port-in-use", marks=pytest.mark.slow),
+)
 
 
 def _snapshot(*roots: Path) -> dict[str, tuple[int, int, str]]:
