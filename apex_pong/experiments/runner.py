@@ -127,8 +127,6 @@ class Experiment:
             raise ValueError(f"env_steps={self.env_steps!r} is out of range; allowed: an integer >= 1")
         if self.out.exists() and not self.out.is_dir():
             raise ValueError(f"out={str(self.out)!r} is a file; allowed: a directory")
-        if self.figure.pretrain_preset and "init_from" not in TrainConfig.__dataclass_fields__:
-            raise ValueError(f"{self.name} fine-tunes with init_from, which this version's TrainConfig lacks")
         for spec in self.plan():
             config_from_dict(spec.overrides).validate()
         self._check_existing()
@@ -169,7 +167,7 @@ class Experiment:
         }
         if num_actors == 0:
             overrides.pop("ray_address", None)
-        if preset == "changing" and num_actors >= 1 and self.figure.shared_medium and _has("medium_sync"):
+        if preset == "changing" and num_actors >= 1 and self.figure.shared_medium:
             overrides["medium_sync"] = "shared"
         return RunSpec(algorithm, seed, num_actors, folder / name, overrides, episodes, phase, a.label)
 
@@ -287,10 +285,6 @@ class Experiment:
             return False
         mine = {**self.identity(), "experiment": "fig4"}
         return saved == mine
-
-
-def _has(name: str) -> bool:
-    return name in TrainConfig.__dataclass_fields__
 
 
 # ---------------------------------------------------------------- one run

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from apex_pong.config import TrainConfig, load_toml
+from apex_pong.config import load_toml
 from apex_pong.experiments.paper import ALGORITHMS
 from apex_pong.experiments.runner import ExperimentInterrupted, make_experiment, run_experiment
 
@@ -112,7 +112,6 @@ def test_plot_draws_any_runs(fig4, tmp_path):
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
 
 
-@pytest.mark.skipif("init_from" not in TrainConfig.__dataclass_fields__, reason="needs TrainConfig.init_from")
 def test_fig7_fine_tunes_fig4s_runs_and_measures_forgetting(fig4):
     out, _ = fig4
     before = {a: (out / "fig4" / f"{a}__seed0" / "summary.json").stat().st_mtime_ns for a in ALGORITHMS}
@@ -128,7 +127,9 @@ def test_fig7_fine_tunes_fig4s_runs_and_measures_forgetting(fig4):
     for algo in ALGORITHMS:
         cfg = load_toml(out / "fig7" / f"{algo}__seed0__finetune" / "config.toml")
         assert cfg["env_preset"] == "double-speed"
-        assert Path(cfg["init_from"]).resolve() == (out / "fig4" / f"{algo}__seed0").resolve()
+        pretrained = (out / "fig4" / f"{algo}__seed0").resolve()
+        # config.toml names where the weights came from: the run or its checkpoint file.
+        assert Path(cfg["init_from"]).resolve() in (pretrained, pretrained / "checkpoint.pt")
     forgetting = read(out / "fig7" / "forgetting.csv")
     assert sorted(r["algorithm"] for r in forgetting) == sorted(ALGORITHMS)
     for row in forgetting:
@@ -154,10 +155,10 @@ def test_fig6_trains_all_four_in_the_changing_medium(ray_runtime, tmp_path):
     results, _, info = check_experiment(tmp_path, "fig6", result, list(ALGORITHMS), window=100)
     speeds = [float(r["medium_speed"]) for r in results]
     assert all(0.5 <= s <= 2.0 for s in speeds) and len(set(speeds)) > 1
-    if "medium_sync" in TrainConfig.__dataclass_fields__:
-        assert info["medium_sync"] == "shared"
-        cfg = load_toml(tmp_path / "fig6" / "apex-dqn__seed0" / "config.toml")
-        assert cfg["medium_sync"] == "shared"
+    assert info["medium_sync"] == "shared"
+    for algo in ("apex-dqn", "apex-noisy"):
+        assert load_toml(tmp_path / "fig6" / f"{algo}__seed0" / "config.toml")["medium_sync"] == "shared"
+    assert load_toml(tmp_path / "fig6" / "dqn__seed0" / "config.toml")["medium_sync"] == "none"
 
 
 def test_scaling_times_each_actor_count(ray_runtime, tmp_path):
