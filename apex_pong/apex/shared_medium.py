@@ -215,7 +215,8 @@ class MediumClock:
             self._fh.flush()
             self.written = upto
         if self.store is not None:
-            m = self.step_at(env_steps)
+            # The clock's step, but never one no game has played yet (medium.csv's last row at most).
+            m = min(self.step_at(env_steps), self.written - 1)
             try:
                 self.store.set_medium(m, self.walk.speed(m))
             except Exception as exc:  # Redis went away: the run goes on with its run directory

@@ -802,7 +802,9 @@ def test_shared_medium_is_published_to_redis(ray_runtime, tmp_path, redis_url):
     store = RedisStore(redis_url, run.path.name)
     medium = store.medium()
     assert medium is not None and set(medium) == {"step", "speed"}
-    assert medium["step"] == cfg.env_steps // (cfg.num_actors * cfg.envs)  # the clock at the end
-    assert medium["speed"] == pytest.approx(read_medium(run.path)[medium["step"]], rel=1e-8)
+    played = read_medium(run.path)
+    # The clock at the end, or the last medium step a game played if the clock is past it.
+    assert medium["step"] == min(cfg.env_steps // (cfg.num_actors * cfg.envs), max(played))
+    assert medium["speed"] == pytest.approx(played[medium["step"]], rel=1e-8)
     raw = store.client.hgetall(f"apex-pong:{run.path.name}:medium")
     assert all(not v.startswith(b"\x80") for v in raw.values())  # msgpack, not a pickle

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from apex_pong.apex.actor import actor_epsilons
-from apex_pong.config import TrainConfig
+from apex_pong.config import config_from_dict, load_toml
 from apex_pong.training.rundir import load_checkpoint, read_episodes
 from apex_pong.training.sequential import epsilon_at
 
@@ -87,7 +87,8 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
     port = _free_port()
     token = faults.ray_token_env()
     resumed = start_train("--resume", str(run_dir), "--metrics-port", str(port), env=token)
-    cfg = TrainConfig(algo="dqn", epsilon_decay_steps=40_000, num_actors=num_actors)
+    # The run's own settings (games per actor included: Ape-X epsilons spread over every game).
+    cfg = config_from_dict(load_toml(run_dir / "config.toml"))
 
     def scraped():
         if resumed.proc.poll() is not None:
