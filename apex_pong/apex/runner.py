@@ -203,7 +203,7 @@ class _Runner:
             self.slots,
             cfg.envs,
             on_restart=self.metrics.actor_restart,
-            write=self.progress.write,
+            write=self._say,  # above the bar, or on stderr with --no-progress
             check_infrastructure=self._check_infrastructure,
             restarts=self.actor_restarts,
         )

@@ -135,9 +135,11 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
     assert final["episodes"] == len(rows)
     kept = ckpt["episodes"]
     # Rows the first life wrote after its checkpoint are dropped: their env steps were played
-    # again, so the env-step column never goes back.
-    steps = [r["env_steps"] for r in rows]
-    assert steps == sorted(steps), "rows written after the checkpoint were kept"
+    # again, so each actor's env-step column never goes back (Ape-X rows of different actors
+    # interleave in the order their chunks came back, each stamped when its game ended).
+    for actor in {r["actor"] for r in rows}:
+        steps = [r["env_steps"] for r in rows if r["actor"] == actor]
+        assert steps == sorted(steps), f"rows written after the checkpoint were kept (actor {actor})"
     identity = [(r["reward"], r["length"], r["env_steps"], r["wall_time_s"]) for r in rows]
     dropped = rows_at_kill[kept:]
     assert dropped or len(rows_at_kill) == kept
