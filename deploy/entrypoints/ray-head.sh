@@ -15,6 +15,7 @@
 #   RAY_AUTH_MODE, RAY_AUTH_TOKEN  token authentication (see common.sh)
 #   APEX_TRAIN=1                 0: only the head, no training
 #   RAY_WAIT_S=120               how long to wait for the head to answer
+#   RAY_JOIN_TRIES=3             how many times `ray start --head` is tried
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 # shellcheck source=common.sh
@@ -43,30 +44,49 @@ forward() {
 trap cleanup EXIT
 trap forward TERM INT
 
-log "starting Ray head on $RAY_NODE_IP:$RAY_PORT (temp dir $RAY_TEMP_DIR)"
-# shellcheck disable=SC2046,SC2086
-"$RAY_BIN" start --head --block \
-    --node-ip-address="$RAY_NODE_IP" \
-    --port="$RAY_PORT" \
-    --dashboard-host="$RAY_DASHBOARD_HOST" \
-    --dashboard-port="$RAY_DASHBOARD_PORT" \
-    --metrics-export-port="$RAY_METRICS_EXPORT_PORT" \
-    --temp-dir="$RAY_TEMP_DIR" \
-    --disable-usage-stats \
-    $(num_cpus_flag) ${RAY_HEAD_ARGS:-} &
-ray_pid=$!
-
+# `ray start` gives its raylet a fixed 30 s to register with the GCS (ray/_private/node.py) and,
+# when that runs out on a busy machine, stops what it started and exits 1 (the SIGTERM seen in
+# its processes' logs). So: try again (RAY_JOIN_TRIES), and count the head as up only once its
+# node is registered (a GCS that answers `ray health-check` is not enough).
+start_head() {
+    log "starting Ray head on $RAY_NODE_IP:$RAY_PORT (temp dir $RAY_TEMP_DIR)"
+    # shellcheck disable=SC2046,SC2086
+    "$RAY_BIN" start --head --block \
+        --node-ip-address="$RAY_NODE_IP" \
+        --port="$RAY_PORT" \
+        --dashboard-host="$RAY_DASHBOARD_HOST" \
+        --dashboard-port="$RAY_DASHBOARD_PORT" \
+        --metrics-export-port="$RAY_METRICS_EXPORT_PORT" \
+        --temp-dir="$RAY_TEMP_DIR" \
+        --disable-usage-stats \
+        $(num_cpus_flag) ${RAY_HEAD_ARGS:-} &
+    ray_pid=$!
+}
+python_bin="$(dirname "$RAY_BIN")/python"
+[ -x "$python_bin" ] || python_bin="$(command -v python3)"
+head_registered() {
+    "$python_bin" -m apex_pong.apex.session wait-nodes "$RAY_NODE_IP:$RAY_PORT" 1 --timeout 5 >/dev/null 2>&1
+}
+tries=1
+start_head
 deadline=$(( $(date +%s) + ${RAY_WAIT_S:-120} ))
-until "$RAY_BIN" health-check --address "$RAY_NODE_IP:$RAY_PORT" >/dev/null 2>&1; do
+until head_registered; do
     if ! kill -0 "$ray_pid" 2>/dev/null; then
-        log "ray start exited before the head came up"
-        exit 1
+        wait "$ray_pid" 2>/dev/null || true
+        if [ "$tries" -ge "${RAY_JOIN_TRIES:-3}" ]; then
+            log "ray start exited before the head node registered ($tries tries)"
+            exit 1
+        fi
+        tries=$((tries + 1))
+        log "ray start exited before the head node registered; trying again ($tries of ${RAY_JOIN_TRIES:-3})"
+        start_head
+        deadline=$(( $(date +%s) + ${RAY_WAIT_S:-120} ))
+        continue
     fi
     if [ "$(date +%s)" -ge "$deadline" ]; then
         log "the Ray head did not come up within ${RAY_WAIT_S:-120}s"
         exit 1
     fi
-    sleep 1
 done
 
 if [ "$APEX_TRAIN" = "1" ]; then

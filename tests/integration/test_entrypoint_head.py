@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1500)]
 
 ROOT = Path(__file__).resolve().parents[2]
 ENTRY = ROOT / "deploy" / "entrypoints"
@@ -80,10 +80,11 @@ def test_head_script_exits_at_once_when_its_ray_head_dies(netns, tmp_path):
         cmd = ["nsenter", f"--net=/var/run/netns/{netns}", str(ENTRY / "ray-head.sh")]
         head = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        # The trainer's wait for the workers has begun once the head answered.
-        deadline = time.monotonic() + 300
+        # The trainer's wait for its 3 workers (4 nodes) has begun once the head registered (the
+        # script's own check of the head is a wait for 1 node).
+        deadline = time.monotonic() + 900
         gcs = []
-        while not (gcs and "wait-nodes" in " ".join(_cmdlines(head.pid))):
+        while not (gcs and any("wait-nodes" in c and " 4 " in c for c in _cmdlines(head.pid))):
             assert head.poll() is None, log.read_text()[-3000:]
             assert time.monotonic() < deadline, log.read_text()[-3000:]
             time.sleep(1)
