@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -157,6 +159,9 @@ class RunLog:
                     logdir=str(self.path),
                     purge_step=int(start_env_steps) + 1 if resumed else None,
                     flush_secs=10,
+                    # The writer names its file by the second and the host: a resume within the
+                    # same second would otherwise write into (and replace) the first file.
+                    filename_suffix=f".{os.getpid()}.{time.time_ns()}",
                 )
             except Exception as exc:  # the CSVs still hold everything
                 print(f"apex-pong: warning: no TensorBoard events ({exc})", file=sys.stderr)
