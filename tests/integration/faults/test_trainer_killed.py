@@ -10,11 +10,9 @@ within 90 s of the kill no process of its tree is left.
 from __future__ import annotations
 
 import math
-import re
 import shutil
 import signal
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
@@ -33,18 +31,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _scrape(port: int) -> dict[tuple[str, str | None], float]:
-    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as resp:
-        text = resp.read().decode()
-    out = {}
-    for line in text.splitlines():
-        m = re.match(r"^([a-zA-Z_:][a-zA-Z0-9_:]*)(\{[^}]*\})? (\S+)$", line)
-        if m:
-            actor = re.search(r'actor="([^"]*)"', m.group(2) or "")
-            out[(m.group(1), actor.group(1) if actor else None)] = float(m.group(3))
-    return out
 
 
 @pytest.mark.parametrize("num_actors", [0, 2], ids=["sequential", "distributed"])
@@ -94,7 +80,7 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
         if resumed.proc.poll() is not None:
             pytest.fail(f"the resumed run ended early:\n{resumed.stderr()[-3000:]}")
         try:
-            values = _scrape(port)
+            values = faults.scrape(port)
         except OSError:
             return None
         ready = all(math.isfinite(values.get(("apex_actor_epsilon", str(i)), math.nan))
