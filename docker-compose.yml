@@ -110,8 +110,10 @@ services:
       - --web.listen-address=0.0.0.0:9090
     volumes:
       - ./deploy/prometheus:/etc/prometheus:ro
-      - ray-tmp:/tmp/ray:ro           # Ray's service-discovery file, written by ray-head
+      - ray-tmp:/tmp/ray:ro           # Ray's service-discovery file and metrics token, from ray-head
       - prometheus-data:/prometheus
+    # The group of the image's user apex (uid/gid 1000), which owns /tmp/ray/metrics_token (640).
+    group_add: ["1000"]
     ports:
       - "${APEX_PUBLISH_HOST:-127.0.0.1}:${PROMETHEUS_PORT:-9090}:9090"
     healthcheck:

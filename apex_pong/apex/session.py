@@ -199,6 +199,7 @@ def _join(address: str) -> None:
 
     import ray
 
+    refresh_ray_token()  # present the token the environment holds now, not one cached earlier
     try:
         with _quiet_stderr():  # Ray's core logs a refused join itself; ours is the one line
             ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
@@ -284,11 +285,22 @@ def _run_token() -> None:
 
     os.environ["RAY_AUTH_MODE"] = "token"
     os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
-    if "ray._raylet" in sys.modules:  # Ray already read its settings: refresh them, as Ray does
-        from ray._raylet import AuthenticationTokenLoader, Config
 
-        Config.initialize("")
-        AuthenticationTokenLoader.instance().reset_cache()
+
+def refresh_ray_token() -> None:
+    """Make this process's Ray read its token settings again from the environment.
+
+    Ray reads ``RAY_AUTH_MODE`` and the token once per process and caches them. A process that
+    starts a second local Ray after the environment changed (a notebook or a test that set and
+    restored ``RAY_AUTH_TOKEN``) would otherwise present the old token to a head started with the
+    new one and be refused (``AuthenticationError: InvalidAuthToken``).
+    """
+    if "ray._raylet" not in sys.modules:  # not read yet: Ray will read the environment as it is
+        return
+    from ray._raylet import AuthenticationTokenLoader, Config
+
+    Config.initialize("")
+    AuthenticationTokenLoader.instance().reset_cache()
 
 
 def ray_temp_dir() -> str:
@@ -317,6 +329,7 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
 
     if ray.is_initialized():
         return False
+    refresh_ray_token()  # the head started below inherits os.environ's token: present that one
     ray.init(
         num_cpus=num_cpus or os.cpu_count() or 1,
         include_dashboard=False,

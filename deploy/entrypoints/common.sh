@@ -37,11 +37,40 @@ ensure_token() {
     export RAY_AUTH_TOKEN_PATH="$LOCAL_TOKEN_FILE"
 }
 
+# Token auth covers Ray's metrics endpoints too: a scrape without the token gets 401. The head
+# copies the cluster's token to $RAY_TEMP_DIR/metrics_token for Prometheus, which sends it as a
+# Bearer token (deploy/prometheus/prometheus.yml; compose mounts the temp dir into Prometheus
+# read-only). The file is readable by this user and its group only (compose adds Prometheus to
+# that group), and written under another name first, then renamed.
+write_metrics_token() {
+    [ "$RAY_AUTH_MODE" = "token" ] || return 0
+    local out="$RAY_TEMP_DIR/metrics_token" tmp
+    tmp="$RAY_TEMP_DIR/.metrics_token.$$"
+    mkdir -p "$RAY_TEMP_DIR"
+    (
+        umask 037
+        if [ -n "${RAY_AUTH_TOKEN:-}" ]; then
+            printf '%s' "$RAY_AUTH_TOKEN"
+        elif [ -n "${RAY_AUTH_TOKEN_PATH:-}" ]; then
+            tr -d ' \n' < "$RAY_AUTH_TOKEN_PATH"
+        else
+            tr -d ' \n' < "$HOME/.ray/auth_token"
+        fi > "$tmp"
+    )
+    chmod 640 "$tmp"
+    mv -f "$tmp" "$out"
+}
+
 # Where this node's Ray listens and how others reach it. On localhost both are 127.0.0.1; in a
 # container RAY_NODE_IP is the container's address on the compose network.
 RAY_NODE_IP="${RAY_NODE_IP:-127.0.0.1}"
 if [ "$RAY_NODE_IP" = "auto" ]; then
     RAY_NODE_IP="$(hostname -i | awk '{print $1}')"
+fi
+if [ "$RAY_NODE_IP" = "127.0.0.1" ]; then
+    # Ray 2.60 maps a loopback node address to the host's routable one (and listens there)
+    # unless this is 0: on localhost every Ray server stays on 127.0.0.1.
+    export RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0
 fi
 RAY_PORT="${RAY_PORT:-6379}"
 # A fixed port for the node's Prometheus endpoint, listed in Ray's service-discovery file.

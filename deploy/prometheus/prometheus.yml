@@ -25,3 +25,8 @@ scrape_configs:
       - files:
           - /tmp/ray/prom_metrics_service_discovery.json
         refresh_interval: 30s
+    # Ray's token authentication covers /metrics: send the cluster's token, which ray-head.sh
+    # copies next to the service-discovery file (readable by Prometheus through group_add).
+    authorization:
+      type: Bearer
+      credentials_file: /tmp/ray/metrics_token

@@ -718,6 +718,33 @@ def test_local_ray_writes_nothing_into_home(tmp_path):
     assert not (tmp_path / ".ray").exists()
 
 
+@pytest.mark.integration
+def test_second_local_ray_after_the_token_changed_is_joined(tmp_path):
+    """A process that changed RAY_AUTH_TOKEN between two local runs (a notebook; a test that set
+    and restored it) starts its second Ray with the new token and presents that one, not the
+    token Ray cached at the first run (CI once failed 25 tests on this AuthenticationError)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    env["HOME"] = str(tmp_path)
+    code = (
+        "import os, secrets, ray\n"
+        "from apex_pong.apex.session import start_ray, stop_ray\n"
+        "assert start_ray(num_cpus=1)\n"
+        "assert ray.get(ray.remote(lambda: 1).remote()) == 1\n"
+        "stop_ray()\n"
+        "os.environ['RAY_AUTH_TOKEN'] = secrets.token_hex(32)\n"
+        "assert start_ray(num_cpus=1)\n"
+        "print(ray.get(ray.remote(lambda: 7).remote()))\n"
+        "stop_ray()\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip().splitlines()[-1] == "7"
+
+
 def test_actors_benchmark_reports_acting_and_learner_figures(ray_runtime):
     """`apex-pong bench actors` on the real runtime, tiny windows: every figure is there and sane."""
     from apex_pong.apex.placement import cpu_plan

@@ -8,11 +8,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
+import urllib.error
 import urllib.parse
 import urllib.request
 from pathlib import Path
@@ -240,6 +242,16 @@ def test_ray_head_entrypoint_and_ray_metrics_through_service_discovery(
         (ray_sd,) = next(j for j in original["scrape_configs"] if j["job_name"] == "ray")["file_sd_configs"]
         assert ray_sd["files"] == ["/tmp/ray/prom_metrics_service_discovery.json"]  # Ray's default temp dir
         ray_job["file_sd_configs"] = [{"files": [str(sd_file)], "refresh_interval": "1s"}]
+        # Ray's token auth covers /metrics: the head left its token for Prometheus (owner and
+        # group only), and the project's config sends it.
+        assert ray_job["authorization"] == {"type": "Bearer", "credentials_file": "/tmp/ray/metrics_token"}
+        metrics_token = temp_dir / "metrics_token"
+        assert metrics_token.stat().st_mode & 0o777 == 0o640
+        assert re.fullmatch(r"[0-9a-f]{64}", metrics_token.read_text())
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(f"http://127.0.0.1:{ports[2]}/metrics", timeout=10)
+        assert refused.value.code == 401
+        ray_job["authorization"]["credentials_file"] = str(metrics_token)
         prom = start_prometheus(yaml.safe_dump(config, sort_keys=False))
 
         def ray_scraped() -> bool:
@@ -248,6 +260,11 @@ def test_ray_head_entrypoint_and_ray_metrics_through_service_discovery(
 
         services.wait_until(ray_scraped, 60, "a successful scrape of the Ray head's metrics")
         assert query(prom, 'count({job="ray", __name__=~"ray_.+"})')
+        # On localhost (RAY_NODE_IP's default) the head's servers listen on 127.0.0.1 only.
+        for port in ports[:3]:
+            addresses = services.listening_addresses(port=port)
+            hosts = [a.rsplit(":", 1)[0].strip("[]") for a in addresses]
+            assert hosts and all(h.endswith("127.0.0.1") for h in hosts), (port, addresses)
     finally:
         head.terminate()  # SIGTERM to the script only; it stops its own Ray node
         try:

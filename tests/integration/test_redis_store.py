@@ -51,7 +51,8 @@ def test_episode_stream_pages_and_is_trimmed(redis_url: str) -> None:
     rows = [
         {
             "episode": i + 1, "actor": i % 2, "reward": float(i % 7 - 3), "length": 100 + i,
-            "env_steps": 1000 * i, "learner_updates": 10 * i, "medium_speed": 1.0, "wall_time_s": 0.5 * i,
+            "env_steps": 1000 * i, "learner_updates": 10 * i, "medium_speed": 1.0, "medium_step": 50 * i,
+            "wall_time_s": 0.5 * i,
         }
         for i in range(5)
     ]

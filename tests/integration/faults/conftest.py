@@ -238,15 +238,11 @@ def join_ray(trainer_pid: int, token_env: dict[str, str], timeout_s: float = 300
     """Connect this test process to a trainer's local Ray (as a second driver); returns ``ray``."""
     import ray
 
-    from apex_pong.apex.session import _loopback_environment
+    from apex_pong.apex.session import _loopback_environment, refresh_ray_token
 
     address = wait_for(lambda: gcs_address(trainer_pid), timeout_s, "the trainer's local Ray")
     os.environ.update(token_env)
-    if "ray._raylet" in sys.modules:  # Ray caches the token it read first: read this one
-        from ray._raylet import AuthenticationTokenLoader, Config
-
-        Config.initialize("")
-        AuthenticationTokenLoader.instance().reset_cache()
+    refresh_ray_token()  # Ray caches the token it read first: read this one
     _loopback_environment()
     if ray.is_initialized():
         ray.shutdown()
