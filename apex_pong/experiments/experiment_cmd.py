@@ -82,6 +82,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="R",
         help="replay ratio of every run: learner samples per inserted transition (default: train's)",
     )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="sequential runs (dqn, noisy) trained at once, each in its own process with "
+        "cores/N torch threads (default: one per core, at most 4); the distributed runs follow, "
+        "one at a time. 1: every run one after another",
+    )
     p.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="run on this Ray cluster")
     p.set_defaults(run_command=run)
     return p
@@ -113,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
         "env_steps": args.env_steps,
         "samples_per_insert": args.samples_per_insert,
         "ray_address": args.ray_address,
+        "jobs": args.jobs,
     }
     if args.experiment == "scaling":
         kw["actor_counts"] = tuple(args.num_actors or (1, 2, 4, 10))

@@ -22,6 +22,7 @@ one local Ray, started once.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -94,6 +95,9 @@ class Experiment:
     samples_per_insert: float | None = None
     ray_address: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)  # further TrainConfig settings
+    # Sequential runs trained at once, each in a process of its own (None: default_jobs()).
+    # Not part of the experiment's identity: it changes how long it takes, not what it learns.
+    jobs: int | None = None
 
     @property
     def figure(self) -> Figure:
@@ -123,6 +127,10 @@ class Experiment:
                 )
         elif isinstance(self.num_actors, bool) or not isinstance(self.num_actors, int) or self.num_actors < 1:
             raise ValueError(f"num_actors={self.num_actors!r} is out of range; allowed: an integer >= 1")
+        if self.jobs is not None and (
+            isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1
+        ):
+            raise ValueError(f"jobs={self.jobs!r} is out of range; allowed: an integer >= 1")
         if self.env_steps is not None and (not isinstance(self.env_steps, int) or self.env_steps < 1):
             raise ValueError(f"env_steps={self.env_steps!r} is out of range; allowed: an integer >= 1")
         if self.out.exists() and not self.out.is_dir():
@@ -635,18 +643,142 @@ def write_experiment_json(exp: Experiment, specs: Sequence[RunSpec], extra: dict
 
 
 # ---------------------------------------------------------------- the whole
+def default_jobs() -> int:
+    """Sequential runs trained at once by default: one per core, at most 4 (each takes a core:
+    one torch thread, its games and its learner in one process; about 0.5 GiB of memory)."""
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+def chains(specs: Sequence[RunSpec]) -> list[list[RunSpec]]:
+    """``specs`` as chains that must run in order (fig7: a pretraining run, then its fine-tuning
+    run, which starts from its weights); other runs are chains of one."""
+    out: list[list[RunSpec]] = []
+    for spec in specs:
+        if spec.phase == "finetune" and out and out[-1][-1].phase == "pretrain":
+            out[-1].append(spec)
+        else:
+            out.append([spec])
+    return out
+
+
+_CHILD_LOG: Any = None  # in a pool's child: the queue its log lines go back to the parent by
+
+
+def _child_init(queue: Any) -> None:
+    """A pool child's start: a process group of its own (a Ctrl-C at the terminal reaches the
+    parent only, which passes exactly one SIGINT on to each child), and a log back to the parent."""
+    global _CHILD_LOG
+    os.setpgrp()
+    _CHILD_LOG = queue
+    queue.put(("pid", os.getpid()))
+
+
+def _execute_chain(chain: list[RunSpec]) -> None:
+    """A pool's job: run ``chain`` in this (child) process; its log lines go to the parent."""
+    for spec in chain:
+        execute(spec, lambda msg: _CHILD_LOG.put(("log", msg)))
+
+
+def _run_sequential_in_parallel(
+    exp: Experiment, todo: list[list[RunSpec]], jobs: int, log: Callable[[str], None]
+) -> None:
+    """Train the sequential chains ``todo``, ``jobs`` at a time, each in a spawned process with
+    ``max(1, cores // jobs)`` torch threads (unless the experiment sets ``torch_threads``).
+
+    Ctrl-C (SIGINT to this process) is passed on to every child: each checkpoints its run and
+    stops (a second Ctrl-C aborts them, as it does a single run), and ExperimentInterrupted is
+    raised once all have. A failed run's error is raised after the runs already going have
+    finished (they are not cut off); chains not started yet are dropped.
+    """
+    import concurrent.futures
+    import multiprocessing
+    import queue as queue_module
+    import signal
+
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    for chain in todo:
+        for spec in chain:
+            if "torch_threads" not in exp.extra:
+                spec.overrides["torch_threads"] = threads
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold Ray or torch threads
+    messages = ctx.Queue()
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=jobs, mp_context=ctx, initializer=_child_init, initargs=(messages,)
+    )
+    children: set[int] = set()
+    interrupted = False
+
+    def drain(timeout_s: float) -> None:
+        try:
+            kind, value = messages.get(timeout=timeout_s)
+            while True:
+                if kind == "pid":
+                    children.add(int(value))
+                else:
+                    log(str(value))
+                kind, value = messages.get_nowait()
+        except queue_module.Empty:
+            pass
+
+    try:
+        futures = [pool.submit(_execute_chain, chain) for chain in todo]
+        error: BaseException | None = None
+        pending = set(futures)
+        while pending:
+            try:
+                drain(0.2)
+                done = {f for f in pending if f.done()}
+                pending -= done
+                for fut in done:
+                    exc = None if fut.cancelled() else fut.exception()
+                    if exc is not None and error is None:
+                        error = exc
+                        for other in futures:
+                            other.cancel()
+            except KeyboardInterrupt:
+                interrupted = True
+                for other in futures:
+                    other.cancel()
+                for pid in children:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGINT)
+        drain(0.0)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    if interrupted:
+        raise ExperimentInterrupted("stopped (Ctrl-C) while sequential runs were training")
+    if isinstance(error, concurrent.futures.process.BrokenProcessPool):
+        raise ExperimentFailed(f"a run's process died ({error})") from None
+    if error is not None:
+        raise error
+
+
 def run_experiment(exp: Experiment, log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run every missing run of ``exp``, then write results.csv, summary.csv, figure.png (and
-    fig7's forgetting.csv). Raises ExperimentInterrupted when a run was stopped."""
+    fig7's forgetting.csv). Raises ExperimentInterrupted when a run was stopped.
+
+    With ``exp.jobs`` > 1 (default :func:`default_jobs`), the sequential runs train first,
+    that many at once in processes of their own; then the distributed runs, one after another
+    on one Ray (each uses every core it is given)."""
     exp.validate()
-    log = log or (lambda msg: print(f"apex-pong experiment {exp.name}: {msg}", file=sys.stderr, flush=True))
+    prefix = f"apex-pong experiment {exp.name}"
+    log = log or (lambda msg: print(f"{prefix}: {msg}", file=sys.stderr, flush=True))
     specs = exp.plan()
     exp.folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     write_experiment_json(exp, specs, {"status": "running"})
     started_ray, asked_ray = False, False
+    jobs = exp.jobs or default_jobs()
     try:
-        for spec in specs:
+        order = chains(specs)
+        if jobs > 1:
+            sequential = [c for c in order if all(s.num_actors == 0 for s in c)]
+            todo = [c for c in sequential if any(run_state(s) != "done" for s in c)]
+            if len(todo) > 1:
+                log(f"training {len(todo)} sequential run(s), {min(jobs, len(todo))} at a time")
+                _run_sequential_in_parallel(exp, todo, min(jobs, len(todo)), log)
+            order = [c for c in order if c not in todo]
+        for spec in (s for c in order for s in c):
             if spec.num_actors >= 1 and not asked_ray and run_state(spec) != "done":
                 # Once, at the first distributed run that trains: later runs join it.
                 from apex_pong.apex.session import start_ray

@@ -8,7 +8,7 @@ import pytest
 
 from apex_pong.cli import main
 from apex_pong.experiments.paper import ALGORITHMS, BUDGETS
-from apex_pong.experiments.runner import make_experiment
+from apex_pong.experiments.runner import chains, make_experiment
 
 
 def one_line_error(capsys, argv, match):
@@ -30,6 +30,7 @@ def one_line_error(capsys, argv, match):
         (["--num-actors", "0"], "num_actors=0"),
         (["--budget", "huge"], "invalid choice"),
         (["--env-steps", "0"], "env_steps=0"),
+        (["--jobs", "0"], "jobs=0 is out of range; allowed: an integer >= 1"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2_with_nothing_written(tmp_path, capsys, argv, match):
@@ -171,3 +172,17 @@ def test_run_state_and_the_paper_budgets_extension(tmp_path):
     assert run_state(spec) == "done"
     (spec.path / "summary.json").write_text(json.dumps({**summary, "episodes": 1_000, "interrupted": True}))
     assert run_state(spec) == "resume"
+
+
+def test_fig7_chains_each_fine_tuning_after_its_own_pretraining_and_jobs_is_not_identity():
+    exp = make_experiment("fig7", "/tmp/x", "short", seeds=2, jobs=3)
+    groups = chains(exp.plan())
+    assert len(groups) == 4 * 2
+    for pre, ft in groups:
+        assert (pre.phase, ft.phase) == ("pretrain", "finetune")
+        assert ft.overrides["init_from"] == str(pre.path)
+        assert (pre.algorithm, pre.seed) == (ft.algorithm, ft.seed)
+    assert all(len(c) == 1 for c in chains(make_experiment("fig4", "/tmp/x", "short", seeds=2).plan()))
+    assert make_experiment("fig4", "/tmp/x", "short", jobs=1).identity() == make_experiment(
+        "fig4", "/tmp/x", "short", jobs=4
+    ).identity()  # a folder started with --jobs 1 goes on with --jobs 4

@@ -174,7 +174,7 @@ def test_scaling_times_each_actor_count(ray_runtime, tmp_path):
 
 
 def test_a_stopped_experiment_skips_finished_runs_and_resumes_the_cut_off_one(tmp_path):
-    exp = make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",))
+    exp = make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",), jobs=1)
     second = tmp_path / "fig4" / "dqn__seed1"
 
     def stop_at_first_checkpoint():  # Ctrl-C once the second run has a checkpoint
@@ -196,7 +196,9 @@ def test_a_stopped_experiment_skips_finished_runs_and_resumes_the_cut_off_one(tm
     episodes_before = read(second / "episodes.csv")
 
     logs: list[str] = []
-    run_experiment(make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",)), log=logs.append)
+    run_experiment(
+        make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",), jobs=1), log=logs.append
+    )
     assert any("DQN seed 0: finished, skipped" in m for m in logs)
     assert any("DQN seed 1: resuming" in m for m in logs)
     assert (tmp_path / "fig4" / "dqn__seed0" / "summary.json").stat().st_mtime_ns == first_mtime
@@ -208,3 +210,56 @@ def test_a_stopped_experiment_skips_finished_runs_and_resumes_the_cut_off_one(tm
     from apex_pong.training.rundir import load_checkpoint
 
     assert load_checkpoint(second)["counters"]["resumes"] == 1
+
+
+def test_sequential_runs_train_at_once_in_their_own_processes(tmp_path):
+    """--jobs 2: the two sequential runs overlap in time, each in a process of its own with
+    cores/2 torch threads; every log line comes back to the caller; the tables are whole."""
+    logs: list[str] = []
+    exp = make_experiment("fig4", tmp_path, "smoke", seeds=1, algos=("dqn", "noisy"), jobs=2, env_steps=3000)
+    result = run_experiment(exp, log=logs.append)
+    check_experiment(tmp_path, "fig4", result, ("dqn", "noisy"))
+    assert any("2 sequential run(s), 2 at a time" in m for m in logs)
+    assert sum(": training 3000 env steps" in m for m in logs) == 2
+    assert sum("final 10-episode average" in m for m in logs) == 2
+    runs = [tmp_path / "fig4" / "dqn__seed0", tmp_path / "fig4" / "noisy__seed0"]
+    spans = []
+    for run in runs:
+        cfg = load_toml(run / "config.toml")
+        assert cfg["torch_threads"] == max(1, (os.cpu_count() or 1) // 2)
+        spans.append(((run / "config.toml").stat().st_mtime, (run / "summary.json").stat().st_mtime))
+    (start_a, end_a), (start_b, end_b) = spans
+    assert start_a < end_b and start_b < end_a, spans  # they trained at the same time
+
+
+def test_ctrl_c_stops_parallel_runs_and_the_same_command_resumes_both(tmp_path):
+    """SIGINT to the experiment's process reaches both children: both checkpoint and stop (cut
+    off, not lost), ExperimentInterrupted is raised, and the next invocation resumes both."""
+    runs = [tmp_path / "fig4" / "dqn__seed0", tmp_path / "fig4" / "dqn__seed1"]
+
+    def stop_once_both_have_a_checkpoint():
+        deadline = time.monotonic() + 600
+        while not all((r / "checkpoint.pt").exists() for r in runs) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    def make():
+        return make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",), jobs=2, env_steps=6000)
+
+    watcher = threading.Thread(target=stop_once_both_have_a_checkpoint, daemon=True)
+    watcher.start()
+    with pytest.raises(ExperimentInterrupted):
+        run_experiment(make(), log=lambda m: None)
+    watcher.join()
+    for run in runs:
+        cut = json.loads((run / "summary.json").read_text())
+        assert cut["interrupted"] and cut["env_steps"] < 6000, run
+    assert json.loads((tmp_path / "fig4" / "experiment.json").read_text())["status"] == "interrupted"
+    logs: list[str] = []
+    run_experiment(make(), log=logs.append)
+    assert sum(": resuming to 6000 env steps" in m for m in logs) == 2, logs
+    for run in runs:
+        done = json.loads((run / "summary.json").read_text())
+        assert not done["interrupted"] and done["env_steps"] >= 6000
+        episodes = read(run / "episodes.csv")
+        assert [int(r["episode"]) for r in episodes] == list(range(1, len(episodes) + 1))
