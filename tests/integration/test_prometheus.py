@@ -41,8 +41,21 @@ def promtool(services, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run([binary, *args], capture_output=True, text=True, cwd=PROM_DIR, timeout=60)
 
 
-def test_promtool_check_config(services) -> None:
-    result = promtool(services, "check", "config", "prometheus.yml")
+def test_promtool_check_config(services, tmp_path) -> None:
+    """The project's prometheus.yml as is, but for the Ray token file: promtool wants it to exist,
+    and it lives in Ray's temp dir (written by ray-head.sh), so it points at a stand-in here."""
+    text = (PROM_DIR / "prometheus.yml").read_text()
+    assert text.count("credentials_file: /tmp/ray/metrics_token") == 1
+    (tmp_path / "metrics_token").write_text("0" * 64)
+    text = text.replace("/tmp/ray/metrics_token", str(tmp_path / "metrics_token"))
+    (tmp_path / "prometheus.yml").write_text(text)
+    for rules in yaml.safe_load(text)["rule_files"]:
+        shutil.copy(PROM_DIR / rules, tmp_path / rules)
+    binary = services.require_binary("promtool")
+    result = subprocess.run(
+        [binary, "check", "config", "prometheus.yml"], capture_output=True, text=True, cwd=tmp_path,
+        timeout=60,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
 
 
