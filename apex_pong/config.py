@@ -119,6 +119,12 @@ class TrainConfig:
     # --- distributed (num_actors >= 1)
     num_actors: int = _f(0, "0: sequential, no Ray; N >= 1: Ape-X with N Ray actors", "distributed")
     replay_shards: int = _f(1, "replay actors (shards) beside the learner", "distributed")
+    sample_batches: int = _f(
+        1,
+        "learner batches one sample request asks a shard for (1-16): k batches per Ray call, "
+        "learned one after another, their priorities sent back together with the next request",
+        "distributed",
+    )
     samples_per_insert_tolerance: float = _f(
         0.5, "rate limiter error buffer, as a fraction of samples_per_insert x min size", "distributed"
     )
@@ -229,6 +235,8 @@ class TrainConfig:
         _int_at_least("max_episode_steps", self.max_episode_steps, 1)
         _int_at_least("num_actors", self.num_actors, 0)
         _int_at_least("replay_shards", self.replay_shards, 1)
+        _int_at_least("sample_batches", self.sample_batches, 1)
+        _in_range("sample_batches", self.sample_batches, 1, 16)
         _int_at_least("actor_batch", self.actor_batch, 1)
         _int_at_least("weight_sync_interval", self.weight_sync_interval, 1)
         _int_at_least("weights_publish_interval", self.weights_publish_interval, 1)

@@ -72,6 +72,9 @@ class LearnerLoop:
         prefetch: sample requests kept in flight (>= 1; 2 or more hides the round trip).
         publish_interval: updates between weight publications (>= 1).
         idle_s: first and largest pause before asking a refusing shard again.
+        batches_per_request: batches one request asks for (``sample_batches``): a Ray call's
+            cost on both sides is shared by that many updates. Priorities of every batch learned
+            from a shard since its last request go back together with the next one.
     """
 
     def __init__(
@@ -82,11 +85,13 @@ class LearnerLoop:
         prefetch: int = 2,
         publish_interval: int = 20,
         idle_s: tuple[float, float] = (0.001, 0.02),
+        batches_per_request: int = 1,
     ) -> None:
         for name, value in (
             ("batch_size", batch_size),
             ("prefetch", prefetch),
             ("publish_interval", publish_interval),
+            ("batches_per_request", batches_per_request),
         ):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r} is out of range; allowed: an integer >= 1")
@@ -96,6 +101,7 @@ class LearnerLoop:
         self.prefetch = prefetch
         self.publish_interval = publish_interval
         self.idle_s = idle_s
+        self.batches_per_request = batches_per_request
         self.lock = threading.Lock()
         self.stop_event = threading.Event()
         self.beta_progress: float | None = None
@@ -103,8 +109,9 @@ class LearnerLoop:
         self.error: str | None = None
         self.refused_samples = 0
         self._next_shard = 0
-        # Priorities computed but not sent yet, by shard: they go with the next request there.
-        self._due: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # Priorities computed but not sent yet, by shard, oldest first: they go with the next
+        # request there (concatenated: one array pair however many batches were learned).
+        self._due: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
         self._refusals_in_a_row = 0
         # Shards whose last call failed (the shard died; Ray restarts it): shard -> when to ask
         # again. The loop samples only the others meanwhile, and pauses if none is left.
@@ -150,9 +157,23 @@ class LearnerLoop:
                 break
         else:
             return False
-        prios = self._due.pop(shard, None)
-        inflight.append((shard, self.transport.sample(shard, self.batch_size, self.beta_progress, prios)))
+        prios = self._pop_due(shard)
+        if self.batches_per_request > 1:
+            fut = self.transport.sample(
+                shard, self.batch_size, self.beta_progress, prios, batches=self.batches_per_request
+            )
+        else:
+            fut = self.transport.sample(shard, self.batch_size, self.beta_progress, prios)
+        inflight.append((shard, fut))
         return True
+
+    def _pop_due(self, shard: int) -> tuple[np.ndarray, np.ndarray] | None:
+        due = self._due.pop(shard, None)
+        if not due:
+            return None
+        if len(due) == 1:
+            return due[0]
+        return np.concatenate([i for i, _ in due]), np.concatenate([p for _, p in due])
 
     def _shard_lost(self, shard: int) -> None:
         """A call to ``shard`` failed: ask it again after a growing pause (0.1 s to 2 s)."""
@@ -169,9 +190,10 @@ class LearnerLoop:
         return sorted(self._down)
 
     def _flush_priorities(self) -> None:
-        while self._due:
-            shard, (indices, prios) = self._due.popitem()
-            self.transport.update_priorities(shard, indices, prios)
+        for shard in list(self._due):
+            due = self._pop_due(shard)
+            if due is not None:
+                self.transport.update_priorities(shard, *due)
 
     def run(self, max_updates: int | None = None, timeout_s: float | None = None) -> None:
         """Learn until :attr:`stop_event` is set (or ``max_updates`` updates or ``timeout_s`` seconds)."""
@@ -219,8 +241,18 @@ class LearnerLoop:
                     self.stop_event.wait(pause)
                 continue
             self._refusals_in_a_row = 0
-            self._learn(shard, batch, time.perf_counter() - t_wait)
+            batches = batch if isinstance(batch, list) else [batch]
+            wait_s: float | None = time.perf_counter() - t_wait
+            for i, one in enumerate(batches):
+                if i and (self.stop_event.is_set() or self._done(max_updates, start_updates)):
+                    # Not learned from: their priorities stay as they are in the shard.
+                    break
+                self._learn(shard, one, wait_s)
+                wait_s = 0.0  # the later batches of one request were already here
         self._flush_priorities()
+
+    def _done(self, max_updates: int | None, start_updates: int) -> bool:
+        return max_updates is not None and self.core.num_updates - start_updates >= max_updates
 
     def _learn(self, shard: int, batch: Mapping[str, np.ndarray], sample_wait_s: float | None = None) -> None:
         t0 = time.perf_counter()
@@ -234,9 +266,7 @@ class LearnerLoop:
                 self._sample_waits.append(sample_wait_s)
                 self._sample_waits_total += 1
             self._last = {"loss": stats["loss"], "q_mean": stats["q_mean"], "grad_norm": stats["grad_norm"]}
-        if shard in self._due:  # two batches of one shard in a row: send the older ones now
-            self.transport.update_priorities(shard, *self._due.pop(shard))
-        self._due[shard] = (batch["indices"], stats["priorities"])
+        self._due.setdefault(shard, []).append((batch["indices"], stats["priorities"]))
         if self.core.num_updates - max(self.published_version, 0) >= self.publish_interval:
             self.publish()
 
@@ -310,9 +340,12 @@ class RayLearnerTransport:
         batch_size: int,
         beta_progress: float | None,
         priorities: tuple[np.ndarray, np.ndarray] | None = None,
+        batches: int | None = None,
     ) -> concurrent.futures.Future:
         indices, prios = priorities if priorities is not None else (None, None)
-        return self.shards[shard].sample.remote(batch_size, beta_progress, indices, prios).future()
+        if batches is None:
+            return self.shards[shard].sample.remote(batch_size, beta_progress, indices, prios).future()
+        return self.shards[shard].sample.remote(batch_size, beta_progress, indices, prios, batches).future()
 
     def shard_failed(self, exc: BaseException) -> bool:
         """Is ``exc`` a shard that died (Ray restarts it) rather than a bug?"""
@@ -376,6 +409,7 @@ class ApexLearner:
             batch_size=self.cfg.batch_size,
             prefetch=max(2, self.cfg.replay_shards),
             publish_interval=self.cfg.weights_publish_interval,
+            batches_per_request=self.cfg.sample_batches,
         )
         self.loop.publish()
         self._thread: threading.Thread | None = None

@@ -179,18 +179,36 @@ class ReplayShard:
         beta_progress: float | None = None,
         indices: np.ndarray | None = None,
         priorities: np.ndarray | None = None,
-    ) -> dict[str, np.ndarray] | None:
+        batches: int | None = None,
+    ) -> dict[str, np.ndarray] | list[dict[str, np.ndarray]] | None:
         """A sampled batch, or None when the minimum size or the ratio does not allow it yet.
 
-        ``indices`` and ``priorities`` (from the learner's previous batch of this shard) are
+        ``indices`` and ``priorities`` (from the learner's previous batches of this shard) are
         applied first, whatever the answer: one call instead of two per learner update.
+        ``batches=k``: a list of up to k batches (as many as the ratio allows, at least one), or
+        None: one Ray call for k learner updates.
         """
         if indices is not None and priorities is not None:
             self.update_priorities(indices, priorities)
+        if batches is None:
+            return self._sample_one(batch_size, beta_progress)
+        out: list[dict[str, np.ndarray]] = []
+        for _ in range(max(1, int(batches))):
+            batch = self._sample_one(batch_size, beta_progress, count_refusal=not out)
+            if batch is None:
+                break
+            # The buffer reuses its output arrays from one sample to the next: keep a copy.
+            out.append({k: np.array(v) for k, v in batch.items()})
+        return out or None
+
+    def _sample_one(
+        self, batch_size: int, beta_progress: float | None, count_refusal: bool = True
+    ) -> dict[str, np.ndarray] | None:
         if len(self.replay) == 0 or not self.limiter.can_sample(
             self.replay.inserts, self.replay.samples, batch_size
         ):
-            self.refused_samples += 1
+            if count_refusal:
+                self.refused_samples += 1
             return None
         if beta_progress is not None:
             self.replay.set_beta_progress(beta_progress)

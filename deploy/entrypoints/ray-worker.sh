@@ -18,14 +18,22 @@ ensure_token worker
 RAY_HEAD_ADDRESS="${RAY_HEAD_ADDRESS:-127.0.0.1:$RAY_PORT}"
 RAY_WAIT_S="${RAY_WAIT_S:-120}"
 
-deadline=$(( $(date +%s) + RAY_WAIT_S ))
-until "$RAY_BIN" health-check --address "$RAY_HEAD_ADDRESS" >/dev/null 2>&1; do
-    if [ "$(date +%s)" -ge "$deadline" ]; then
-        log "no Ray head answered at $RAY_HEAD_ADDRESS within ${RAY_WAIT_S}s"
-        exit 2
-    fi
-    sleep 2
-done
+python_bin="$(dirname "$RAY_BIN")/python"
+[ -x "$python_bin" ] || python_bin="$(command -v python3)"
+# Wait for the head's node to be registered, not only for its GCS to answer: a head that misses
+# its registration window is started again as a new cluster, and a worker that joined the first
+# one would be refused by the second (WrongClusterID).
+wait_for_head() {
+    local deadline=$(( $(date +%s) + RAY_WAIT_S ))
+    until "$python_bin" -m apex_pong.apex.session wait-nodes "$RAY_HEAD_ADDRESS" 1 --timeout 5 >/dev/null 2>&1; do
+        if [ "$(date +%s)" -ge "$deadline" ]; then
+            log "no registered Ray head at $RAY_HEAD_ADDRESS within ${RAY_WAIT_S}s"
+            exit 2
+        fi
+        sleep 2
+    done
+}
+wait_for_head
 
 # On a busy machine the raylet may miss Ray's fixed 30 s registration window; try again a few
 # times (RAY_JOIN_TRIES) before giving up. SIGTERM/SIGINT stop the node and end the loop.
@@ -58,4 +66,5 @@ while :; do
     fi
     log "ray start exited with $status; trying again ($tries of ${RAY_JOIN_TRIES:-3})"
     sleep 5
+    wait_for_head  # the head may have been started again meanwhile
 done

@@ -103,18 +103,25 @@ class LocalLearnerTransport:
         self.server = server
         self.requests: list[int] = []
         self.priority_updates = 0
+        self.separate_priority_updates = 0
+        self.priorities_sent = 0
         self.published: list[int] = []
 
-    def sample(self, shard, batch_size, beta_progress, priorities=None):
+    def sample(self, shard, batch_size, beta_progress, priorities=None, batches=None):
         self.requests.append(shard)
         if priorities is not None:
             self.priority_updates += 1
-        batch = self.shards[shard].sample(batch_size, beta_progress, *(priorities or (None, None)))
+            self.priorities_sent += len(priorities[0])
+        batch = self.shards[shard].sample(batch_size, beta_progress, *(priorities or (None, None)), batches)
+        if isinstance(batch, list):
+            return _done(batch)
         # Copy: the buffer reuses its output arrays, and Ray would have serialised them by now.
         return _done(None if batch is None else {k: np.array(v) for k, v in batch.items()})
 
     def update_priorities(self, shard, indices, priorities):
         self.priority_updates += 1
+        self.separate_priority_updates += 1
+        self.priorities_sent += len(indices)
         self.shards[shard].update_priorities(indices, priorities)
 
     def publish(self, version, weights):

@@ -224,3 +224,26 @@ def test_a_shard_that_refused_once_is_asked_again(small_cfg):
     assert late.refused_samples >= 1
     asked = transport.requests[10:]
     assert asked.count(1) >= 10 and late.replay.samples > 0, asked
+
+
+def test_several_batches_per_request_share_one_call_and_send_every_priority(small_cfg):
+    """batches_per_request=4: a quarter of the requests for the same updates, no priority update
+    of its own (they ride with the next request, concatenated), and none lost at the end."""
+    shards = [_filled_shard(small_cfg, 500)]
+    transport = LocalLearnerTransport(shards)
+    loop = LearnerLoop(
+        make_learner(small_cfg, (6,), 3), transport, 32, prefetch=2, publish_interval=1000,
+        batches_per_request=4,
+    )
+    loop.run(max_updates=40)
+    assert loop.core.num_updates == 40
+    assert len(transport.requests) <= 40 // 4 + 2  # + the requests still in flight at the end
+    assert transport.priorities_sent == 40 * 32  # every learned batch's priorities went back
+    assert transport.separate_priority_updates <= 1  # only the final flush
+    assert shards[0].replay.tree.total != pytest.approx(500 * (1.0 + small_cfg.priority_eps) ** 0.6)
+    assert loop.stats()["updates_total"] == 40
+
+
+def test_batches_per_request_is_validated(small_cfg):
+    with pytest.raises(ValueError, match="batches_per_request=0 is out of range"):
+        LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([]), 32, batches_per_request=0)

@@ -112,3 +112,24 @@ def test_a_failing_add_is_counted_not_raised_and_the_shard_goes_on(small_cfg):
     st = shard.stats()
     assert st["inserts"] == 10 and st["add_errors"] == 2 and st["add_errors_in_a_row"] == 0
     assert shard.actor_progress(1, 3)["steps"] == 12
+
+
+def test_one_request_for_several_batches_gives_what_the_ratio_allows(small_cfg):
+    """sample(batches=k): up to k separate batches (copies: the buffer reuses its arrays), as many
+    as the rate limiter allows; None (one refusal counted) when it allows none."""
+    cfg = dataclasses.replace(small_cfg, samples_per_insert=2.0, samples_per_insert_tolerance=0.5)
+    shard = ReplayShard(cfg, (6,))
+    rng = np.random.default_rng(0)
+    assert shard.sample(32, batches=4) is None
+    shard.add(_batch(200, rng))
+    # The same head start as above: 6 batches of 32 in all, so 4 then 2, then none.
+    first = shard.sample(32, batches=4)
+    assert isinstance(first, list) and len(first) == 4
+    assert len({id(b["obs"]) for b in first}) == 4 and all(b["obs"].shape == (32, 6) for b in first)
+    assert not all(np.array_equal(first[0]["indices"], b["indices"]) for b in first[1:])
+    second = shard.sample(32, batches=4)
+    assert len(second) == 2
+    refused = shard.stats()["refused_samples"]
+    assert shard.sample(32, batches=4) is None
+    assert shard.stats()["refused_samples"] == refused + 1
+    assert shard.replay.samples == 6 * 32

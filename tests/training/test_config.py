@@ -53,6 +53,8 @@ def test_missing_and_broken_files(tmp_path):
         ("env_preset", "deep-sea", r"env_preset='deep-sea'"),
         ("num_actors", -1, r"num_actors=-1 .*>= 0"),
         ("envs", 0, r"envs=0 .*>= 1"),
+        ("sample_batches", 0, r"sample_batches=0 .*>= 1"),
+        ("sample_batches", 17, r"sample_batches=17 .*\[1, 16\]"),
         ("gamma", 1.5, r"gamma=1.5 .*\[0.0, 1.0\]"),
         ("lr", 0.0, r"lr=0.0 .*> 0"),
         ("refraction_speed", -1.0, r"refraction_speed=-1.0 .*> 0"),
