@@ -251,3 +251,28 @@ def test_cluster_command_is_registered():
         main(["cluster", "--help"])
     assert info.value.code == 0
     assert os.environ.get("PATH")  # unchanged by the tests above (monkeypatch restores it)
+
+
+def test_train_sh_says_what_it_runs_without_a_password(tmp_path):
+    """train.sh prints the command it runs (with the compose settings turned into flags), but a
+    password inside a URL is shown as ***."""
+    import subprocess
+
+    fake = tmp_path / "apex-pong"
+    fake.write_text("#!/bin/sh\necho \"ran: $*\"\n")
+    fake.chmod(0o755)
+    env = {
+        **os.environ,
+        "APEX_BIN": str(fake),
+        "APEX_NUM_ACTORS": "0",
+        "APEX_REDIS_URL": "redis://:s3cret-pw@redis:6379/0",
+        "APEX_TRAIN_ARGS": "--obs state",
+    }
+    script = Path(__file__).resolve().parents[1] / "deploy" / "entrypoints" / "train.sh"
+    out = subprocess.run([str(script), "--seed", "3"], env=env, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    said = out.stderr.strip().splitlines()[-1]
+    assert said.startswith("train.sh: ") and "--num-actors 0" in said and "--obs state" in said
+    assert "--seed 3" in said and "redis://:***@redis:6379/0" in said
+    assert "s3cret-pw" not in out.stderr
+    assert "s3cret-pw" in out.stdout  # the trainer itself gets the real URL

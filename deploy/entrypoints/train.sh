@@ -48,5 +48,7 @@ fi
 # shellcheck disable=SC2206
 extra=(${APEX_TRAIN_ARGS:-})
 
-echo "train.sh: $APEX_BIN ${args[*]} ${extra[*]} $*" >&2
+# The command as run, but a password in a URL (redis://:PASSWORD@host) is shown as ***.
+shown="$APEX_BIN ${args[*]} ${extra[*]} $*"
+echo "train.sh: $(printf '%s' "$shown" | sed -E 's#(://[^:/@[:space:]]*):[^@[:space:]]*@#\1:***@#g')" >&2
 exec "$APEX_BIN" "${args[@]}" "${extra[@]}" "$@"
