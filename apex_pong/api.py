@@ -144,6 +144,10 @@ def check_services(cfg: TrainConfig) -> None:
         from apex_pong.store import RedisStore
 
         RedisStore(cfg.redis_url, "check").close()
+    if cfg.num_actors >= 1 and not cfg.ray_address:
+        from apex_pong.apex.session import ray_temp_dir
+
+        ray_temp_dir()  # a bad APEX_PONG_RAY_TEMP_DIR is refused here, not when Ray starts
     if cfg.num_actors >= 1 and cfg.ray_address:  # last: it joins the cluster (and stays joined)
         from apex_pong.apex.session import check_ray_address
 

@@ -303,9 +303,25 @@ def refresh_ray_token() -> None:
     AuthenticationTokenLoader.instance().reset_cache()
 
 
+TEMP_DIR_ENV = "APEX_PONG_RAY_TEMP_DIR"
+MAX_TEMP_DIR = 48  # Ray adds about 60 bytes of session and socket names; Unix allows ~107
+
+
 def ray_temp_dir() -> str:
-    """A short temp dir for Ray's sockets (Unix socket paths are limited to ~107 bytes)."""
-    return f"/tmp/apex-ray-{os.getuid()}"
+    """The temp dir of a local Ray: ``$APEX_PONG_RAY_TEMP_DIR`` (so that two local runs at once
+    keep apart), else ``/tmp/apex-ray-<uid>``. Short: Unix socket paths are limited to ~107 bytes.
+
+    Raises ValueError when the variable holds a relative path or one too long for Ray's sockets.
+    """
+    chosen = os.environ.get(TEMP_DIR_ENV)
+    if not chosen:
+        return f"/tmp/apex-ray-{os.getuid()}"
+    if not os.path.isabs(chosen) or len(chosen) > MAX_TEMP_DIR:
+        raise ValueError(
+            f"{TEMP_DIR_ENV}={chosen!r} is invalid; allowed: an absolute path of at most "
+            f"{MAX_TEMP_DIR} characters (Ray's socket paths must stay under ~107 bytes)"
+        )
+    return chosen
 
 
 def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:

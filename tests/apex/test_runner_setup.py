@@ -120,3 +120,33 @@ def test_learner_threads_come_from_its_node(torch_threads, node_cpus, actors, ac
 
 def test_loopback_setting_is_the_documented_one():
     assert LOOPBACK_ENV == {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+
+def test_local_ray_temp_dir_comes_from_the_environment(monkeypatch, tmp_path):
+    """APEX_PONG_RAY_TEMP_DIR keeps two local runs' Rays apart; a relative or too long path is a
+    ValueError naming the variable and what is allowed."""
+    import os
+
+    from apex_pong.apex.session import ray_temp_dir
+
+    monkeypatch.delenv("APEX_PONG_RAY_TEMP_DIR", raising=False)
+    assert ray_temp_dir() == f"/tmp/apex-ray-{os.getuid()}"
+    monkeypatch.setenv("APEX_PONG_RAY_TEMP_DIR", "/tmp/apex-ray-second")
+    assert ray_temp_dir() == "/tmp/apex-ray-second"
+    for bad in ("relative/dir", "/tmp/" + "x" * 60):
+        monkeypatch.setenv("APEX_PONG_RAY_TEMP_DIR", bad)
+        with pytest.raises(ValueError, match=r"APEX_PONG_RAY_TEMP_DIR=.*allowed: an absolute path of"):
+            ray_temp_dir()
+
+
+def test_cli_refuses_a_bad_ray_temp_dir_with_one_line_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    from apex_pong.cli import main
+
+    monkeypatch.setenv("APEX_PONG_RAY_TEMP_DIR", "relative/dir")
+    run_dir = tmp_path / "run"
+    argv = ["train", "--num-actors", "1", "--env-steps", "100", "--run-dir", str(run_dir)]
+    code = main([*argv, "--metrics-port", "0"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "APEX_PONG_RAY_TEMP_DIR='relative/dir' is invalid" in err[0], err
+    assert not run_dir.exists()
