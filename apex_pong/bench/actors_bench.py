@@ -138,6 +138,7 @@ class _Bench:
         marks: dict[str, Any] = {}
         first: dict[int, tuple[int, int]] = {}  # (transitions, batches) sent, cumulative
         last: dict[int, tuple[int, int]] = {}
+        before: dict[int, tuple[int, int]] = {}
         targets: list[int] = []
         while True:
             now = time.perf_counter()
@@ -151,12 +152,16 @@ class _Bench:
             for ref in ready:
                 i = refs.pop(ref)
                 res = ray.get(ref)
+                if window is None:  # warm-up: where each actor's counters stood before the window
+                    before[i] = (res["transitions_sent"], res["batches_sent"])
                 if window is not None:
                     steps += res["steps"]
                     for key, acc in timers.items():
                         acc[i] += res.get(key, 0.0)
                     sent = (res["transitions_sent"], res["batches_sent"])
-                    first.setdefault(i, sent)
+                    # From the last warm-up result (or the actor's start): one slow chunk in the
+                    # window still counts its calls.
+                    first.setdefault(i, before.get(i, (0, 0)))
                     last[i] = sent
                     targets.append(res["batch_target"])
                 refs[actors[i].run_chunk.remote(chunk)] = i
