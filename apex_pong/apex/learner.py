@@ -201,7 +201,7 @@ class LearnerLoop:
         start_updates = self.core.num_updates
         deadline = None if timeout_s is None else time.perf_counter() + timeout_s
         while not self.stop_event.is_set():
-            if max_updates is not None and self.core.num_updates - start_updates >= max_updates:
+            if self._done(max_updates, start_updates):
                 break
             if deadline is not None and time.perf_counter() > deadline:
                 break

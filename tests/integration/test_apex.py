@@ -695,15 +695,17 @@ LEARNING_SETTINGS = {
 }
 
 
+def _fresh_driver(code: str, home: Path, timeout_s: float) -> subprocess.CompletedProcess:
+    """``code`` in a new Python process with no Ray token settings and ``HOME`` at ``home``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    env["HOME"] = str(home)
+    argv = [sys.executable, "-c", code]
+    return subprocess.run(argv, env=env, capture_output=True, text=True, timeout=timeout_s)
+
+
 @pytest.mark.integration
 def test_local_ray_writes_nothing_into_home(tmp_path):
     """A local run keeps token auth on without writing ~/.ray/auth_token (a per-run token in env)."""
-    import os
-    import subprocess
-    import sys
-
-    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
-    env["HOME"] = str(tmp_path)
     code = (
         "import ray\n"
         "from apex_pong.apex.runner import start_ray\n"
@@ -712,7 +714,7 @@ def test_local_ray_writes_nothing_into_home(tmp_path):
         "print(ray.get(ray.remote(lambda: 7).remote()))\n"
         "ray.shutdown()\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    proc = _fresh_driver(code, tmp_path, timeout_s=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "7"
     assert not (tmp_path / ".ray").exists()
@@ -723,12 +725,6 @@ def test_second_local_ray_after_the_token_changed_is_joined(tmp_path):
     """A process that changed RAY_AUTH_TOKEN between two local runs (a notebook; a test that set
     and restored it) starts its second Ray with the new token and presents that one, not the
     token Ray cached at the first run (CI once failed 25 tests on this AuthenticationError)."""
-    import os
-    import subprocess
-    import sys
-
-    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
-    env["HOME"] = str(tmp_path)
     code = (
         "import os, secrets, ray\n"
         "from apex_pong.apex.session import start_ray, stop_ray\n"
@@ -740,7 +736,7 @@ def test_second_local_ray_after_the_token_changed_is_joined(tmp_path):
         "print(ray.get(ray.remote(lambda: 7).remote()))\n"
         "stop_ray()\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=240)
+    proc = _fresh_driver(code, tmp_path, timeout_s=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip().splitlines()[-1] == "7"
 
