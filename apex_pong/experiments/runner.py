@@ -774,10 +774,10 @@ def run_experiment(exp: Experiment, log: Callable[[str], None] | None = None) ->
         if jobs > 1:
             sequential = [c for c in order if all(s.num_actors == 0 for s in c)]
             todo = [c for c in sequential if any(run_state(s) != "done" for s in c)]
-            if len(todo) > 1:
+            if len(todo) > 1:  # one alone trains in this process, in order, like the rest
                 log(f"training {len(todo)} sequential run(s), {min(jobs, len(todo))} at a time")
                 _run_sequential_in_parallel(exp, todo, min(jobs, len(todo)), log)
-            order = [c for c in order if c not in todo]
+                order = [c for c in order if c not in todo]
         for spec in (s for c in order for s in c):
             if spec.num_actors >= 1 and not asked_ray and run_state(spec) != "done":
                 # Once, at the first distributed run that trains: later runs join it.

@@ -183,6 +183,35 @@ def test_fig7_chains_each_fine_tuning_after_its_own_pretraining_and_jobs_is_not_
         assert ft.overrides["init_from"] == str(pre.path)
         assert (pre.algorithm, pre.seed) == (ft.algorithm, ft.seed)
     assert all(len(c) == 1 for c in chains(make_experiment("fig4", "/tmp/x", "short", seeds=2).plan()))
-    assert make_experiment("fig4", "/tmp/x", "short", jobs=1).identity() == make_experiment(
-        "fig4", "/tmp/x", "short", jobs=4
-    ).identity()  # a folder started with --jobs 1 goes on with --jobs 4
+    assert (
+        make_experiment("fig4", "/tmp/x", "short", jobs=1).identity()
+        == make_experiment("fig4", "/tmp/x", "short", jobs=4).identity()
+    )  # a folder started with --jobs 1 goes on with --jobs 4
+
+
+@pytest.mark.parametrize("jobs", [1, 2, 4])
+def test_every_planned_run_is_trained_whatever_the_jobs(tmp_path, monkeypatch, jobs):
+    """One sequential run beside distributed ones (fig5 with one seed, scaling 0,2) must still
+    train: with jobs > 1 a lone sequential run trains in this process, not nowhere."""
+    from apex_pong.apex import session
+    from apex_pong.experiments import runner
+
+    trained = []
+    monkeypatch.setattr(runner, "execute", lambda spec, log: trained.append(spec.path.name) or {})
+    monkeypatch.setattr(runner, "write_outputs", lambda exp, specs, log, **kw: {})
+    monkeypatch.setattr(session, "start_ray", lambda address=None: False)
+    monkeypatch.setattr(
+        runner,
+        "_run_sequential_in_parallel",
+        lambda exp, todo, n, log: trained.extend(s.path.name for c in todo for s in c),
+    )
+    for exp in (
+        make_experiment("fig5", tmp_path, "smoke", seeds=1, algos=("dqn", "apex-noisy"), jobs=jobs),
+        make_experiment(
+            "scaling", tmp_path, "smoke", seeds=1, actor_counts=(0, 2), algos=("apex-noisy",), jobs=jobs
+        ),
+        make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn", "noisy", "apex-dqn"), jobs=jobs),
+    ):
+        trained.clear()
+        runner.run_experiment(exp, log=lambda m: None)
+        assert sorted(trained) == sorted(s.path.name for s in exp.plan()), exp.name
