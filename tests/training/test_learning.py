@@ -1,8 +1,11 @@
 """Learning tests: a fixed env-step budget and seed must beat the scripted opponent.
 
-Both the paper's sequential baselines ("DQN" and "Noisy") train on state observations of the
-baseline medium; the greedy evaluation after the budget must win on average (mean reward > 0)
-and lie far above a random policy evaluated on the same games.
+The sequential DQN baseline trains on state observations of the baseline medium; the greedy
+evaluation after the budget must win on average (mean reward > 0) and lie far above a random
+policy evaluated on the same games. Noisy-net learning is checked distributed
+(``tests/integration/test_apex.py::test_distributed_noisy_net_beats_the_scripted_opponent``: the
+same learner core and policy, fed by two Ray actors); a sequential noisy run of this budget took
+another 3-6 minutes of CI for the same learner code.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ def random_policy_mean(episodes: int, seed: int) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("algo", "budget"), [("dqn", 60_000), ("noisy", 60_000)])
+@pytest.mark.parametrize(("algo", "budget"), [("dqn", 60_000)])
 def test_sequential_agent_beats_the_opponent(tmp_path, capsys, algo, budget):
     run_dir = tmp_path / algo
     args = [
