@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line
+from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line, start_failure
 from apex_pong.config import TrainConfig
 from apex_pong.training.records import checkpoint_payload, run_summary
 from apex_pong.training.rundir import RunDir, save_checkpoint
@@ -210,9 +210,7 @@ class _Runner:
         try:
             ray.get([s.ping.remote() for s in self.shards] + [self.learner.ping.remote()], timeout=300)
         except Exception as exc:
-            raise RunFailed(
-                f"the learner or a replay shard did not start: {str(exc).splitlines()[0]}"
-            ) from None
+            raise RunFailed(start_failure(exc)) from None
 
     # ------------------------------------------------------------------ checkpoints
     def _fetch_learner_state(self, timeout_s: float = 60.0) -> bool:

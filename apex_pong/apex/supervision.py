@@ -20,12 +20,13 @@ to replay are counted, the rest is handed out again.
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["MAX_FAILURES_IN_A_ROW", "ActorSlot", "RunFailed", "Supervisor", "first_line"]
+__all__ = ["MAX_FAILURES_IN_A_ROW", "ActorSlot", "RunFailed", "Supervisor", "first_line", "start_failure"]
 
 MAX_FAILURES_IN_A_ROW = 20  # an actor that never finishes a chunk again is given up on
 
@@ -42,6 +43,18 @@ def first_line(exc: BaseException) -> str:
         if not line.startswith(("File ", "Traceback", "^", "~")):
             return line[:300]
     return type(exc).__name__
+
+
+_STARTED = {"ApexLearner": "the learner", "ReplayShardActor": "a replay shard"}
+
+
+def start_failure(exc: BaseException) -> str:
+    """Why the learner or a replay shard did not start, in one line: which of them (from the
+    ``ray::...:Class.__init__()`` header of Ray's error) and the error its ``__init__`` raised
+    (the last line of the traceback Ray carries), not the header alone."""
+    m = re.search(r"ray::(?:\S*:)?(\w+)\.__init__\(\)", str(exc))
+    who = _STARTED.get(m.group(1), m.group(1)) if m else "the learner or a replay shard"
+    return f"{who} did not start: {first_line(exc)}"
 
 
 @dataclass

@@ -150,3 +150,30 @@ def test_cli_refuses_a_bad_ray_temp_dir_with_one_line_and_writes_nothing(tmp_pat
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "APEX_PONG_RAY_TEMP_DIR='relative/dir' is invalid" in err[0], err
     assert not run_dir.exists()
+
+
+# What Ray 2.x says when an actor's __init__ raised (ray.exceptions.ActorDiedError, as printed).
+_CREATION_ERROR = (
+    "The actor died because of an error raised in its creation task, "
+    "\x1b[36mray::apex-pong/compose-test/{name}:{cls}.__init__()\x1b[39m (pid=708, ip=172.18.0.3, "
+    "actor_id=d6501bc8c95c114e9f4299be01000000, repr=<apex_pong.apex.learner.{cls} object at 0x7f07>)\n"
+    "           ^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^\n"
+    '  File "/app/apex_pong/apex/learner.py", line 99, in __init__\n'
+    "ValueError: torch_threads=3 is out of range; allowed: 1-2\n"
+)
+
+
+@pytest.mark.parametrize(
+    ("name", "cls", "who"),
+    [("learner", "ApexLearner", "the learner"), ("replay-0", "ReplayShardActor", "a replay shard")],
+)
+def test_a_learner_or_shard_that_did_not_start_says_which_and_why(name, cls, who):
+    """The run's one error line names the actor and the error its __init__ raised, not only
+    Ray's header (what a failed `cluster up` printed before: no cause at all)."""
+    from apex_pong.apex.supervision import start_failure
+
+    line = start_failure(RuntimeError(_CREATION_ERROR.format(name=name, cls=cls)))
+    assert line == f"{who} did not start: ValueError: torch_threads=3 is out of range; allowed: 1-2"
+    assert start_failure(TimeoutError("Get timed out: some object(s) not ready.")) == (
+        "the learner or a replay shard did not start: Get timed out: some object(s) not ready."
+    )
