@@ -21,7 +21,7 @@
 #   4. `docker import` the root (docs, man pages and translations left out).
 # Only the runtime dependencies are installed: pyproject's list less the ones used only by the
 # experiments' plots and statistics (EXCLUDE), and torch without its compiler-only ones
-# (sympy, networkx: torch.compile is not used). Needs root (debootstrap, chroot).
+# (networkx, jinja2: torch.compile is not used). Needs root (debootstrap, chroot).
 #
 # Settings (environment):
 #   DEBIAN_MIRROR   the mirror debootstrap uses (default: the first of this machine's apt sources)
@@ -87,9 +87,11 @@ for dep in deps:
     if name not in skip:
         print(dep)
 PY
-# torch without sympy/networkx/jinja2/setuptools (only torch.compile and its tools use them).
-torch_reqs="torch==$TORCH_VERSION filelock fsspec typing-extensions"
-stamp="$(cat "$reqs" | sha256sum | cut -c1-16)-$TORCH_VERSION-$IMAGE_PYTHON"
+# torch without networkx/jinja2/setuptools (only torch.compile and its tools use them); sympy
+# (and its mpmath) stay: torch.optim's Optimizer imports torch._dynamo, which imports sympy, so a
+# learner without it fails in its __init__ ("No module named 'sympy'").
+torch_reqs="torch==$TORCH_VERSION filelock fsspec typing-extensions sympy mpmath"
+stamp="$( { cat "$reqs"; echo "$torch_reqs"; } | sha256sum | cut -c1-16)-$TORCH_VERSION-$IMAGE_PYTHON"
 
 # 1. The Debian root (redis and prometheus from Debian's packages), in the background.
 debootstrap_pid=""
@@ -196,6 +198,11 @@ import apex_pong.cli, apex_pong.apex.runner, apex_pong.apex.actor, apex_pong.ape
 import apex_pong.apex.replay_actor, apex_pong.apex.session, apex_pong.telemetry.panel_check
 import apex_pong.store.redis_store
 ' >"$cache/warmup.log" 2>&1 || { tail -n 20 "$cache/warmup.log" >&2; exit 1; }
+# And one real learner path (Adam, the fused update, noisy layers) in the image: a dependency that
+# torch imports only when it trains is missed by the imports above.
+log "check: learner updates in the image"
+in_root /venv/bin/apex-pong bench learner --obs state --batch-size 32 --noisy --dueling --threads 1 \
+    --seconds 0.2 --rounds 1 --json >>"$cache/warmup.log" 2>&1 || { tail -n 20 "$cache/warmup.log" >&2; exit 1; }
 mkdir -p "$root/app/deploy" "$root/app/runs" "$root/tmp/ray" "$root/data" "$root/prometheus"
 cp -r "$repo/deploy/entrypoints" "$root/app/deploy/entrypoints"
 chmod +x "$root/app/deploy/entrypoints/"*.sh
