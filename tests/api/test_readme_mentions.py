@@ -25,7 +25,7 @@ def test_readme_keeps_the_setup_commands_and_what_a_newcomer_needs():
     for needed in NEEDED:
         assert needed in text, needed
     tests = text.split("\n## Tests\n", 1)[1]
-    assert tests.index('-m "not slow and not integration" tests') < tests.index('-m "not compose" tests')
+    assert tests.index('-m "not slow and not integration" tests') < tests.index("python -m pytest tests ")
 
 
 def test_no_file_outside_the_repository_is_named():

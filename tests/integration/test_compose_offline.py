@@ -29,10 +29,10 @@ from pathlib import Path
 import pytest
 
 # A cold image build (debootstrap, wheelhouse, install) runs inside the session fixture: on a
-# machine loaded by other work debootstrap alone was seen taking 12 minutes, so the limit is wide.
-# Not yet in the CI command (`-m "not compose"`): on this 2-core machine Ray's head missed its fixed
-# 30 s node registration in every run here (docs/cluster.md); run it with `pytest -m compose`.
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.compose, pytest.mark.timeout(2700)]
+# machine loaded by other work debootstrap alone was seen taking 12 minutes, so the limit is wide
+# (20 minutes). In the CI command (the whole suite): 5.7 minutes cold on 2 cores (the images 2.9,
+# the cluster's run 2.5).
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.compose, pytest.mark.timeout(1200)]
 
 ROOT = Path(__file__).resolve().parents[2]
 OFFLINE = ROOT / "deploy" / "offline"
