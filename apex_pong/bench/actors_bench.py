@@ -154,7 +154,7 @@ class _Bench:
                 res = ray.get(ref)
                 if window is None:  # warm-up: where each actor's counters stood before the window
                     before[i] = (res["transitions_sent"], res["batches_sent"])
-                if window is not None:
+                else:
                     steps += res["steps"]
                     for key, acc in timers.items():
                         acc[i] += res.get(key, 0.0)
