@@ -3,9 +3,8 @@
 - `start_prometheus`: a factory; ``start_prometheus(config_text)`` runs the ``prometheus`` binary
   from PATH with that config and a tmp TSDB and returns a `Service` once ``/-/ready`` answers.
 - `redis_url`: a private ``redis-server`` (no persistence) for one test; yields its URL.
-- `metrics_source`: the run whose exporter Prometheus scrapes in test_prometheus.py. Today a
-  stand-in that feeds a `Metrics` exporter with realistic values from a thread; to test against
-  a real short training run instead, replace only this fixture's body (see its docstring).
+- `metrics_source`: the run whose exporter Prometheus scrapes in test_prometheus.py: a real
+  distributed noisy-net training run (`apex-pong train`, two Ray actors) kept going for the module.
 
 A missing binary skips with the reason; under APEX_PONG_STRICT=1 (CI) a skip is a failure.
 """
@@ -245,6 +244,7 @@ def metrics_source(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Metrics
         sys.executable, "-m", "apex_pong.cli", "train", "--algo", "noisy", "--obs", "state",
         "--num-actors", "2", "--envs", "8", "--env-steps", "50000000", "--learning-starts", "500",
         "--points-to-win", "3", "--eval-episodes", "1", "--metrics-port", str(port),
+        "--weight-sync-interval", "100",  # pulls every few seconds even when actors are throttled
         "--run-dir", str(run_dir), "--no-progress",
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
