@@ -99,29 +99,140 @@ def _forward(
     return a.add_(torch.addmm(value.b, h, value.w.t())).sub_(mean)  # (V + A) - mean A
 
 
-def _write_grads(layer: nn.Module, used: _Weights, dz: torch.Tensor, h: torch.Tensor) -> None:
-    """dloss/dparams of one layer from the gradient ``dz`` at its output and its input ``h``."""
+class _FlatMLP:
+    """The linear layers of one MLP QNetwork with their parameters in one flat buffer.
+
+    On a small MLP an update's time is mostly per-op overhead, and a noisy net has twice the
+    parameter tensors of a plain one plus a weight to build per layer: here every parameter is a
+    view into ``param`` (plain nets: each layer's weight and bias in order; noisy nets: the same
+    layout twice, all ``mu`` then all ``sigma``), so a noisy net's weights are built in one
+    ``addcmul`` over the whole network (after one ``outer`` per layer into ``noise``, whose bias
+    parts are the layers' own ``eps_out`` buffers), its sigma gradients are one ``mul``, and the
+    gradient norm, the clip and Adam each run once over one tensor instead of once per parameter.
+
+    The module keeps working as before (its parameters are still ``nn.Parameter``, ``state_dict``
+    and ``load_state_dict`` copy values). Anything that replaces a parameter tensor (``.to()`` to
+    another device, assigning ``.data``) breaks the layout; :meth:`valid` notices and the caller
+    builds a new one. One network has one layout (:func:`_flat_of`), shared by its users.
+    """
+
+    def __init__(self, net: nn.Module) -> None:
+        self.net = net
+        self.linears = [*_plain_linears(net.torso), *_head_linears(net.head)]
+        kinds = {type(m) for m in self.linears}
+        if kinds not in ({nn.Linear}, {NoisyLinear}):
+            raise ValueError(
+                f"layers of types {sorted(k.__name__ for k in kinds)}; allowed: all plain or all noisy"
+            )
+        self.noisy = kinds == {NoisyLinear}
+        first = self.linears[0].weight_mu if self.noisy else self.linears[0].weight
+        sizes = [m.out_features * m.in_features + m.out_features for m in self.linears]
+        self.size = total = sum(sizes)
+        opts = {"dtype": first.dtype, "device": first.device}
+        self.param = torch.empty(2 * total if self.noisy else total, **opts)
+        self.mu = self.param[:total]
+        self.sigma = self.param[total:] if self.noisy else None
+        self.noise = torch.empty(total, **opts) if self.noisy else None
+        self.built = torch.empty(total, **opts) if self.noisy else None
+        self.grad: torch.Tensor | None = None  # set by the update that trains this network
+        self._homes: list[tuple[nn.Parameter, torch.Tensor]] = []
+        self._eps_out: list[torch.Tensor] = []
+        train, mean = [], []
+        off = 0
+        for m, size in zip(self.linears, sizes):
+            q, p = m.out_features, m.in_features
+            w_at, b_at = slice(off, off + q * p), slice(off + q * p, off + size)
+            if self.noisy:
+                for tensor, region in ((m.weight_mu, self.mu), (m.weight_sigma, self.sigma)):
+                    self._home(tensor, region[w_at].view(q, p))
+                for tensor, region in ((m.bias_mu, self.mu), (m.bias_sigma, self.sigma)):
+                    self._home(tensor, region[b_at])
+                eps_out = self.noise[b_at]
+                eps_out.copy_(m.eps_out)
+                m.eps_out = eps_out  # the bias noise is eps_out itself: no copy per update
+                self._eps_out.append(eps_out)
+                train.append(
+                    _Weights(self.built[w_at].view(q, p), self.built[b_at], self.noise[w_at].view(q, p))
+                )
+                mean.append(_Weights(m.weight_mu, m.bias_mu, None))
+            else:
+                self._home(m.weight, self.mu[w_at].view(q, p))
+                self._home(m.bias, self.mu[b_at])
+                train.append(_Weights(m.weight, m.bias, None))
+            off += size
+        self._train = train
+        self._mean = mean or train
+        self._n_torso = len(self.linears) - len(_head_linears(net.head))
+        net.__dict__.pop("_noisy_buffers", None)  # reset_noise looks the (new) eps_out buffers up again
+
+    def _home(self, p: nn.Parameter, view: torch.Tensor) -> None:
+        with torch.no_grad():
+            view.copy_(p)
+        p.data = view
+        self._homes.append((p, view))
+
+    def valid(self) -> bool:
+        """Whether every parameter (and noise buffer) still lives in this layout."""
+        if any(p.data_ptr() != v.data_ptr() for p, v in self._homes):
+            return False
+        return all(m.eps_out is e for m, e in zip(self.linears, self._eps_out))
+
+    def view_like(self, buffer: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """The part of ``buffer`` (laid out like ``param``) that corresponds to parameter ``p``."""
+        start = (p.data_ptr() - self.param.data_ptr()) // self.param.element_size()
+        return buffer[start : start + p.numel()].view(p.shape)
+
+    def weights(self) -> tuple[list[_Weights], list[_Weights]]:
+        """The (torso, head) weights the forward pass uses: a noisy net in train mode builds
+        ``mu + sigma * noise`` for all layers with the current noise, else the parameters."""
+        if self.noisy and self.linears[0].training:
+            for m, used in zip(self.linears, self._train):
+                torch.outer(m.eps_out, m.eps_in, out=used.noise)
+            torch.addcmul(self.mu, self.sigma, self.noise, out=self.built)
+            used = self._train
+        else:
+            used = self._mean
+        return used[: self._n_torso], used[self._n_torso :]
+
+
+def _flat_of(net: nn.Module) -> _FlatMLP | None:
+    """``net``'s flat layout (made on first use, remade when it was broken), or None when the
+    network's layers are a mix of plain and noisy ones."""
+    flat = net.__dict__.get("_flat_mlp")
+    if flat is False:
+        return None
+    if flat is not None and flat.valid():
+        return flat
+    try:
+        flat = _FlatMLP(net)
+    except ValueError:
+        net.__dict__["_flat_mlp"] = False
+        return None
+    net.__dict__["_flat_mlp"] = flat
+    return flat
+
+
+def _write_grads(layer: nn.Module, dz: torch.Tensor, h: torch.Tensor) -> None:
+    """dloss/dparams of one layer's weight and bias (noisy: their ``mu``) from the gradient ``dz``
+    at its output and its input ``h``: dW = dz^T h, db = sum_i dz."""
     if type(layer) is nn.Linear:
         torch.mm(dz.t(), h, out=layer.weight.grad)
         torch.sum(dz, 0, out=layer.bias.grad)
         return
     torch.mm(dz.t(), h, out=layer.weight_mu.grad)
     torch.sum(dz, 0, out=layer.bias_mu.grad)
-    if used.noise is None:  # eval mode: mu only, sigma gets no gradient
-        layer.weight_sigma.grad.zero_()
-        layer.bias_sigma.grad.zero_()
-        return
-    # W = mu + sigma * noise: dsigma = dW * noise; b = mu_b + sigma_b * eps_out likewise.
-    torch.mul(layer.weight_mu.grad, used.noise, out=layer.weight_sigma.grad)
-    torch.mul(layer.bias_mu.grad, layer.eps_out, out=layer.bias_sigma.grad)
 
 
 def plain_mlp_q(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """``net(x)`` for a network :meth:`FusedMLPUpdate.supports`, without the module calls
     (half the time of a K = 8 acting forward). No gradient is recorded."""
     with torch.no_grad():
-        layers = [_weights(m) for m in _plain_linears(net.torso)]
-        head = [_weights(m) for m in _head_linears(net.head)]
+        flat = _flat_of(net)
+        if flat is not None:
+            layers, head = flat.weights()
+        else:
+            layers = [_weights(m) for m in _plain_linears(net.torso)]
+            head = [_weights(m) for m in _head_linears(net.head)]
         return _forward(layers, head, x.float(), None)
 
 
@@ -134,6 +245,8 @@ class FusedMLPUpdate:
         grad_clip: max global gradient norm.
         huber_delta: Huber threshold.
         double: double-Q targets (False: the max target).
+
+    Both networks' parameters move into flat buffers (:class:`_FlatMLP`) on first use.
     """
 
     def __init__(
@@ -147,20 +260,20 @@ class FusedMLPUpdate:
     ) -> None:
         if not self.supports(online):
             raise ValueError("online is not an MLP QNetwork; allowed: state obs, linear or noisy layers")
+        self.online, self.target = online, target
         self.online_layers = _plain_linears(online.torso)
-        self.target_layers = _plain_linears(target.torso)
         self.online_head = _head_linears(online.head)
-        self.target_head = _head_linears(target.head)
         self.dueling = len(self.online_head) == 2
         self.optimizer = optimizer
         self.grad_clip = float(grad_clip)
         self.huber_delta = float(huber_delta)
         self.double = bool(double)
         self.params = [p for p in online.parameters()]
-        # Gradients live in fixed buffers (``p.grad``) that the backward pass overwrites.
-        for p in self.params:
-            p.grad = torch.zeros_like(p)
-        self.grads = [p.grad for p in self.params]
+        self._flat: _FlatMLP | None = None
+        self._grads: list[torch.Tensor] = []
+        self._adam_views: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._adam_flat: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._layout()
         self._kernel = getattr(torch, "_fused_adam_", None)
         group = optimizer.param_groups[0] if len(optimizer.param_groups) == 1 else {}
         if not (
@@ -174,10 +287,34 @@ class FusedMLPUpdate:
 
     @staticmethod
     def supports(net: nn.Module) -> bool:
-        """Whether ``net`` is an MLP QNetwork (linear or noisy layers) this path can train."""
+        """Whether ``net`` is an MLP QNetwork (all linear or all noisy layers) this path can train."""
         if getattr(net, "pixels", True) or not hasattr(net, "torso") or not hasattr(net, "head"):
             return False
-        return _plain_linears(net.torso) is not None and _head_linears(net.head) is not None
+        torso, head = _plain_linears(net.torso), _head_linears(net.head)
+        if torso is None or head is None:
+            return False
+        kinds = {type(m) for m in (*torso, *head)}
+        return len(kinds) == 1 and sum(p.numel() for p in net.parameters()) == sum(
+            p.numel() for m in (*torso, *head) for p in m.parameters()
+        )
+
+    def _layout(self) -> _FlatMLP:
+        """The online network's flat layout with its gradient buffer in place (remade if either
+        was replaced: ``.to()``, ``zero_grad(set_to_none=True)``, a loaded optimizer state)."""
+        flat = _flat_of(self.online)
+        assert flat is not None  # supports() admits uniform layers only
+        if (
+            flat is not self._flat
+            or flat.grad is None
+            or any(p.grad is not g for p, g in zip(self.params, self._grads))
+        ):
+            flat.grad = torch.zeros_like(flat.param)
+            self._grads = [flat.view_like(flat.grad, p) for p in self.params]
+            for p, g in zip(self.params, self._grads):
+                p.grad = g
+            self._flat = flat
+            self._adam_flat = None
+        return flat
 
     # ------------------------------------------------------------------ the update
     @torch.no_grad()
@@ -186,16 +323,16 @@ class FusedMLPUpdate:
 
         Returns ``(loss, q_mean, grad_norm, td_abs)`` as tensors, like the autograd path.
         """
+        flat = self._layout()
+        target_flat = _flat_of(self.target)
         obs, next_obs = t["obs"].float(), t["next_obs"].float()
         n = obs.shape[0]
         action = t["action"].long().view(-1, 1)
         x = torch.cat([obs, next_obs]) if self.double else obs
         acts: list[torch.Tensor] = [x]
-        # Noisy layers: this batch's weights, built once and used forward and backward.
-        online = [_weights(m) for m in self.online_layers]
-        online_head = [_weights(m) for m in self.online_head]
-        target = [_weights(m) for m in self.target_layers]
-        target_head = [_weights(m) for m in self.target_head]
+        # Noisy layers: this batch's weights, built once (one op per network) and used forward and backward.
+        online, online_head = flat.weights()
+        target, target_head = target_flat.weights()
         q_all = _forward(online, online_head, x, acts)
         q_next_target = _forward(target, target_head, next_obs, None)
         if self.double:
@@ -219,51 +356,65 @@ class FusedMLPUpdate:
         loss = per_sample.mean()
         dq = torch.zeros_like(q).scatter_(1, action, g_qsa.view(-1, 1))
         self._backward(dq, [a[:n] for a in acts], online, online_head)
-        norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(self.grads)))
-        torch._foreach_mul_(self.grads, torch.clamp(self.grad_clip / (norm + 1e-6), max=1.0))
-        self._adam()
+        if flat.noisy:
+            # W = mu + sigma * noise, b = mu_b + sigma_b * eps_out: dsigma = dmu * noise, all at once.
+            g_mu, g_sigma = flat.grad[: flat.size], flat.grad[flat.size :]
+            if online[0].noise is None:  # eval mode: mu only, sigma gets no gradient
+                g_sigma.zero_()
+            else:
+                torch.mul(g_mu, flat.noise, out=g_sigma)
+        norm = torch.linalg.vector_norm(flat.grad)
+        flat.grad.mul_(torch.clamp(self.grad_clip / (norm + 1e-6), max=1.0))
+        self._adam(flat)
         return loss, q_sa.mean(), norm, td_abs
 
     def _backward(
         self, dq: torch.Tensor, acts: list[torch.Tensor], used: list[_Weights], used_head: list[_Weights]
     ) -> None:
         """Write dloss/dparams into the ``p.grad`` buffers (``acts``: layer inputs and outputs;
-        ``used``: the weights the forward pass used)."""
+        ``used``: the weights the forward pass used); noisy layers' sigma gradients are left to
+        the caller."""
         h = acts[-1]
         if self.dueling:
             (value, advantage), (v_used, a_used) = self.online_head, used_head
             dv = dq.sum(dim=1, keepdim=True)
             da = dq - dq.mean(dim=1, keepdim=True)
-            _write_grads(value, v_used, dv, h)
-            _write_grads(advantage, a_used, da, h)
+            _write_grads(value, dv, h)
+            _write_grads(advantage, da, h)
             dh = torch.addmm(torch.mm(da, a_used.w), dv, v_used.w)
         else:
-            _write_grads(self.online_head[0], used_head[0], dq, h)
+            _write_grads(self.online_head[0], dq, h)
             dh = torch.mm(dq, used_head[0].w)
         for i in range(len(self.online_layers) - 1, -1, -1):
             dh = dh.mul_(acts[i + 1] > 0)  # through the ReLU after layer i
-            _write_grads(self.online_layers[i], used[i], dh, acts[i])
+            _write_grads(self.online_layers[i], dh, acts[i])
             if i:
                 dh = torch.mm(dh, used[i].w)
 
-    def _adam(self) -> None:
+    def _adam(self, flat: _FlatMLP) -> None:
         opt = self.optimizer
         state = [opt.state.get(p) for p in self.params]
         if self._kernel is None or not all(s and "exp_avg" in s for s in state):
             opt.step()  # the first step creates the state; elsewhere the fallback
             return
+        if self._adam_flat is None or any(
+            s["exp_avg"] is not m or s["exp_avg_sq"] is not v for s, (m, v) in zip(state, self._adam_views)
+        ):
+            self._home_adam_state(flat, state)
         group: dict[str, Any] = opt.param_groups[0]
         steps = [s["step"] for s in state]
         beta1, beta2 = group["betas"]
+        exp_avg, exp_avg_sq = self._adam_flat
         try:
             torch._foreach_add_(steps, 1)
+            # Every parameter has taken the same steps: one step count serves the whole buffer.
             self._kernel(
-                self.params,
-                self.grads,
-                [s["exp_avg"] for s in state],
-                [s["exp_avg_sq"] for s in state],
+                [flat.param],
+                [flat.grad],
+                [exp_avg],
+                [exp_avg_sq],
                 [],
-                steps,
+                steps[:1],
                 amsgrad=False,
                 lr=float(group["lr"]),
                 beta1=float(beta1),
@@ -276,3 +427,20 @@ class FusedMLPUpdate:
             torch._foreach_sub_(steps, 1)
             self._kernel = None
             opt.step()
+
+    def _home_adam_state(self, flat: _FlatMLP, state: list[dict[str, Any]]) -> None:
+        """Move Adam's moments into buffers laid out like the parameters (the optimizer keeps
+        them, as views, under its usual keys, so its state_dict is unchanged)."""
+        steps = {float(s["step"]) for s in state}
+        if len(steps) != 1:
+            raise RuntimeError(f"Adam states at different steps {sorted(steps)}; the flat update needs one")
+        exp_avg, exp_avg_sq = torch.zeros_like(flat.param), torch.zeros_like(flat.param)
+        views = []
+        for p, s in zip(self.params, state):
+            m, v = flat.view_like(exp_avg, p), flat.view_like(exp_avg_sq, p)
+            m.copy_(s["exp_avg"])
+            v.copy_(s["exp_avg_sq"])
+            s["exp_avg"], s["exp_avg_sq"] = m, v
+            views.append((m, v))
+        self._adam_views = views
+        self._adam_flat = (exp_avg, exp_avg_sq)

@@ -122,7 +122,11 @@ def reset_noise(module: nn.Module, generator: torch.Generator | None = None) -> 
     layers, buffers, sizes = cached
     if not buffers:
         return
-    if buffers[0] is not layers[0].eps_in:  # .to() replaced the buffers: look them up again
+    # .to() (or a flat layout, fused_mlp._FlatMLP) replaced buffers: look them up again.
+    if any(
+        m.eps_in is not b_in or m.eps_out is not b_out
+        for m, b_in, b_out in zip(layers, buffers[0::2], buffers[1::2])
+    ):
         module.__dict__.pop("_noisy_buffers")
         reset_noise(module, generator)
         return
@@ -131,7 +135,6 @@ def reset_noise(module: nn.Module, generator: torch.Generator | None = None) -> 
         sign = flat.sign()
         flat.abs_().sqrt_().mul_(sign)
         torch._foreach_copy_(buffers, list(flat.split(sizes)))
-
 
 
 def noisy_sigma_mean(module: nn.Module) -> float | None:

@@ -59,15 +59,20 @@ def test_ten_updates_match_autograd(noisy, dueling, double_q, weights):
         torch.testing.assert_close(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"], rtol=1e-3, atol=1e-9)
 
 
-def test_checkpoint_round_trip_keeps_training_identically():
-    fused, plain = _pair(dueling=True)
+@pytest.mark.parametrize("noisy", [False, True])
+def test_checkpoint_round_trip_keeps_training_identically(noisy):
+    fused, plain = _pair(dueling=True, noisy=noisy)
     rng = np.random.default_rng(1)
     for _ in range(3):
         batch = _batch(rng)
         fused.update(batch)
         plain.update(batch)
-    resumed = DQNLearnerCore((6,), 3, hidden=(32, 16), device="cpu", seed=99, lr=1e-3, dueling=True)
+    resumed = DQNLearnerCore(
+        (6,), 3, hidden=(32, 16), device="cpu", seed=3, lr=1e-3, dueling=True, noisy=noisy
+    )
     resumed.load_state_dict(fused.state_dict())  # new Adam state tensors: the fast path must follow
+    if noisy:  # the same noise stream as the learner that did not stop
+        resumed._gen.set_state(plain._gen.get_state())
     batch = _batch(rng)
     a, b = resumed.update(batch), plain.update(batch)
     np.testing.assert_allclose(a["priorities"], b["priorities"], rtol=1e-4, atol=1e-5)
@@ -114,3 +119,83 @@ def test_plain_forward_equals_the_module(dueling, noisy):
     policy = Policy.sharing(net, seed=0)
     q = policy.greedy_q(x.numpy())  # noisy: resamples the noise, which stays in the net after
     np.testing.assert_array_equal(q, net(x).detach().numpy())
+
+
+def _storages(net):
+    return {p.untyped_storage().data_ptr() for p in net.parameters()}
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_parameters_grads_and_adam_state_live_in_one_buffer_each(noisy):
+    """The layout that makes one op per network of the weight build, the sigma gradients, the
+    norm, the clip and Adam (see _FlatMLP)."""
+    fused, _ = _pair(dueling=True, noisy=noisy)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        fused.update(_batch(rng))
+    for net in (fused.online, fused.target):
+        assert len(_storages(net)) == 1
+    assert len({p.grad.untyped_storage().data_ptr() for p in fused.online.parameters()}) == 1
+    state = fused.optimizer.state
+    for key in ("exp_avg", "exp_avg_sq"):
+        assert len({state[p][key].untyped_storage().data_ptr() for p in fused.online.parameters()}) == 1
+    if noisy:  # the built weights are mu + sigma * (eps_out eps_in^T), with the current noise
+        from apex_pong.agents.fused_mlp import _flat_of
+
+        layers, head = _flat_of(fused.online).weights()
+        for m, used in zip(
+            [*fused.online.torso.layers[0::2], fused.online.head.value, fused.online.head.advantage],
+            [*layers, *head],
+        ):
+            expected = torch.addcmul(m.weight_mu, m.weight_sigma, torch.outer(m.eps_out, m.eps_in))
+            torch.testing.assert_close(used.w, expected, rtol=0, atol=0)
+            bias = torch.addcmul(m.bias_mu, m.bias_sigma, m.eps_out)
+            torch.testing.assert_close(used.b, bias, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_replaced_tensors_are_taken_back_into_the_layout(noisy):
+    """A parameter replaced (as ``.to()`` another device does), gradients set to None, a loaded
+    optimizer state, noise buffers replaced: the next update rebuilds the layout from the current
+    values and still equals the autograd update."""
+    fused, plain = _pair(dueling=True, noisy=noisy)
+    rng = np.random.default_rng(5)
+    for _ in range(2):
+        batch = _batch(rng)
+        fused.update(batch)
+        plain.update(batch)
+    with torch.no_grad():
+        first = next(fused.online.parameters())
+        first.data = first.data.clone()
+        last = list(fused.target.parameters())[-1]
+        last.data = last.data.clone()
+    fused.optimizer.zero_grad(set_to_none=True)
+    fused.optimizer.load_state_dict(fused.optimizer.state_dict())
+    if noisy:
+        layer = fused.online.torso.layers[0]
+        layer.eps_out = layer.eps_out.clone()
+    for _ in range(3):
+        batch = _batch(rng)
+        a, b = fused.update(batch), plain.update(batch)
+        np.testing.assert_allclose(a["priorities"], b["priorities"], rtol=1e-4, atol=1e-5)
+    for p, q in zip(fused.online.parameters(), plain.online.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+    assert len(_storages(fused.online)) == 1
+
+
+def test_a_policy_sharing_the_learners_network_acts_on_the_same_weights():
+    """The sequential trainer acts with the learner's own online network: acting and updating
+    share its one layout."""
+    from apex_pong.agents import Policy
+
+    learner = DQNLearnerCore((6,), 3, hidden=(32, 16), device="cpu", seed=0, noisy=True, dueling=True)
+    policy = Policy.sharing(learner.online, seed=1)
+    rng = np.random.default_rng(6)
+    x = rng.standard_normal((8, 6)).astype(np.float32)
+    for _ in range(3):
+        policy.act(x)
+        learner.update(_batch(rng))
+        q = policy.greedy_q(x)
+        np.testing.assert_allclose(
+            q, learner.online(torch.from_numpy(x)).detach().numpy(), rtol=1e-6, atol=1e-6
+        )
