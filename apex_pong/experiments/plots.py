@@ -94,32 +94,79 @@ def draw_episodes(groups: Groups, window: int, title: str, path: str | Path | No
     return fig
 
 
+def _num(row: dict[str, Any], key: str) -> float:
+    try:
+        return float(row.get(key, math.nan))
+    except (TypeError, ValueError):
+        return math.nan
+
+
 def draw_scaling(rows: list[dict[str, Any]], title: str, path: str | Path | None = None):
-    """Wall time and env steps to a 10-episode average of +10 against the number of actors.
+    """Wall time and env steps to a 10-episode average of +10, and the final greedy evaluation,
+    against the number of actors (0: the sequential trainer).
 
     ``rows``: one per (label, num_actors) with ``*_mean``, ``*_ci_low``, ``*_ci_high`` of
-    ``wall_time_to_target_s`` and ``env_steps_to_target``; counts that never got there are left out.
+    ``wall_time_to_target_s``, ``env_steps_to_target`` and ``eval_mean_reward``. A count whose runs
+    never got to +10 is not left out: it is drawn as an open marker at what the run spent (its
+    ``wall_time_s_mean``, its ``env_steps_budget``), a lower bound, labelled "not reached"; those
+    points carry the gid ``<key>:<label>:not-reached``.
     """
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(7, 9), sharex=True)
     labels = sorted({r["label"] for r in rows})
-    for label in labels:
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    spent = {"wall_time_to_target_s": "wall_time_s_mean", "env_steps_to_target": "env_steps_budget"}
+    for i, label in enumerate(labels):
+        color = colors[i % len(colors)]
         mine = sorted((r for r in rows if r["label"] == label), key=lambda r: r["num_actors"])
-        for ax, key in zip(axes, ("wall_time_to_target_s", "env_steps_to_target")):
-            pts = [r for r in mine if not math.isnan(float(r[f"{key}_mean"]))]
+        for ax, key in zip(axes, ("wall_time_to_target_s", "env_steps_to_target", "eval_mean_reward")):
+            pts = [r for r in mine if not math.isnan(_num(r, f"{key}_mean"))]
             x = [r["num_actors"] for r in pts]
-            y = np.array([float(r[f"{key}_mean"]) for r in pts])
-            lo = np.array([float(r[f"{key}_ci_low"]) for r in pts])
-            hi = np.array([float(r[f"{key}_ci_high"]) for r in pts])
+            y = np.array([_num(r, f"{key}_mean") for r in pts])
+            lo = np.array([_num(r, f"{key}_ci_low") for r in pts])
+            hi = np.array([_num(r, f"{key}_ci_high") for r in pts])
             err = np.vstack([np.nan_to_num(y - lo), np.nan_to_num(hi - y)]) if pts else None
-            bars = ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label)
+            shown = f"{label} (0 actors: sequential)" if any(r["num_actors"] == 0 for r in mine) else label
+            bars = ax.errorbar(x, y, yerr=err, marker="o", capsize=3, color=color, label=shown)
             bars.lines[0].set_gid(f"{key}:{label}")
+            if key not in spent:
+                continue
+            missed = [
+                r for r in mine if math.isnan(_num(r, f"{key}_mean")) and not math.isnan(_num(r, spent[key]))
+            ]
+            if missed:
+                mx = [r["num_actors"] for r in missed]
+                my = [_num(r, spent[key]) for r in missed]
+                ax.plot(
+                    mx,
+                    my,
+                    ls="none",
+                    marker="^",
+                    mfc="none",
+                    color=color,
+                    ms=9,
+                    gid=f"{key}:{label}:not-reached",
+                )
+                for xv, yv in zip(mx, my):
+                    ax.annotate(
+                        "not reached\n(run ended here)",
+                        (xv, yv),
+                        textcoords="offset points",
+                        xytext=(0, -26),
+                        ha="center",
+                        fontsize=7,
+                        color=color,
+                    )
+    counts = sorted({int(r["num_actors"]) for r in rows})
     axes[0].set_title(title, fontsize=11)
     axes[0].set_ylabel("wall time to a 10-episode\naverage of +10 (s)", fontsize=9)
     axes[1].set_ylabel("env steps to a 10-episode\naverage of +10", fontsize=9)
-    axes[1].set_xlabel("actors (0: sequential)")
+    axes[2].set_ylabel("final greedy evaluation\n(mean reward)", fontsize=9)
+    axes[2].set_xlabel("actors (0: the sequential trainer)")
     for ax in axes:
         ax.grid(alpha=0.3)
+        if counts:
+            ax.set_xticks(counts)
         if labels:
             ax.legend(fontsize=8)
     fig.tight_layout()

@@ -105,12 +105,32 @@ def test_scaling_figure_plots_the_summary_means(tmp_path):
             "env_steps_to_target_mean": e,
             "env_steps_to_target_ci_low": e,
             "env_steps_to_target_ci_high": e,
+            "eval_mean_reward_mean": g,
+            "eval_mean_reward_ci_low": g,
+            "eval_mean_reward_ci_high": g,
+            "wall_time_s_mean": total,
+            "env_steps_budget": 150_000,
         }
-        for n, w, e in ((1, 100.0, 7e4), (2, 60.0, 7.5e4), (4, math.nan, math.nan))
+        for n, w, e, g, total in (
+            (0, 150.0, 1e5, 19.3, 230.0),
+            (1, 100.0, 7e4, 19.9, 300.0),
+            (2, 60.0, 7.5e4, 12.4, 300.0),
+            (4, math.nan, math.nan, -4.3, 340.0),
+        )
     ]
     fig = plots.draw_scaling(rows, "scaling", tmp_path / "s.png")
     lines = plots.lines_of(fig)
     x, y = lines["wall_time_to_target_s:Distributed Noisy"]
-    np.testing.assert_allclose(x, [1, 2])  # the count that never got there is left out
-    np.testing.assert_allclose(y, [100.0, 60.0])
+    np.testing.assert_allclose(x, [0, 1, 2])
+    np.testing.assert_allclose(y, [150.0, 100.0, 60.0])
+    # The count that never got there is drawn at what its run spent, marked as not reached.
+    x, y = lines["wall_time_to_target_s:Distributed Noisy:not-reached"]
+    np.testing.assert_allclose(x, [4])
+    np.testing.assert_allclose(y, [340.0])
+    x, y = lines["env_steps_to_target:Distributed Noisy:not-reached"]
+    np.testing.assert_allclose(y, [150_000])
+    x, y = lines["eval_mean_reward:Distributed Noisy"]  # every count has a final evaluation
+    np.testing.assert_allclose(x, [0, 1, 2, 4])
+    np.testing.assert_allclose(y, [19.3, 19.9, 12.4, -4.3])
+    assert list(fig.axes[0].get_xticks()) == [0, 1, 2, 4]
     assert (tmp_path / "s.png").is_file()
