@@ -612,49 +612,53 @@ class _Runner:
         self._eval_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="apex-eval")
         interrupted = False
         keep_checkpoint = False
-        try:
-            self._build()
-            if self.resume is None:
-                self._fetch_learner_state()
-                self._checkpoint()  # a usable checkpoint exists from the start
-            ray.get(self.learner.start.remote())
-            with StopFlag() as flag:
+        # Ctrl-C stops the drive loop through the flag; the flag stays in place until the summary
+        # is written, so a Ctrl-C during the run's end (flush, final evaluation, checkpoint) is only
+        # recorded and a finished run is not lost in its last seconds (a second one aborts).
+        with contextlib.ExitStack() as stack:
+            try:
+                self._build()
+                if self.resume is None:
+                    self._fetch_learner_state()
+                    self._checkpoint()  # a usable checkpoint exists from the start
+                ray.get(self.learner.start.remote())
+                flag = stack.enter_context(StopFlag())
                 interrupted = self._drive(flag)
-            self._flush_actors()
-            self._poll(force=True)
-            self._finish_eval(wait=True)
-            ray.get(self.learner.stop.remote(), timeout=120)
-            self._poll(force=True)
-            if not self._fetch_learner_state():
-                raise RunFailed("the learner did not hand over its final state")
-            self._publish_weights()
-            last = self.last_eval
-            if cfg.eval_episodes and (last is None or last.get("env_steps") != self.env_steps):
-                self.last_eval = self._evaluate()
-                if self.last_eval is not None:
-                    self.run_log.eval(self.env_steps, self.wall(), self.last_eval, self.learner_updates)
-        except RunFailed as exc:
-            self.error = str(exc)
-            interrupted = True
-            self._say(f"apex-pong: error: {self.error}")
-            if not self._fetch_learner_state(timeout_s=20):
-                # Keep the last periodic checkpoint as it is: its counters match its weights.
-                keep_checkpoint = True
-                self._say("apex-pong: the checkpoint on disk is the last periodic one")
-        finally:
-            if self._eval_future is not None:  # an error ended the run: drop it if not started
-                self._eval_future.cancel()
-            self._eval_pool.shutdown(wait=True)
-            self.progress.close()
-            self.run_log.close()
-            self._teardown()
-        self.run_dir.flush()
-        if self.medium_clock is not None:
-            self.medium_clock.close()
-        if not keep_checkpoint:
-            self._checkpoint()
-        summary = self._summary(self.last_eval, interrupted)
-        self.run_dir.write_summary(summary)
+                self._flush_actors()
+                self._poll(force=True)
+                self._finish_eval(wait=True)
+                ray.get(self.learner.stop.remote(), timeout=120)
+                self._poll(force=True)
+                if not self._fetch_learner_state():
+                    raise RunFailed("the learner did not hand over its final state")
+                self._publish_weights()
+                last = self.last_eval
+                if cfg.eval_episodes and (last is None or last.get("env_steps") != self.env_steps):
+                    self.last_eval = self._evaluate()
+                    if self.last_eval is not None:
+                        self.run_log.eval(self.env_steps, self.wall(), self.last_eval, self.learner_updates)
+            except RunFailed as exc:
+                self.error = str(exc)
+                interrupted = True
+                self._say(f"apex-pong: error: {self.error}")
+                if not self._fetch_learner_state(timeout_s=20):
+                    # Keep the last periodic checkpoint as it is: its counters match its weights.
+                    keep_checkpoint = True
+                    self._say("apex-pong: the checkpoint on disk is the last periodic one")
+            finally:
+                if self._eval_future is not None:  # an error ended the run: drop it if not started
+                    self._eval_future.cancel()
+                self._eval_pool.shutdown(wait=True)
+                self.progress.close()
+                self.run_log.close()
+                self._teardown()
+            self.run_dir.flush()
+            if self.medium_clock is not None:
+                self.medium_clock.close()
+            if not keep_checkpoint:
+                self._checkpoint()
+            summary = self._summary(self.last_eval, interrupted)
+            self.run_dir.write_summary(summary)
         self.run_dir.close()
         if self.store is not None:
             self.store.finish(summary)

@@ -247,31 +247,33 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
                 run.flush()
                 checkpoint()
 
-    progress.close()
-    interrupted = env_steps < cfg.env_steps
-    if cfg.eval_episodes and (last_eval is None or last_eval.get("env_steps") != env_steps):
-        last_eval = evaluate(
-            learner.online, env_kwargs, cfg.eval_episodes, seed=cfg.seed + 10_000, device=learner.device
+        # The run's end (final evaluation, checkpoint, summary) is inside the flag too: a Ctrl-C
+        # now is only recorded, so a finished run is not lost in its last seconds; a second aborts.
+        progress.close()
+        interrupted = env_steps < cfg.env_steps
+        if cfg.eval_episodes and (last_eval is None or last_eval.get("env_steps") != env_steps):
+            last_eval = evaluate(
+                learner.online, env_kwargs, cfg.eval_episodes, seed=cfg.seed + 10_000, device=learner.device
+            )
+            run_log.eval(env_steps, wall(), last_eval, learner.num_updates)
+        run_log.close()
+        run.flush()
+        checkpoint()
+        summary = run_summary(
+            cfg,
+            env_steps=env_steps,
+            start_env_steps=start_env_steps,
+            started=t0,
+            learner_updates=learner.num_updates,
+            weights_version=learner.num_updates,
+            run=run,
+            wall_time_s=wall(),
+            last_eval=last_eval,
+            interrupted=interrupted,
+            replay_inserts=inserted_total,
+            last_loss=stats.get("loss"),
         )
-        run_log.eval(env_steps, wall(), last_eval, learner.num_updates)
-    run_log.close()
-    run.flush()
-    checkpoint()
-    summary = run_summary(
-        cfg,
-        env_steps=env_steps,
-        start_env_steps=start_env_steps,
-        started=t0,
-        learner_updates=learner.num_updates,
-        weights_version=learner.num_updates,
-        run=run,
-        wall_time_s=wall(),
-        last_eval=last_eval,
-        interrupted=interrupted,
-        replay_inserts=inserted_total,
-        last_loss=stats.get("loss"),
-    )
-    run.write_summary(summary)
+        run.write_summary(summary)
     run.close()
     if store is not None:
         store.finish(summary)

@@ -442,6 +442,35 @@ def test_resume_continues_the_run(two_actor_run, tmp_path):
     assert load_checkpoint(copy)["counters"]["resumes"] == 1
 
 
+def test_ctrl_c_during_the_final_evaluation_still_writes_checkpoint_and_summary(
+    ray_runtime, tmp_path, monkeypatch
+):
+    """The env steps are done and the final greedy games are being played when Ctrl-C comes:
+    the run still ends as a finished one, its checkpoint and summary written (a first Ctrl-C
+    after training is only recorded; a second would abort)."""
+    from apex_pong.apex import runner as runner_module
+
+    real = runner_module._Runner._evaluate
+    calls = []
+
+    def evaluate_then_ctrl_c(self):
+        calls.append(1)
+        result = real(self)
+        os.kill(os.getpid(), signal.SIGINT)
+        return result
+
+    monkeypatch.setattr(runner_module._Runner, "_evaluate", evaluate_then_ctrl_c)
+    cfg = _cfg(tmp_path, env_steps=6000, eval_episodes=1)
+    run = RunDir.create(cfg)
+    summary = train_distributed(cfg, run)
+    assert calls == [1]
+    on_disk = json.loads((run.path / "summary.json").read_text())
+    assert on_disk["env_steps"] == cfg.env_steps and not on_disk["interrupted"] and on_disk["error"] is None
+    assert summary["env_steps"] == cfg.env_steps
+    assert load_checkpoint(run.path)["counters"]["env_steps"] == cfg.env_steps
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def _run_and_kill(cfg: TrainConfig, victim: str) -> tuple[dict, RunDir]:
     """Run in a thread; once episodes arrive, kill the run's learner or replay shard 0."""
     run = RunDir.create(cfg)

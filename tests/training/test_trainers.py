@@ -166,3 +166,33 @@ def test_init_from_cli_mismatch_and_missing_are_one_line_exit_2(tmp_path, capsys
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and named in err[0] and "init_from" in err[0], err
         assert not (tmp_path / "tuned").exists()
+
+
+# ---------------------------------------------------------------- Ctrl-C after the last env step
+def test_ctrl_c_during_the_final_evaluation_still_writes_checkpoint_and_summary(tmp_path, monkeypatch):
+    """Training is over, the final greedy evaluation runs and Ctrl-C comes: the run must still
+    end as a finished run (its checkpoint and summary written), as a Ctrl-C during training ends
+    it as a cut-off one; only a second Ctrl-C aborts."""
+    import os
+    import signal
+
+    from apex_pong.training import sequential
+
+    real = sequential.evaluate
+    calls = []
+
+    def evaluate_then_ctrl_c(*args, **kwargs):
+        calls.append(1)
+        result = real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGINT)
+        return result
+
+    monkeypatch.setattr(sequential, "evaluate", evaluate_then_ctrl_c)
+    cfg = tiny(tmp_path, env_steps=800, eval_episodes=1, eval_interval=0)
+    summary = train(cfg)
+    assert calls == [1]
+    on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert on_disk["env_steps"] >= 800 and not on_disk["interrupted"]
+    assert summary["env_steps"] == on_disk["env_steps"]
+    assert (tmp_path / "run" / "checkpoint.pt").is_file()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
