@@ -9,10 +9,19 @@ at import), and as a backstop the session fails if pytest still counted a skip.
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 
 STRICT = os.environ.get("APEX_PONG_STRICT") == "1"
+
+
+def pytest_configure(config) -> None:
+    """A shell starts a background job (``cmd &`` in a script) with SIGINT ignored, and Python
+    keeps an inherited "ignore": the tests that press Ctrl-C (SIGINT to their own process, or to
+    a run they started) would then test nothing, and fail. They run as from a terminal."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.hookimpl(hookwrapper=True)

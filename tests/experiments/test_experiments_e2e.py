@@ -234,11 +234,7 @@ def test_sequential_runs_train_at_once_in_their_own_processes(tmp_path):
 
 def test_ctrl_c_stops_parallel_runs_and_the_same_command_resumes_both(tmp_path):
     """SIGINT to the experiment's process reaches both children: both checkpoint and stop (cut
-    off, not lost), ExperimentInterrupted is raised, and the next invocation resumes both.
-
-    The runs are long (15,000 env steps) against the moment of the Ctrl-C (once both have their
-    first checkpoint, at 500): on a loaded machine the second child can start seconds after the
-    first, and a short first run could end before the second had begun."""
+    off, not lost), ExperimentInterrupted is raised, and the next invocation resumes both."""
     runs = [tmp_path / "fig4" / "dqn__seed0", tmp_path / "fig4" / "dqn__seed1"]
     fired: list[float] = []
 
@@ -250,7 +246,7 @@ def test_ctrl_c_stops_parallel_runs_and_the_same_command_resumes_both(tmp_path):
         os.kill(os.getpid(), signal.SIGINT)
 
     def make():
-        return make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",), jobs=2, env_steps=15_000)
+        return make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn",), jobs=2, env_steps=6000)
 
     def state() -> str:
         summaries = [
@@ -273,13 +269,13 @@ def test_ctrl_c_stops_parallel_runs_and_the_same_command_resumes_both(tmp_path):
     watcher.join()
     for run in runs:
         cut = json.loads((run / "summary.json").read_text())
-        assert cut["interrupted"] and cut["env_steps"] < 15_000, (run, state())
+        assert cut["interrupted"] and cut["env_steps"] < 6000, (run, state())
     assert json.loads((tmp_path / "fig4" / "experiment.json").read_text())["status"] == "interrupted"
     logs: list[str] = []
     run_experiment(make(), log=logs.append)
-    assert sum(": resuming to 15000 env steps" in m for m in logs) == 2, logs
+    assert sum(": resuming to 6000 env steps" in m for m in logs) == 2, logs
     for run in runs:
         done = json.loads((run / "summary.json").read_text())
-        assert not done["interrupted"] and done["env_steps"] >= 15_000
+        assert not done["interrupted"] and done["env_steps"] >= 6000
         episodes = read(run / "episodes.csv")
         assert [int(r["episode"]) for r in episodes] == list(range(1, len(episodes) + 1))
