@@ -70,17 +70,6 @@ class _Weights(NamedTuple):
     noise: torch.Tensor | None  # the q x p factorised weight noise of a noisy layer in train mode
 
 
-def _weights(layer: nn.Module) -> _Weights:
-    """The same tensors :class:`NoisyLinear` / ``nn.Linear`` build in their forward."""
-    if type(layer) is nn.Linear:
-        return _Weights(layer.weight, layer.bias, None)
-    if not layer.training:
-        return _Weights(layer.weight_mu, layer.bias_mu, None)
-    noise = torch.outer(layer.eps_out, layer.eps_in)
-    w = torch.addcmul(layer.weight_mu, layer.weight_sigma, noise)
-    return _Weights(w, torch.addcmul(layer.bias_mu, layer.bias_sigma, layer.eps_out), noise)
-
-
 def _forward(
     layers: list[_Weights], head: list[_Weights], x: torch.Tensor, acts: list[torch.Tensor] | None
 ) -> torch.Tensor:
@@ -117,7 +106,6 @@ class _FlatMLP:
     """
 
     def __init__(self, net: nn.Module) -> None:
-        self.net = net
         self.linears = [*_plain_linears(net.torso), *_head_linears(net.head)]
         kinds = {type(m) for m in self.linears}
         if kinds not in ({nn.Linear}, {NoisyLinear}):
@@ -195,20 +183,12 @@ class _FlatMLP:
         return used[: self._n_torso], used[self._n_torso :]
 
 
-def _flat_of(net: nn.Module) -> _FlatMLP | None:
-    """``net``'s flat layout (made on first use, remade when it was broken), or None when the
-    network's layers are a mix of plain and noisy ones."""
+def _flat_of(net: nn.Module) -> _FlatMLP:
+    """``net``'s flat layout, made on first use and remade when it was broken (``net`` must be
+    a network :meth:`FusedMLPUpdate.supports`)."""
     flat = net.__dict__.get("_flat_mlp")
-    if flat is False:
-        return None
-    if flat is not None and flat.valid():
-        return flat
-    try:
-        flat = _FlatMLP(net)
-    except ValueError:
-        net.__dict__["_flat_mlp"] = False
-        return None
-    net.__dict__["_flat_mlp"] = flat
+    if flat is None or not flat.valid():
+        flat = net.__dict__["_flat_mlp"] = _FlatMLP(net)
     return flat
 
 
@@ -227,12 +207,7 @@ def plain_mlp_q(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """``net(x)`` for a network :meth:`FusedMLPUpdate.supports`, without the module calls
     (half the time of a K = 8 acting forward). No gradient is recorded."""
     with torch.no_grad():
-        flat = _flat_of(net)
-        if flat is not None:
-            layers, head = flat.weights()
-        else:
-            layers = [_weights(m) for m in _plain_linears(net.torso)]
-            head = [_weights(m) for m in _head_linears(net.head)]
+        layers, head = _flat_of(net).weights()
         return _forward(layers, head, x.float(), None)
 
 
@@ -302,7 +277,6 @@ class FusedMLPUpdate:
         """The online network's flat layout with its gradient buffer in place (remade if either
         was replaced: ``.to()``, ``zero_grad(set_to_none=True)``, a loaded optimizer state)."""
         flat = _flat_of(self.online)
-        assert flat is not None  # supports() admits uniform layers only
         if (
             flat is not self._flat
             or flat.grad is None

@@ -24,6 +24,14 @@ def _batch(rng, n=32, dim=6, weights=True):
     return batch
 
 
+def _train_both(fused, plain, rng, updates):
+    """The same batches through both learners."""
+    for _ in range(updates):
+        batch = _batch(rng)
+        fused.update(batch)
+        plain.update(batch)
+
+
 def _pair(**kw):
     common = dict(hidden=(32, 16), device="cpu", seed=3, lr=1e-3, target_update_interval=4, **kw)
     fused = DQNLearnerCore((6,), 3, fused_mlp=True, **common)
@@ -63,10 +71,7 @@ def test_ten_updates_match_autograd(noisy, dueling, double_q, weights):
 def test_checkpoint_round_trip_keeps_training_identically(noisy):
     fused, plain = _pair(dueling=True, noisy=noisy)
     rng = np.random.default_rng(1)
-    for _ in range(3):
-        batch = _batch(rng)
-        fused.update(batch)
-        plain.update(batch)
+    _train_both(fused, plain, rng, 3)
     resumed = DQNLearnerCore(
         (6,), 3, hidden=(32, 16), device="cpu", seed=3, lr=1e-3, dueling=True, noisy=noisy
     )
@@ -96,10 +101,7 @@ def test_fallback_to_the_optimizer_gives_the_same_update():
     fused, plain = _pair(dueling=False)
     fused._fused._kernel = None  # as on a torch without the fused kernel
     rng = np.random.default_rng(2)
-    for _ in range(4):
-        batch = _batch(rng)
-        fused.update(batch)
-        plain.update(batch)
+    _train_both(fused, plain, rng, 4)
     for p, q in zip(fused.online.parameters(), plain.online.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
 
@@ -160,10 +162,7 @@ def test_replaced_tensors_are_taken_back_into_the_layout(noisy):
     values and still equals the autograd update."""
     fused, plain = _pair(dueling=True, noisy=noisy)
     rng = np.random.default_rng(5)
-    for _ in range(2):
-        batch = _batch(rng)
-        fused.update(batch)
-        plain.update(batch)
+    _train_both(fused, plain, rng, 2)
     with torch.no_grad():
         first = next(fused.online.parameters())
         first.data = first.data.clone()
