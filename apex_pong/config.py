@@ -120,9 +120,10 @@ class TrainConfig:
     num_actors: int = _f(0, "0: sequential, no Ray; N >= 1: Ape-X with N Ray actors", "distributed")
     replay_shards: int = _f(1, "replay actors (shards) beside the learner", "distributed")
     sample_batches: int = _f(
-        1,
+        4,
         "learner batches one sample request asks a shard for (1-16): k batches per Ray call, "
-        "learned one after another, their priorities sent back together with the next request",
+        "learned one after another, their priorities sent back together with the next request "
+        "(4: two-actor state runs 1.2-1.6x faster than 1, benchmarks/README.md)",
         "distributed",
     )
     samples_per_insert_tolerance: float = _f(
