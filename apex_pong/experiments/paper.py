@@ -145,8 +145,9 @@ BUDGETS: dict[str, Budget] = {
             finetune_env_steps=50_000,
             describe="150,000 env steps a run (fig7: fine-tuning 50,000 after fig4's runs; scaling: "
             "150,000 per actor count); sized for a figure of 4 algorithms x 3 seeds in under 30 "
-            "minutes on 2 quiet cores with --obs state at 16 samples per insert (measured: "
-            "1,270-1,580 env steps/s a sequential run, two at a time, and 630-920 a two-actor run)",
+            "minutes on 2 quiet cores with --obs state at 16 samples per insert (measured: figures "
+            "took 11-21 minutes; 1,060-1,560 env steps/s a sequential run, two at a time, and "
+            "880-1,740 a two-actor run)",
             overrides={"checkpoint_interval": 25_000, "eval_episodes": 10},
         ),
         Budget(

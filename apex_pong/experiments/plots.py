@@ -169,6 +169,14 @@ def draw_scaling(rows: list[dict[str, Any]], title: str, path: str | Path | None
             ax.set_xticks(counts)
         if labels:
             ax.legend(fontsize=8)
+    # Honest scales: time and env steps from 0, and the greedy panel at least 4 reward points
+    # tall, so that one point lost in 10 games (+20.0 against +19.9) does not fill the panel.
+    for ax in axes[:2]:
+        ax.set_ylim(bottom=0)
+    lo, hi = axes[2].get_ylim()
+    if hi - lo < 4:
+        mid = (lo + hi) / 2
+        axes[2].set_ylim(mid - 2, mid + 2)
     fig.tight_layout()
     if path is not None:
         save(fig, path)

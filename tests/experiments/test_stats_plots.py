@@ -134,3 +134,25 @@ def test_scaling_figure_plots_the_summary_means(tmp_path):
     np.testing.assert_allclose(y, [19.3, 19.9, 12.4, -4.3])
     assert list(fig.axes[0].get_xticks()) == [0, 1, 2, 4]
     assert (tmp_path / "s.png").is_file()
+
+
+def test_scaling_figure_axes_do_not_magnify_small_differences(tmp_path):
+    """Time and env steps start at 0, and the greedy panel spans at least 4 reward points: greedy
+    scores of +20.0 and +19.9 (one point lost in 10 games) must not look like a collapse."""
+    rows = [
+        {
+            "label": "Distributed Noisy",
+            "num_actors": n,
+            "wall_time_to_target_s_mean": w,
+            "env_steps_to_target_mean": e,
+            "eval_mean_reward_mean": g,
+            "wall_time_s_mean": 170.0,
+            "env_steps_budget": 150_000,
+        }
+        for n, w, e, g in ((0, 101.6, 93_448, 20.0), (1, 91.8, 96_296, 20.0), (4, math.nan, math.nan, 19.9))
+    ]
+    fig = plots.draw_scaling(rows, "scaling")
+    assert fig.axes[0].get_ylim()[0] == 0
+    assert fig.axes[1].get_ylim()[0] == 0
+    lo, hi = fig.axes[2].get_ylim()
+    assert hi - lo >= 4 and lo <= 19.9 and hi >= 20.0
