@@ -136,7 +136,7 @@ def test_scaling_figure_plots_the_summary_means(tmp_path):
     assert (tmp_path / "s.png").is_file()
 
 
-def test_scaling_figure_axes_do_not_magnify_small_differences(tmp_path):
+def test_scaling_figure_axes_do_not_magnify_small_differences():
     """Time and env steps start at 0, and the greedy panel spans at least 4 reward points: greedy
     scores of +20.0 and +19.9 (one point lost in 10 games) must not look like a collapse."""
     rows = [
