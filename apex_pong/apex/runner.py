@@ -73,6 +73,32 @@ from apex_pong.apex.session import (  # noqa: E402, F401  (re-exported)
 
 
 # ---------------------------------------------------------------------- the run
+@contextlib.contextmanager
+def _evaluation_placement(cpus: list[int] | None) -> Any:
+    """Within: torch on one thread and the calling thread (only it) on ``cpus`` (None: anywhere).
+
+    ``os.sched_setaffinity(0, ...)`` moves the calling thread alone on Linux, so the driver's
+    other threads keep their CPUs; both settings come back on exit."""
+    import os
+
+    import torch
+
+    threads = torch.get_num_threads()
+    moved_from = None
+    if cpus and hasattr(os, "sched_setaffinity"):
+        with contextlib.suppress(OSError):
+            moved_from = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {int(c) for c in cpus})
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+        if moved_from is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, moved_from)
+
+
 def actor_name(run_name: str, actor_id: int) -> str:
     """The Ray name of a run's actor i (``ray.get_actor`` finds it; ``ray list actors`` shows it)."""
     return f"apex-pong/{run_name}/actor-{actor_id}"
@@ -265,7 +291,17 @@ class _Runner:
         return ray.get(reply[1]), int(reply[0])
 
     def _play_eval(self, weights: Any, version: int, env_steps: int) -> dict[str, Any]:
-        """Greedy games with ``weights`` (no Ray calls: safe in the evaluation thread)."""
+        """Greedy games with ``weights`` (no Ray calls: safe in the evaluation thread).
+
+        They play on one torch thread and, on a pinned local run, on the actors' CPUs. The
+        learner and the actors keep every core busy, and with torch's default of one thread per
+        core each small forward waited on a busy sibling thread: five greedy games of the state
+        MLP took 24.8 s that way beside two busy cores, 0.75 s on one thread."""
+        plan = getattr(self, "cpu_plan", None)
+        with _evaluation_placement(plan["others"] if plan else None):
+            return self._play_eval_here(weights, version, env_steps)
+
+    def _play_eval_here(self, weights: Any, version: int, env_steps: int) -> dict[str, Any]:
         from apex_pong.agents import Policy
         from apex_pong.training.evaluate import evaluate
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import socket
 import threading
 import time
@@ -177,3 +178,53 @@ def test_a_learner_or_shard_that_did_not_start_says_which_and_why(name, cls, who
     assert start_failure(TimeoutError("Get timed out: some object(s) not ready.")) == (
         "the learner or a replay shard did not start: Get timed out: some object(s) not ready."
     )
+
+
+def _eval_runner(cpu_plan):
+    from apex_pong.apex.runner import _Runner
+
+    runner = object.__new__(_Runner)  # no Ray: only what _play_eval reads
+    runner.cfg = TrainConfig(eval_episodes=1, max_episode_steps=50)
+    runner.obs_shape = (6,)
+    runner.num_actions = 3
+    runner.cpu_plan = cpu_plan
+    return runner
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="Linux CPU affinity")
+def test_driver_evaluation_plays_on_one_thread_off_the_learners_cpus(monkeypatch):
+    """The periodic greedy evaluation plays in a thread of the driver while the learner and the
+    actors keep both cores busy: with torch's default of one thread per core it ran 30x slower
+    there (every small forward waiting on a busy sibling thread) and took the learner's core."""
+    import concurrent.futures
+
+    import torch
+
+    import apex_pong.training.evaluate as evaluate_mod
+    from apex_pong.agents import Policy
+
+    cpus = sorted(os.sched_getaffinity(0))
+    plan = {"learner_reserved": cpus[-1:], "others": cpus[:-1]} if len(cpus) > 1 else None
+    seen = {}
+
+    def fake_evaluate(network, env_kwargs, episodes, seed, device="cpu"):
+        seen["threads"] = torch.get_num_threads()
+        seen["cpus"] = sorted(os.sched_getaffinity(0))
+        return {"mean_reward": 0.0, "episodes": episodes, "rewards": [0.0], "lengths": [1]}
+
+    monkeypatch.setattr(evaluate_mod, "evaluate", fake_evaluate)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        runner = _eval_runner(plan)
+        weights = Policy((6,), 3, noisy=False, dueling=True, hidden=(256, 256)).get_weights()
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:  # as the run's evaluation thread
+            result = pool.submit(runner._play_eval, weights, 7, 100).result()
+        assert result["weights_version"] == 7
+        assert seen["threads"] == 1
+        if plan is not None:
+            assert seen["cpus"] == plan["others"]
+        assert torch.get_num_threads() == 2  # the process's setting comes back afterwards
+        assert sorted(os.sched_getaffinity(0)) == cpus  # only the evaluation thread was moved
+    finally:
+        torch.set_num_threads(before)
