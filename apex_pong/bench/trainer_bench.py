@@ -110,9 +110,10 @@ def run_sb3(
 
     from apex_pong.envs import RefractivePongEnv
 
-    # SB3's own default is all cores; the same single thread as our state learner, for fairness.
+    # SB3's own default is all cores. For fairness it gets the threads apex-pong's sequential
+    # learner takes (training.sequential.learner_threads): one for the state MLP, all for the CNN.
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+    torch.set_num_threads(1 if obs == "state" else threads)
     env = RefractivePongEnv(obs_type=obs)
     model = DQN(
         "MlpPolicy" if obs == "state" else "CnnPolicy",

@@ -26,3 +26,19 @@ def test_bad_input_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) ->
     assert trainer_bench.main(["--env-steps", "0", "--no-sb3"]) == 2
     err = capsys.readouterr().err
     assert "env_steps=0" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_pixels_beside_sb3_cnn_policy_in_one_run(capsys: pytest.CaptureFixture[str]) -> None:
+    """The pixel side by side of issue 12: apex-pong's pixel trainer and SB3's CnnPolicy DQN on
+    the same env, replay ratio and batch, in one process, with the ratio reported."""
+    pytest.importorskip("stable_baselines3")  # a dev dependency: in CI a skip fails the suite
+    argv = ["--obs", "pixels", "--env-steps", "1300", "--envs", "4", "--batch-size", "8", "--json"]
+    assert trainer_bench.main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["settings"]["obs"] == "pixels"
+    assert result["apex_pong"]["obs"] == "pixels" and result["apex_pong"]["learner_updates"] > 0
+    sb3 = result["sb3"]
+    assert sb3 is not None and sb3["env_steps"] == 1300 and sb3["env_steps_per_s"] > 0
+    ratio = result["apex_pong"]["env_steps_per_s"] / sb3["env_steps_per_s"]
+    assert result["ratio_env_steps_per_s"] == pytest.approx(ratio)
