@@ -89,15 +89,34 @@ class _Bench:
 
         others = self._cpus("others", with_learner)
         shard = replay_shard_actor().remote(self.cfg_dict, self.obs_shape, 0, others)
-        rng = np.random.default_rng(0)
-        for _ in range(max(1, self.cfg.learning_starts // 1000)):
-            ray.get(shard.add.remote(_random_batch(1000, self.obs_shape[0], rng)))
+        pixels = len(self.obs_shape) > 1
+        if not pixels:  # state: random transitions of the right shape fill it at once
+            rng = np.random.default_rng(0)
+            for _ in range(max(1, self.cfg.learning_starts // 1000)):
+                ray.get(shard.add.remote(_random_batch(1000, self.obs_shape[0], rng)))
         # Without a training learner the actors still pull weights: from one that never starts.
         learner = apex_learner_class(1.0 if with_learner else 0.0).remote(
             self.cfg_dict, self.obs_shape, 3, [shard], None, self.learner_threads
         )
         ray.get(learner.ping.remote())
+        if pixels and with_learner:  # a pixel shard keeps frames and references: real ones
+            self._fill(shard, learner, others)
         return shard, learner
+
+    def _fill(self, shard: Any, learner: Any, cpus: list[int] | None) -> None:
+        """Play real games into ``shard`` until it holds ``learning_starts`` transitions, so the
+        learner trains from the first second of a window (before the timing starts)."""
+        import ray
+
+        from apex_pong.apex.actor import apex_actor_class
+
+        filler = apex_actor_class(0.01, max_restarts=0).remote(self.cfg_dict, 0, 1, shard, learner, cpus)
+        try:
+            while (short := self.cfg.learning_starts - int(ray.get(shard.stats.remote())["size"])) > 0:
+                ray.get(filler.run_chunk.remote(min(2000, short + self.cfg.envs * self.cfg.n_step)))
+                ray.get(filler.flush.remote())
+        finally:
+            ray.kill(filler)
 
     def solo(self, seconds: float, warmup: float) -> float:
         """The learner's updates/s with no actors (a prefilled shard, the same batch size)."""
@@ -216,8 +235,13 @@ def run_actors_benchmark(
     obs: str = "state",
     actor_nice: int = 0,
     pin_cpus: str = "auto",
+    learning_starts: int | None = None,
 ) -> dict[str, Any]:
-    """Run the benchmark in a local Ray session (started and shut down here); returns the figures."""
+    """Run the benchmark in a local Ray session (started and shut down here); returns the figures.
+
+    ``learning_starts`` (default: the larger of the batch and 5,000) is what the shard holds
+    before the learner trains; it is filled before any window is timed (pixels: by a real actor).
+    """
     import ray
 
     from apex_pong.apex.runner import start_ray
@@ -230,7 +254,7 @@ def run_actors_benchmark(
         actor_ray_budget=actor_ray_budget,
         samples_per_insert=0.0,
         num_actors=1,  # Ape-X settings (the bench starts its own actor counts)
-        learning_starts=max(batch_size, 5000),
+        learning_starts=max(batch_size, 5000) if learning_starts is None else learning_starts,
         replay_capacity=200_000,
         metrics_port=0,
         actor_nice=actor_nice,

@@ -64,3 +64,22 @@ def test_two_actor_pixel_run_learns_from_frame_batches(ray_runtime, tmp_path: Pa
     # self-contained batches without deduplication would store 7 per transition.
     assert summary["replay_transitions_dropped"] == 0
     assert summary["replay_frames_written"] < 1.5 * summary["replay_inserts"]
+
+
+def test_actors_benchmark_on_pixels_times_a_learner_that_trains(ray_runtime):
+    """`apex-pong bench actors --obs pixels --with-learner`: the shard is filled with real frames
+    before the windows, so the learner trains alone and beside the actors (alone it made 0
+    updates/s before: the state-shaped prefill never reached a pixel shard)."""
+    from apex_pong.bench.actors_bench import run_actors_benchmark
+
+    result = run_actors_benchmark(
+        counts=(1,), seconds=2.0, warmup=0.5, batch_size=16, obs="pixels", with_learner=True,
+        learning_starts=600,
+    )  # fmt: skip
+    assert result["obs"] == "pixels"
+    learner = result["learner"]
+    assert min(learner["solo_updates_per_s_before_after"]) > 0
+    assert learner["with_one_actor_updates_per_s"] > 0
+    (row,) = result["with_learner"]
+    assert row["learner_updates_per_s"] > 0 and row["inserts_per_s"] > 0
+    assert 0 <= row["ray_call_share_mean"] < 1  # 0 when no 2,000-step chunk ends in a 2 s window
