@@ -128,7 +128,7 @@ def test_two_nodes_one_token_and_a_lost_worker_costs_no_run(two_hosts, tmp_path)
     assert not refused_dir.exists()
 
     run_dir = tmp_path / "run"
-    cmd = [*train, "--num-actors", "4", "--actor-cpus", "0.75", "--obs", "state", "--env-steps", "40000",
+    cmd = [*train, "--num-actors", "4", "--actor-cpus", "0.75", "--obs", "state", "--env-steps", "60000",
            "--points-to-win", "3", "--hidden", "64,64", "--learning-starts", "500",
            "--replay-capacity", "30000", "--eval-episodes", "1", "--checkpoint-interval", "20000",
            "--run-dir", str(run_dir), "--no-progress"]  # fmt: skip
@@ -154,7 +154,7 @@ def test_two_nodes_one_token_and_a_lost_worker_costs_no_run(two_hosts, tmp_path)
     proc.communicate(timeout=600)
     assert proc.returncode == 0, (logs / "train.log").read_text()[-4000:]
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["error"] is None and summary["env_steps"] >= 40000
+    assert summary["error"] is None and summary["env_steps"] >= 60000
     actors = summary["actors"]
     on_worker = [i for i, a in actors.items() if any(n.startswith(worker_ip + "/") for n in a["nodes"])]
     on_head = [i for i, a in actors.items() if any(n.startswith(head_ip + "/") for n in a["nodes"])]
