@@ -10,7 +10,6 @@ lowest to highest game); the legend names each run by its directory's name.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
@@ -21,8 +20,9 @@ def read_evals(run_dir: Path) -> list[dict[str, float]]:
         raise ValueError(
             f"run_dir={str(run_dir)!r} has no evals.csv; allowed: a run directory with evaluations"
         )
-    with open(path, newline="") as f:
-        rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    from apex_pong.training.runlog import read_csv
+
+    rows = read_csv(path)
     by_step: dict[float, dict[str, float]] = {}
     for row in rows:  # an evaluation repeated at the same step (the end of a stopped run): the last
         by_step[row["env_steps"]] = row

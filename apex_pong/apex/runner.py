@@ -297,11 +297,6 @@ class _Runner:
         learner and the actors keep every core busy, and with torch's default of one thread per
         core each small forward waited on a busy sibling thread: five greedy games of the state
         MLP took 24.8 s that way beside two busy cores, 0.75 s on one thread."""
-        plan = getattr(self, "cpu_plan", None)
-        with _evaluation_placement(plan["others"] if plan else None):
-            return self._play_eval_here(weights, version, env_steps)
-
-    def _play_eval_here(self, weights: Any, version: int, env_steps: int) -> dict[str, Any]:
         from apex_pong.agents import Policy
         from apex_pong.training.evaluate import evaluate
 
@@ -314,9 +309,10 @@ class _Runner:
             sigma_0=self.cfg.noisy_sigma0,
         )
         policy.set_weights(weights, version)
-        result = evaluate(
-            policy.net, self.cfg.env_kwargs(), self.cfg.eval_episodes, seed=self.cfg.seed + 10_000
-        )
+        with _evaluation_placement(self.cpu_plan["others"] if self.cpu_plan else None):
+            result = evaluate(
+                policy.net, self.cfg.env_kwargs(), self.cfg.eval_episodes, seed=self.cfg.seed + 10_000
+            )
         result["env_steps"] = env_steps
         result["weights_version"] = version
         return result

@@ -108,12 +108,14 @@ def run_sb3(
         return None
     import torch
 
+    from apex_pong.config import TrainConfig
     from apex_pong.envs import RefractivePongEnv
+    from apex_pong.training.sequential import learner_threads
 
     # SB3's own default is all cores. For fairness it gets the threads apex-pong's sequential
-    # learner takes (training.sequential.learner_threads): one for the state MLP, all for the CNN.
+    # learner takes: one for the state MLP, all for the CNN.
     threads = torch.get_num_threads()
-    torch.set_num_threads(1 if obs == "state" else threads)
+    torch.set_num_threads(learner_threads(TrainConfig(obs=obs)))
     env = RefractivePongEnv(obs_type=obs)
     model = DQN(
         "MlpPolicy" if obs == "state" else "CnnPolicy",
