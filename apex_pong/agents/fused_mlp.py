@@ -93,11 +93,17 @@ class _FlatMLP:
 
     On a small MLP an update's time is mostly per-op overhead, and a noisy net has twice the
     parameter tensors of a plain one plus a weight to build per layer: here every parameter is a
-    view into ``param`` (plain nets: each layer's weight and bias in order; noisy nets: the same
+    view into ``param`` (all layers' weights in order, then all their biases; noisy nets: that
     layout twice, all ``mu`` then all ``sigma``), so a noisy net's weights are built in one
-    ``addcmul`` over the whole network (after one ``outer`` per layer into ``noise``, whose bias
-    parts are the layers' own ``eps_out`` buffers), its sigma gradients are one ``mul``, and the
-    gradient norm, the clip and Adam each run once over one tensor instead of once per parameter.
+    ``addcmul`` over the whole network (after one ``outer`` per layer into ``noise``), its sigma
+    gradients are one ``mul``, and the gradient norm, the clip and Adam each run once over one
+    tensor instead of once per parameter.
+
+    ``noise`` (noisy nets) is laid out like ``mu`` with the layers' ``eps_in`` appended: its bias
+    part is the layers' ``eps_out`` buffers themselves, and the factorised noise of the whole
+    network (all ``eps_out``, then all ``eps_in``) is one contiguous tail, drawn by
+    :meth:`reset_noise` in one ``randn`` and three elementwise ops, in the order
+    :func:`~apex_pong.agents.noisy.reset_noise` draws it for any network.
 
     The module keeps working as before (its parameters are still ``nn.Parameter``, ``state_dict``
     and ``load_state_dict`` copy values). Anything that replaces a parameter tensor (``.to()`` to
@@ -114,44 +120,47 @@ class _FlatMLP:
             )
         self.noisy = kinds == {NoisyLinear}
         first = self.linears[0].weight_mu if self.noisy else self.linears[0].weight
-        sizes = [m.out_features * m.in_features + m.out_features for m in self.linears]
-        self.size = total = sum(sizes)
+        shapes = [(m.out_features, m.in_features) for m in self.linears]
+        w_total = sum(q * p for q, p in shapes)
+        self.size = total = w_total + sum(q for q, _ in shapes)
         opts = {"dtype": first.dtype, "device": first.device}
         self.param = torch.empty(2 * total if self.noisy else total, **opts)
         self.mu = self.param[:total]
         self.sigma = self.param[total:] if self.noisy else None
-        self.noise = torch.empty(total, **opts) if self.noisy else None
+        self.noise = torch.empty(total + sum(p for _, p in shapes), **opts) if self.noisy else None
+        self.eps = self.noise[w_total:] if self.noisy else None  # every eps_out, then every eps_in
         self.built = torch.empty(total, **opts) if self.noisy else None
         self.grad: torch.Tensor | None = None  # set by the update that trains this network
         self._homes: list[tuple[nn.Parameter, torch.Tensor]] = []
-        self._eps_out: list[torch.Tensor] = []
+        self._eps: list[tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]] = []
+        self._outer: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         train, mean = [], []
-        off = 0
-        for m, size in zip(self.linears, sizes):
-            q, p = m.out_features, m.in_features
-            w_at, b_at = slice(off, off + q * p), slice(off + q * p, off + size)
+        w_off, b_off, in_off = 0, w_total, total
+        for m, (q, p) in zip(self.linears, shapes):
+            w_at, b_at = slice(w_off, w_off + q * p), slice(b_off, b_off + q)
             if self.noisy:
                 for tensor, region in ((m.weight_mu, self.mu), (m.weight_sigma, self.sigma)):
                     self._home(tensor, region[w_at].view(q, p))
                 for tensor, region in ((m.bias_mu, self.mu), (m.bias_sigma, self.sigma)):
                     self._home(tensor, region[b_at])
-                eps_out = self.noise[b_at]
+                eps_out, eps_in = self.noise[b_at], self.noise[in_off : in_off + p]
                 eps_out.copy_(m.eps_out)
-                m.eps_out = eps_out  # the bias noise is eps_out itself: no copy per update
-                self._eps_out.append(eps_out)
-                train.append(
-                    _Weights(self.built[w_at].view(q, p), self.built[b_at], self.noise[w_at].view(q, p))
-                )
+                eps_in.copy_(m.eps_in)
+                m.eps_out, m.eps_in = eps_out, eps_in  # the bias noise is eps_out itself: no copy
+                self._eps.append((m._buffers, eps_out, eps_in))
+                w_noise = self.noise[w_at].view(q, p)
+                self._outer.append((eps_out, eps_in, w_noise))
+                train.append(_Weights(self.built[w_at].view(q, p), self.built[b_at], w_noise))
                 mean.append(_Weights(m.weight_mu, m.bias_mu, None))
             else:
                 self._home(m.weight, self.mu[w_at].view(q, p))
                 self._home(m.bias, self.mu[b_at])
                 train.append(_Weights(m.weight, m.bias, None))
-            off += size
+            w_off, b_off, in_off = w_off + q * p, b_off + q, in_off + p
         self._train = train
         self._mean = mean or train
         self._n_torso = len(self.linears) - len(_head_linears(net.head))
-        net.__dict__.pop("_noisy_buffers", None)  # reset_noise looks the (new) eps_out buffers up again
+        net.__dict__.pop("_noisy_buffers", None)  # reset_noise looks the (new) eps buffers up again
 
     def _home(self, p: nn.Parameter, view: torch.Tensor) -> None:
         with torch.no_grad():
@@ -159,11 +168,23 @@ class _FlatMLP:
         p.data = view
         self._homes.append((p, view))
 
+    def noise_in_place(self) -> bool:
+        """Whether every noisy layer's ``eps_in`` and ``eps_out`` are still this layout's views."""
+        return all(b.get("eps_out") is e_out and b.get("eps_in") is e_in for b, e_out, e_in in self._eps)
+
     def valid(self) -> bool:
         """Whether every parameter (and noise buffer) still lives in this layout."""
         if any(p.data_ptr() != v.data_ptr() for p, v in self._homes):
             return False
-        return all(m.eps_out is e for m, e in zip(self.linears, self._eps_out))
+        return self.noise_in_place()
+
+    @torch.no_grad()
+    def reset_noise(self, generator: torch.Generator | None = None) -> None:
+        """New factorised noise for every layer: f(x) = sgn(x) sqrt(|x|) of one ``randn`` drawn
+        into the contiguous ``eps`` tail (the caller checks :meth:`noise_in_place` first)."""
+        eps = self.eps
+        eps.normal_(generator=generator)  # what randn draws, without randn(out=)'s resize
+        torch.copysign(eps.abs().sqrt_(), eps, out=eps)
 
     def view_like(self, buffer: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """The part of ``buffer`` (laid out like ``param``) that corresponds to parameter ``p``."""
@@ -174,9 +195,9 @@ class _FlatMLP:
         """The (torso, head) weights the forward pass uses: a noisy net in train mode builds
         ``mu + sigma * noise`` for all layers with the current noise, else the parameters."""
         if self.noisy and self.linears[0].training:
-            for m, used in zip(self.linears, self._train):
-                torch.outer(m.eps_out, m.eps_in, out=used.noise)
-            torch.addcmul(self.mu, self.sigma, self.noise, out=self.built)
+            for eps_out, eps_in, w_noise in self._outer:
+                torch.outer(eps_out, eps_in, out=w_noise)
+            torch.addcmul(self.mu, self.sigma, self.noise[: self.size], out=self.built)
             used = self._train
         else:
             used = self._mean
@@ -336,7 +357,7 @@ class FusedMLPUpdate:
             if online[0].noise is None:  # eval mode: mu only, sigma gets no gradient
                 g_sigma.zero_()
             else:
-                torch.mul(g_mu, flat.noise, out=g_sigma)
+                torch.mul(g_mu, flat.noise[: flat.size], out=g_sigma)
         norm = torch.linalg.vector_norm(flat.grad)
         flat.grad.mul_(torch.clamp(self.grad_clip / (norm + 1e-6), max=1.0))
         self._adam(flat)

@@ -108,33 +108,32 @@ class NoisyLinear(nn.Module):
 def reset_noise(module: nn.Module, generator: torch.Generator | None = None) -> None:
     """Resample the noise of every :class:`NoisyLinear` inside ``module`` (a no-op if there is none).
 
-    One draw for all layers (``eps_in``, ``eps_out`` of each layer in module order, from one
-    ``randn`` of their total size), ``f`` applied once and the slices copied into the buffers in
-    one foreach copy: about 6 small torch ops per network instead of 6 per layer. Acting resamples
-    the noise at every vector step, so this was most of a noisy actor's extra time over DQN's.
+    One draw for all layers: one ``randn`` of their total size, read as every layer's ``eps_out``
+    (in module order), then every layer's ``eps_in``, with ``f`` applied once: about 6 small
+    torch ops per network instead of 6 per layer (acting resamples the noise at every vector
+    step, the learner twice per update). A network whose parameters the fused MLP update laid
+    out flat (``fused_mlp._FlatMLP``) keeps these buffers contiguous and draws straight into them
+    (4 ops); the numbers are the same for the same generator either way.
     """
+    flat = module.__dict__.get("_flat_mlp")
+    if flat is not None and flat.noisy and flat.noise_in_place():
+        flat.reset_noise(generator)
+        return
     cached = module.__dict__.get("_noisy_buffers")
     if cached is None:
         layers = [m for m in module.modules() if isinstance(m, NoisyLinear)]
-        buffers = [b for m in layers for b in (m.eps_in, m.eps_out)]
-        cached = (layers, buffers, [b.numel() for b in buffers])
+        outs, ins = [m.out_features for m in layers], [m.in_features for m in layers]
+        cached = (layers, [m._buffers for m in layers], outs, ins)
         module.__dict__["_noisy_buffers"] = cached
-    layers, buffers, sizes = cached
-    if not buffers:
+    layers, buffer_dicts, outs, ins = cached
+    if not layers:
         return
-    # .to() (or a flat layout, fused_mlp._FlatMLP) replaced buffers: look them up again.
-    if any(
-        m.eps_in is not b_in or m.eps_out is not b_out
-        for m, b_in, b_out in zip(layers, buffers[0::2], buffers[1::2])
-    ):
-        module.__dict__.pop("_noisy_buffers")
-        reset_noise(module, generator)
-        return
+    # .to() (or a flat layout) replaces the buffers: read them from the layers at each call.
+    buffers = [d["eps_out"] for d in buffer_dicts] + [d["eps_in"] for d in buffer_dicts]
     with torch.no_grad():
-        flat = torch.randn(sum(sizes), device=buffers[0].device, generator=generator)
-        sign = flat.sign()
-        flat.abs_().sqrt_().mul_(sign)
-        torch._foreach_copy_(buffers, list(flat.split(sizes)))
+        flat_eps = torch.randn(sum(outs) + sum(ins), device=buffers[0].device, generator=generator)
+        torch.copysign(flat_eps.abs().sqrt_(), flat_eps, out=flat_eps)
+        torch._foreach_copy_(buffers, list(flat_eps.split(outs + ins)))
 
 
 def noisy_sigma_mean(module: nn.Module) -> float | None:

@@ -748,7 +748,11 @@ class _Runner:
             learner_node=getattr(self, "learner_node", None),
             actors={str(s.actor_id): s.report() for s in self.slots},
             learner={
-                k: self.learner_stats.get(k) for k in ("busy_fraction", "refused_samples", "noisy_sigma")
+                k: self.learner_stats.get(k)
+                for k in (
+                    "busy_fraction", "refused_samples", "noisy_sigma",
+                    "updates_total", "step_seconds_total", "wait_seconds_total",
+                )
             },
             replay_refused_inserts=sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
             replay_parked=sum(int(st.get("parked", 0)) for st in self.shard_stats),

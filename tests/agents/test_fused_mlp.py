@@ -198,3 +198,51 @@ def test_a_policy_sharing_the_learners_network_acts_on_the_same_weights():
         np.testing.assert_allclose(
             q, learner.online(torch.from_numpy(x)).detach().numpy(), rtol=1e-6, atol=1e-6
         )
+
+
+class _AtenCount(torch.utils._python_dispatch.TorchDispatchMode):
+    """Counts the aten operators run inside it (per-op overhead dominates a small MLP's update)."""
+
+    def __init__(self):
+        super().__init__()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops.append(str(func))
+        return func(*args, **(kwargs or {}))
+
+
+def _noisy_net(seed=0):
+    torch.manual_seed(seed)
+    return QNetwork((6,), 3, hidden=(32, 16), noisy=True, dueling=True)
+
+
+def test_a_flat_noisy_network_draws_the_same_noise_in_four_ops():
+    """A network laid out flat draws its noise straight into one contiguous buffer (randn, abs,
+    sqrt, copysign) and gets the numbers the generic draw gives a network that is not flat."""
+    from apex_pong.agents.fused_mlp import _flat_of
+    from apex_pong.agents.noisy import NoisyLinear
+
+    flat_net, plain_net = _noisy_net(), _noisy_net()
+    flat = _flat_of(flat_net)
+    assert "_flat_mlp" not in plain_net.__dict__
+    g1, g2 = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
+    with _AtenCount() as count:
+        flat_net.reset_noise(g1)
+    plain_net.reset_noise(g2)
+    assert len(count.ops) <= 4, count.ops
+    layers = [m for m in flat_net.modules() if isinstance(m, NoisyLinear)]
+    others = [m for m in plain_net.modules() if isinstance(m, NoisyLinear)]
+    for a, b in zip(layers, others):
+        assert torch.equal(a.eps_in, b.eps_in) and torch.equal(a.eps_out, b.eps_out)
+        assert a.eps_in.abs().max() > 0 and a.eps_out.abs().max() > 0
+    # The draw lands in the buffers the forward pass and the weights use.
+    layers_w, head_w = flat.weights()
+    for m, w in zip(layers, [*layers_w, *head_w]):
+        expected = torch.addcmul(m.weight_mu, m.weight_sigma, torch.outer(m.eps_out, m.eps_in))
+        torch.testing.assert_close(w.w, expected)
+    # A replaced buffer leaves the layout: the generic draw then fills the layer's own buffers.
+    layers[0].eps_in = layers[0].eps_in.clone()
+    before = layers[0].eps_in.clone()
+    flat_net.reset_noise(g1)
+    assert not torch.equal(layers[0].eps_in, before)
