@@ -16,6 +16,7 @@ the headline ratio, like for like) and with its own defaults (``defaults``: prio
 from __future__ import annotations
 
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -146,7 +147,8 @@ def run_noisy_vs_dqn(
     num_actors: int = 0,
 ) -> dict[str, Any]:
     """apex-pong's defaults with ``--algo dqn`` and ``--algo noisy`` (state), alternating runs of
-    the same settings: env steps/s of each and noisy over DQN (median of the per-round ratios)."""
+    the same settings: env steps/s of each and noisy over DQN (median of the per-round ratios:
+    with an even number of rounds, the mean of the middle two)."""
     runs: dict[str, list[dict[str, Any]]] = {"dqn": [], "noisy": []}
     for _ in range(rounds):
         for algo in ("dqn", "noisy"):
@@ -165,7 +167,7 @@ def run_noisy_vs_dqn(
         },
         "dqn_env_steps_per_s": [round(r["env_steps_per_s"], 1) for r in runs["dqn"]],
         "noisy_env_steps_per_s": [round(r["env_steps_per_s"], 1) for r in runs["noisy"]],
-        "ratio_noisy_over_dqn": round(sorted(ratios)[len(ratios) // 2], 3),
+        "ratio_noisy_over_dqn": round(statistics.median(ratios), 3),
         "per_round_ratios": [round(r, 3) for r in ratios],
     }
 

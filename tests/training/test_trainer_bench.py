@@ -42,3 +42,20 @@ def test_pixels_beside_sb3_cnn_policy_in_one_run(capsys: pytest.CaptureFixture[s
     assert sb3 is not None and sb3["env_steps"] == 1300 and sb3["env_steps_per_s"] > 0
     ratio = result["apex_pong"]["env_steps_per_s"] / sb3["env_steps_per_s"]
     assert result["ratio_env_steps_per_s"] == pytest.approx(ratio)
+
+
+def test_noisy_vs_dqn_alternates_runs_and_reports_the_median_ratio(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Runs alternate dqn, noisy, dqn, noisy; the ratio is the median of the per-round ratios
+    (with two rounds, the mean of both, not the larger one)."""
+    order: list[str] = []
+    speeds = iter([1000.0, 800.0, 1000.0, 900.0])
+
+    def fake_run(*args, algo, **kwargs):
+        order.append(algo)
+        return {"env_steps_per_s": next(speeds)}
+
+    monkeypatch.setattr(trainer_bench, "run_apex_pong", fake_run)
+    res = trainer_bench.run_noisy_vs_dqn(1000, 32, 4, 8, 0, rounds=2)
+    assert order == ["dqn", "noisy", "dqn", "noisy"]
+    assert res["per_round_ratios"] == [0.8, 0.9]
+    assert res["ratio_noisy_over_dqn"] == pytest.approx(0.85)
