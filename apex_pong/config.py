@@ -120,10 +120,11 @@ class TrainConfig:
     num_actors: int = _f(0, "0: sequential, no Ray; N >= 1: Ape-X with N Ray actors", "distributed")
     replay_shards: int = _f(1, "replay actors (shards) beside the learner", "distributed")
     sample_batches: int = _f(
-        4,
+        8,
         "learner batches one sample request asks a shard for (1-16): k batches per Ray call, "
         "learned one after another, their priorities sent back together with the next request "
-        "(4: two-actor state runs 1.2-1.6x faster than 1, benchmarks/README.md)",
+        "(8 with weights_publish_interval 50: two-actor state runs 1.2-1.4x faster than 4 with 20, "
+        "benchmarks/README.md)",
         "distributed",
     )
     samples_per_insert_tolerance: float = _f(
@@ -148,7 +149,10 @@ class TrainConfig:
         "distributed",
     )
     weights_publish_interval: int = _f(
-        20, "learner updates between weight publications (ray.put once per version)", "distributed"
+        50,
+        "learner updates between weight publications (ray.put once per version; actors pull every "
+        "weight_sync_interval env steps)",
+        "distributed",
     )
     actor_nice: int = _f(
         0,
