@@ -129,6 +129,7 @@ class LearnerLoop:
         self._sample_waits: collections.deque[float] = collections.deque(maxlen=4096)
         self._sample_waits_total = 0
         self._t_start = time.perf_counter()
+        self._t_first_batch: float | None = None  # the first batch learned from: the replay had filled
         self._busy_seconds = 0.0
 
     # ------------------------------------------------------------------ weights
@@ -256,6 +257,8 @@ class LearnerLoop:
 
     def _learn(self, shard: int, batch: Mapping[str, np.ndarray], sample_wait_s: float | None = None) -> None:
         t0 = time.perf_counter()
+        if self._t_first_batch is None:
+            self._t_first_batch = t0
         with self.lock:
             stats = self.core.update(batch)
             t1 = time.perf_counter()
@@ -293,6 +296,7 @@ class LearnerLoop:
         ``total - c`` of them. Nothing is reset, so concurrent readers never count an update twice.
         """
         with self.lock:
+            now, first = time.perf_counter(), self._t_first_batch
             out = {
                 "num_updates": self.core.num_updates,
                 "weights_version": self.published_version,
@@ -303,7 +307,13 @@ class LearnerLoop:
                 "sample_waits_recent": list(self._sample_waits),
                 "refused_samples": self.refused_samples,
                 "noisy_sigma": self.core.noisy_sigma_mean(),
-                "busy_fraction": self._busy_seconds / max(1e-9, time.perf_counter() - self._t_start),
+                "busy_fraction": self._busy_seconds / max(1e-9, now - self._t_start),
+                # Before the replay holds learning_starts transitions there is nothing to learn from:
+                # the wait for the fill, and the busy share of the time after it.
+                "fill_seconds": (first if first is not None else now) - self._t_start,
+                "busy_fraction_after_fill": (
+                    self._busy_seconds / max(1e-9, now - first) if first is not None else 0.0
+                ),
                 "error": self.error,
                 "running": not self.stop_event.is_set(),
                 "paused_shards": self.paused_shards,

@@ -750,8 +750,8 @@ class _Runner:
             learner={
                 k: self.learner_stats.get(k)
                 for k in (
-                    "busy_fraction", "refused_samples", "noisy_sigma",
-                    "updates_total", "step_seconds_total", "wait_seconds_total",
+                    "busy_fraction", "busy_fraction_after_fill", "fill_seconds", "refused_samples",
+                    "noisy_sigma", "updates_total", "step_seconds_total", "wait_seconds_total",
                 )
             },
             replay_refused_inserts=sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),

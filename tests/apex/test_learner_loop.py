@@ -16,8 +16,7 @@ from apex_pong.training.sequential import make_learner
 from tests.apex.conftest import LocalLearnerTransport, WeightServer
 
 
-def _filled_shard(cfg, n, shard_id=0, seed=0):
-    shard = ReplayShard(cfg, (6,), shard_id)
+def _fill(shard, n, seed=0):
     rng = np.random.default_rng(seed)
     shard.add(
         {
@@ -30,6 +29,10 @@ def _filled_shard(cfg, n, shard_id=0, seed=0):
         }
     )
     return shard
+
+
+def _filled_shard(cfg, n, shard_id=0, seed=0):
+    return _fill(ReplayShard(cfg, (6,), shard_id), n, seed)
 
 
 def test_updates_send_priorities_and_publish(small_cfg):
@@ -247,3 +250,21 @@ def test_several_batches_per_request_share_one_call_and_send_every_priority(smal
 def test_batches_per_request_is_validated(small_cfg):
     with pytest.raises(ValueError, match="batches_per_request=0 is out of range"):
         LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([]), 32, batches_per_request=0)
+
+
+def test_the_wait_for_the_replay_to_fill_is_reported_apart(small_cfg):
+    """busy_fraction counts from the loop's start; the time before the first batch (the replay
+    filling up to learning_starts) is reported as fill_seconds, and busy_fraction_after_fill
+    counts only the time after it."""
+    shard = ReplayShard(small_cfg, (6,))
+    loop = LearnerLoop(make_learner(small_cfg, (6,), 3), LocalLearnerTransport([shard]), 32, prefetch=2)
+    loop.run(timeout_s=0.4)  # nothing to sample yet
+    before = loop.stats()
+    assert before["fill_seconds"] >= 0.4 and before["busy_fraction_after_fill"] == 0.0
+    _fill(shard, 500)
+    loop.run(max_updates=30)
+    after = loop.stats()
+    assert loop.core.num_updates == 30
+    assert 0.4 <= after["fill_seconds"] < before["fill_seconds"] + 5
+    assert after["busy_fraction_after_fill"] > after["busy_fraction"] > 0
+    assert loop.stats()["fill_seconds"] == after["fill_seconds"]  # fixed once the first batch came
