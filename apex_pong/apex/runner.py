@@ -99,6 +99,34 @@ def _evaluation_placement(cpus: list[int] | None) -> Any:
                 os.sched_setaffinity(0, moved_from)
 
 
+# Niceness added to the driver's evaluation thread (Linux: per thread). The periodic greedy games
+# share the actors' CPU with the replay shard; at the same priority they held the shard's
+# answers back and the learner waited: busy 0.91 without intermediate evaluations, 0.83-0.85 with
+# them (benchmarks/README.md).
+EVAL_NICE = 10
+
+
+def _lower_this_thread_priority(nice: int = EVAL_NICE) -> None:
+    """Raise the calling thread's niceness by ``nice`` (Linux, where niceness is per thread; a
+    no-op elsewhere, where it would apply to the whole process)."""
+    import os
+    import threading
+
+    if not sys.platform.startswith("linux") or not hasattr(os, "setpriority"):
+        return
+    with contextlib.suppress(OSError):
+        tid = threading.get_native_id()
+        current = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, current + nice))
+
+
+def evaluation_pool() -> concurrent.futures.ThreadPoolExecutor:
+    """The driver's one evaluation thread, at a lower priority than the run's other work."""
+    return concurrent.futures.ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="apex-eval", initializer=_lower_this_thread_priority
+    )
+
+
 def actor_name(run_name: str, actor_id: int) -> str:
     """The Ray name of a run's actor i (``ray.get_actor`` finds it; ``ray list actors`` shows it)."""
     return f"apex-pong/{run_name}/actor-{actor_id}"
@@ -641,7 +669,7 @@ class _Runner:
             )
         self.last_eval: dict[str, Any] | None = None
         self._eval_future: concurrent.futures.Future | None = None
-        self._eval_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="apex-eval")
+        self._eval_pool = evaluation_pool()
         interrupted = False
         keep_checkpoint = False
         # Ctrl-C stops the drive loop through the flag; the flag stays in place until the summary

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import socket
+import sys
 import threading
 import time
 
@@ -228,3 +229,19 @@ def test_driver_evaluation_plays_on_one_thread_off_the_learners_cpus(monkeypatch
         assert sorted(os.sched_getaffinity(0)) == cpus  # only the evaluation thread was moved
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="niceness is per thread on Linux only")
+def test_the_evaluation_thread_runs_at_a_lower_priority_than_the_driver():
+    """Periodic greedy games share the actors' CPU with the replay shard: their thread is niced so
+    the shard answers the learner first; the driver's own threads keep their priority."""
+    from apex_pong.apex.runner import EVAL_NICE, evaluation_pool
+
+    def niceness() -> int:
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    main = niceness()
+    with evaluation_pool() as pool:
+        in_pool = pool.submit(niceness).result()
+    assert in_pool == min(19, main + EVAL_NICE) > main or main == 19
+    assert niceness() == main
