@@ -102,7 +102,7 @@ class _FlatMLP:
     ``noise`` (noisy nets) is laid out like ``mu`` with the layers' ``eps_in`` appended: its bias
     part is the layers' ``eps_out`` buffers themselves, and the factorised noise of the whole
     network (all ``eps_out``, then all ``eps_in``) is one contiguous tail, drawn by
-    :meth:`reset_noise` in one ``randn`` and three elementwise ops, in the order
+    :meth:`reset_noise` in one ``normal_`` and three elementwise ops, in the order
     :func:`~apex_pong.agents.noisy.reset_noise` draws it for any network.
 
     The module keeps working as before (its parameters are still ``nn.Parameter``, ``state_dict``

@@ -101,7 +101,7 @@ def _evaluation_placement(cpus: list[int] | None) -> Any:
 
 # Niceness added to the driver's evaluation thread (Linux: per thread). The periodic greedy games
 # share the actors' CPU with the replay shard; at the same priority they held the shard's
-# answers back and the learner waited: busy 0.91 without intermediate evaluations, 0.83-0.85 with
+# answers back and the learner waited: busy 0.91 without intermediate evaluations, 0.85-0.87 with
 # them (benchmarks/README.md).
 EVAL_NICE = 10
 
