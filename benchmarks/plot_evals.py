@@ -40,12 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"plot_evals: error: {exc}", file=sys.stderr)
         return 2
-    import matplotlib
+    from apex_pong.experiments import plots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=110)
+    fig, ax = plots._pyplot().subplots(figsize=(6.4, 3.8), dpi=110)
     for run, rows in series:
         steps = [r["env_steps"] / 1000 for r in rows]
         ax.plot(steps, [r["mean_reward"] for r in rows], marker="o", label=run.name)
@@ -58,8 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     ax.set_title(args.title)
     ax.legend(loc="lower right")
     fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out)
+    plots.save(fig, args.out)  # through a temporary file and a rename
     return 0
 
 

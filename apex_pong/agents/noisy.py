@@ -122,18 +122,18 @@ def reset_noise(module: nn.Module, generator: torch.Generator | None = None) -> 
     cached = module.__dict__.get("_noisy_buffers")
     if cached is None:
         layers = [m for m in module.modules() if isinstance(m, NoisyLinear)]
-        outs, ins = [m.out_features for m in layers], [m.in_features for m in layers]
-        cached = (layers, [m._buffers for m in layers], outs, ins)
+        sizes = [m.out_features for m in layers] + [m.in_features for m in layers]
+        cached = ([m._buffers for m in layers], sizes)
         module.__dict__["_noisy_buffers"] = cached
-    layers, buffer_dicts, outs, ins = cached
-    if not layers:
+    buffer_dicts, sizes = cached
+    if not buffer_dicts:
         return
     # .to() (or a flat layout) replaces the buffers: read them from the layers at each call.
     buffers = [d["eps_out"] for d in buffer_dicts] + [d["eps_in"] for d in buffer_dicts]
     with torch.no_grad():
-        flat_eps = torch.randn(sum(outs) + sum(ins), device=buffers[0].device, generator=generator)
+        flat_eps = torch.randn(sum(sizes), device=buffers[0].device, generator=generator)
         torch.copysign(flat_eps.abs().sqrt_(), flat_eps, out=flat_eps)
-        torch._foreach_copy_(buffers, list(flat_eps.split(outs + ins)))
+        torch._foreach_copy_(buffers, list(flat_eps.split(sizes)))
 
 
 def noisy_sigma_mean(module: nn.Module) -> float | None:

@@ -1,7 +1,8 @@
 """CPU placement on a local Ray: actors and shards stay off the cores kept for the learner.
 
 This module owns :func:`cpu_plan` (which CPUs the learner keeps, which the rest of the run may
-use) and :func:`pin_this_process` (apply a CPU set to every thread of the calling process, Linux).
+use), :func:`pin_this_process` (apply a CPU set to every thread of the calling process, Linux)
+and :func:`lower_this_thread_priority` (nice one thread, Linux).
 
 Why: Ray's CPU resources are bookkeeping, not isolation. On a small machine (2 cores here) an
 unthrottled actor, its replay shard and the learner are three busy processes on two cores, and
@@ -18,11 +19,20 @@ ours to partition), with fewer than two usable CPUs, off Linux, or with ``pin_cp
 from __future__ import annotations
 
 import os
+import sys
+import threading
 from collections.abc import Iterable
 
 from apex_pong.config import PIN_MODES
 
-__all__ = ["PIN_MODES", "cpu_plan", "pin_this_process", "process_placement", "usable_cpus"]
+__all__ = [
+    "PIN_MODES",
+    "cpu_plan",
+    "lower_this_thread_priority",
+    "pin_this_process",
+    "process_placement",
+    "usable_cpus",
+]
 
 
 def usable_cpus() -> list[int]:
@@ -80,6 +90,18 @@ def pin_this_process(cpus: Iterable[int] | None) -> bool:
         except OSError:  # CPUs this machine does not have: leave the process as it is
             return False
     return moved
+
+
+def lower_this_thread_priority(nice: int) -> None:
+    """Raise the calling thread's niceness by ``nice`` (at most 19). Linux only, where niceness
+    is per thread; a no-op elsewhere, where it would lower the whole process."""
+    if not sys.platform.startswith("linux") or not hasattr(os, "setpriority"):
+        return
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+    except OSError:
+        pass
 
 
 def process_placement() -> dict[str, object]:

@@ -106,24 +106,15 @@ def _evaluation_placement(cpus: list[int] | None) -> Any:
 EVAL_NICE = 10
 
 
-def _lower_this_thread_priority(nice: int = EVAL_NICE) -> None:
-    """Raise the calling thread's niceness by ``nice`` (Linux, where niceness is per thread; a
-    no-op elsewhere, where it would apply to the whole process)."""
-    import os
-    import threading
-
-    if not sys.platform.startswith("linux") or not hasattr(os, "setpriority"):
-        return
-    with contextlib.suppress(OSError):
-        tid = threading.get_native_id()
-        current = os.getpriority(os.PRIO_PROCESS, tid)
-        os.setpriority(os.PRIO_PROCESS, tid, min(19, current + nice))
-
-
 def evaluation_pool() -> concurrent.futures.ThreadPoolExecutor:
     """The driver's one evaluation thread, at a lower priority than the run's other work."""
+    from apex_pong.apex.placement import lower_this_thread_priority
+
     return concurrent.futures.ThreadPoolExecutor(
-        max_workers=1, thread_name_prefix="apex-eval", initializer=_lower_this_thread_priority
+        max_workers=1,
+        thread_name_prefix="apex-eval",
+        initializer=lower_this_thread_priority,
+        initargs=(EVAL_NICE,),
     )
 
 
