@@ -6,8 +6,9 @@ This module owns:
   requests outstanding across the shards (round robin), so a batch is already on its way while
   the optimizer runs; it applies :meth:`DQNLearnerCore.update` to each batch that arrives, sends
   the new priorities back to that batch's shard without waiting (they ride with the next sample
-  request to that shard: one Ray call per update instead of two), and every
-  ``weights_publish_interval`` updates publishes the online weights. A shard that answers None
+  request to that shard: one Ray call per update instead of two, packed in one bytes object),
+  and publishes the online weights every ``weights_publish_interval`` updates, or, in the Ape-X
+  learner, when someone pulls and they are that many updates newer. A shard that answers None
   (below its minimum size, or the learner too far ahead of the ratio) is asked again after a
   short, growing pause. Everything it touches on the core happens under one lock, so
   ``state_dict`` and ``stats`` may be called from other threads.
@@ -36,6 +37,7 @@ import torch
 
 from apex_pong.agents import DQNLearnerCore
 from apex_pong.config import TrainConfig, config_from_dict
+from apex_pong.replay.wire import pack_priorities
 
 __all__ = ["ApexLearner", "LearnerLoop", "LearnerTransport", "RayLearnerTransport", "apex_learner_class"]
 
@@ -75,6 +77,9 @@ class LearnerLoop:
         batches_per_request: batches one request asks for (``sample_batches``): a Ray call's
             cost on both sides is shared by that many updates. Priorities of every batch learned
             from a shard since its last request go back together with the next one.
+        publish_in_loop: True: the loop publishes every ``publish_interval`` updates. False (the
+            Ape-X learner): it never does; :meth:`publish_if_due`, called by whoever asks for
+            weights, publishes them when they are ``publish_interval`` or more updates newer.
     """
 
     def __init__(
@@ -86,6 +91,7 @@ class LearnerLoop:
         publish_interval: int = 20,
         idle_s: tuple[float, float] = (0.001, 0.02),
         batches_per_request: int = 1,
+        publish_in_loop: bool = True,
     ) -> None:
         for name, value in (
             ("batch_size", batch_size),
@@ -102,7 +108,9 @@ class LearnerLoop:
         self.publish_interval = publish_interval
         self.idle_s = idle_s
         self.batches_per_request = batches_per_request
+        self.publish_in_loop = bool(publish_in_loop)
         self.lock = threading.Lock()
+        self._publish_lock = threading.Lock()  # one publication at a time, in version order
         self.stop_event = threading.Event()
         self.beta_progress: float | None = None
         self.published_version = -1
@@ -141,6 +149,18 @@ class LearnerLoop:
         self.transport.publish(version, weights)
         self.published_version = version
         return version
+
+    def _publish_due(self) -> bool:
+        return self.core.num_updates - max(self.published_version, 0) >= self.publish_interval
+
+    def publish_if_due(self) -> int:
+        """Publish the online weights if they are ``publish_interval`` or more updates newer than
+        the published ones; returns the published version. Safe from any thread: the learner
+        thread waits only for the snapshot (about 0.2 ms), the caller's thread does the rest."""
+        with self._publish_lock:
+            if self._publish_due():
+                self.publish()
+            return self.published_version
 
     # ------------------------------------------------------------------ the loop
     def _request(self, inflight: list[tuple[int, concurrent.futures.Future]]) -> bool:
@@ -270,7 +290,7 @@ class LearnerLoop:
                 self._sample_waits_total += 1
             self._last = {"loss": stats["loss"], "q_mean": stats["q_mean"], "grad_norm": stats["grad_norm"]}
         self._due.setdefault(shard, []).append((batch["indices"], stats["priorities"]))
-        if self.core.num_updates - max(self.published_version, 0) >= self.publish_interval:
+        if self.publish_in_loop and self._publish_due():
             self.publish()
 
     def run_safely(self) -> None:
@@ -352,10 +372,12 @@ class RayLearnerTransport:
         priorities: tuple[np.ndarray, np.ndarray] | None = None,
         batches: int | None = None,
     ) -> concurrent.futures.Future:
-        indices, prios = priorities if priorities is not None else (None, None)
+        # The riding priorities go as one bytes object (replay.wire.pack_priorities): Ray
+        # submits that about 0.2 ms faster than two arrays, once per request.
+        packed = pack_priorities(*priorities) if priorities is not None else None
         if batches is None:
-            return self.shards[shard].sample.remote(batch_size, beta_progress, indices, prios).future()
-        return self.shards[shard].sample.remote(batch_size, beta_progress, indices, prios, batches).future()
+            return self.shards[shard].sample.remote(batch_size, beta_progress, packed, None).future()
+        return self.shards[shard].sample.remote(batch_size, beta_progress, packed, None, batches).future()
 
     def shard_failed(self, exc: BaseException) -> bool:
         """Is ``exc`` a shard that died (Ray restarts it) rather than a bug?"""
@@ -420,6 +442,10 @@ class ApexLearner:
             prefetch=max(2, self.cfg.replay_shards),
             publish_interval=self.cfg.weights_publish_interval,
             batches_per_request=self.cfg.sample_batches,
+            # Published when an actor (or the driver) pulls, in that call's thread: the weights
+            # snapshot and ray.put (1-2 ms for the noisy state MLP) leave the learner thread, and
+            # no version is published that nobody pulls (it published about 8 a second for 4 pulls).
+            publish_in_loop=False,
         )
         self.loop.publish()
         self._thread: threading.Thread | None = None
@@ -438,7 +464,11 @@ class ApexLearner:
         return self.core.num_updates
 
     def get_weights(self, version: int) -> tuple[int, Any, int] | None:
-        """None when ``version`` is the newest published, else ``(version, ObjectRef, version)``."""
+        """None when ``version`` is the newest published, else ``(version, ObjectRef, version)``.
+
+        Publishes first if the online weights are ``weights_publish_interval`` updates newer than
+        the published ones (:meth:`LearnerLoop.publish_if_due`, in this call's thread)."""
+        self.loop.publish_if_due()
         published = self.transport.published
         if published is None or published[0] == version:
             return None

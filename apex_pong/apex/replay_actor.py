@@ -43,7 +43,7 @@ from apex_pong.apex.rate_limiter import SampleToInsertRatio, error_buffer_for
 from apex_pong.config import TrainConfig
 from apex_pong.replay import batch_size as transitions_in
 from apex_pong.replay import make_replay
-from apex_pong.replay.wire import unpack_batch
+from apex_pong.replay.wire import unpack_batch, unpack_priorities
 
 __all__ = [
     "ReplayShard",
@@ -177,17 +177,26 @@ class ReplayShard:
         self,
         batch_size: int,
         beta_progress: float | None = None,
-        indices: np.ndarray | None = None,
+        indices: np.ndarray | bytes | None = None,
         priorities: np.ndarray | None = None,
         batches: int | None = None,
     ) -> dict[str, np.ndarray] | list[dict[str, np.ndarray]] | None:
         """A sampled batch, or None when the minimum size or the ratio does not allow it yet.
 
         ``indices`` and ``priorities`` (from the learner's previous batches of this shard) are
-        applied first, whatever the answer: one call instead of two per learner update.
+        applied first, whatever the answer: one call instead of two per learner update. They come
+        as two arrays, or as ``indices`` alone holding both in the bytes of
+        :func:`~apex_pong.replay.wire.pack_priorities` (what the learner sends over Ray).
         ``batches=k``: a list of up to k batches (as many as the ratio allows, at least one), or
         None: one Ray call for k learner updates.
         """
+        if isinstance(indices, (bytes, bytearray, memoryview)):
+            if priorities is not None:
+                raise ValueError(
+                    "priorities were given both packed (indices as bytes) and as an array; "
+                    "allowed: one of the two"
+                )
+            indices, priorities = unpack_priorities(indices)
         if indices is not None and priorities is not None:
             self.update_priorities(indices, priorities)
         if batches is None:

@@ -294,10 +294,14 @@ class _Runner:
         import ray
 
         store = self.store
-        if store is None or self.weights_version <= store.weights_version:
+        # The learner publishes when asked (ApexLearner.get_weights): compare with its update
+        # count, not with the version last published, so the store's copy is asked for.
+        if store is None or max(self.weights_version, self.learner_updates) <= store.weights_version:
             return
         reply = ray.get(self.learner.get_weights.remote(store.weights_version), timeout=30)
         if reply is not None:
+            # That call may have published them: the newest version is this one now.
+            self.weights_version = max(self.weights_version, int(reply[0]))
             store.offer_weights(int(reply[0]), lambda: ray.get(reply[1], timeout=30))
 
     def _eval_weights(self) -> tuple[Any, int] | None:

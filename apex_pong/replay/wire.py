@@ -22,7 +22,14 @@ from typing import Any
 import msgpack
 import numpy as np
 
-__all__ = ["MAX_PACKED_BYTES", "WIRE_VERSION", "pack_batch", "unpack_batch"]
+__all__ = [
+    "MAX_PACKED_BYTES",
+    "WIRE_VERSION",
+    "pack_batch",
+    "pack_priorities",
+    "unpack_batch",
+    "unpack_priorities",
+]
 
 WIRE_VERSION = 1
 # Largest packed batch (or weights document) accepted: far above any real one (a 50-transition
@@ -104,3 +111,43 @@ def unpack_batch(data: bytes | bytearray | memoryview) -> dict[str, np.ndarray]:
             )
         out[name] = np.frombuffer(raw, dtype=dtype, count=count).reshape(shape)
     return out
+
+
+# The learner's new priorities on their way back to a shard: n insert ids (little-endian int64)
+# then n priorities (little-endian float32), 12 bytes a transition. Same reason as above: Ray
+# submits one bytes argument about 0.2 ms faster than the two arrays (measured on this 2-core
+# machine: 264-333 against 483-513 us a call), and the learner sends one with every sample request.
+_IDS = np.dtype("<i8")
+_PRIOS = np.dtype("<f4")
+_PAIR_BYTES = _IDS.itemsize + _PRIOS.itemsize
+
+
+def pack_priorities(indices: Any, priorities: Any) -> bytes:
+    """``indices`` (insert ids from a sample) and their new ``priorities`` as one bytes object."""
+    ids = np.asarray(indices)
+    prios = np.asarray(priorities)
+    if ids.ndim != 1 or prios.ndim != 1:
+        raise ValueError(
+            f"indices and priorities have shapes {ids.shape} and {prios.shape}; allowed: one-dimensional"
+        )
+    if ids.size != prios.size:
+        raise ValueError(
+            f"got {ids.size} indices and {prios.size} priorities; allowed: one priority per index"
+        )
+    return ids.astype(_IDS, copy=False).tobytes() + prios.astype(_PRIOS, copy=False).tobytes()
+
+
+def unpack_priorities(data: bytes | bytearray | memoryview) -> tuple[np.ndarray, np.ndarray]:
+    """``(indices int64, priorities float32)``: read-only views of what :func:`pack_priorities` made."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ValueError(f"packed priorities are a {type(data).__name__}; allowed: bytes")
+    size = memoryview(data).nbytes
+    if size % _PAIR_BYTES:
+        raise ValueError(
+            f"packed priorities hold {size} bytes; allowed: a multiple of {_PAIR_BYTES} "
+            "(an int64 id and a float32 priority per transition)"
+        )
+    n = size // _PAIR_BYTES
+    ids = np.frombuffer(data, dtype=_IDS, count=n)
+    prios = np.frombuffer(data, dtype=_PRIOS, count=n, offset=n * _IDS.itemsize)
+    return ids.astype(np.int64, copy=False), prios.astype(np.float32, copy=False)

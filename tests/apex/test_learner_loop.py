@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import itertools
 import sys
 import threading
 import time
+import types
 
 import numpy as np
 import pytest
@@ -268,3 +271,113 @@ def test_the_wait_for_the_replay_to_fill_is_reported_apart(small_cfg):
     assert 0.4 <= after["fill_seconds"] < before["fill_seconds"] + 5
     assert after["busy_fraction_after_fill"] > after["busy_fraction"] > 0
     assert loop.stats()["fill_seconds"] == after["fill_seconds"]  # fixed once the first batch came
+
+
+class _RecordingMethod:
+    def __init__(self, calls):
+        self.calls = calls
+
+    def remote(self, *args):
+        self.calls.append(args)
+        fut = concurrent.futures.Future()
+        fut.set_result(None)
+        return types.SimpleNamespace(future=lambda: fut)
+
+
+def test_ray_transport_sends_riding_priorities_as_one_bytes_object():
+    """Ray pickles each array argument with out-of-band buffers (about 0.2 ms more a call than
+    bytes, measured here): the priorities riding on a sample request travel packed."""
+    from apex_pong.apex.learner import RayLearnerTransport
+    from apex_pong.replay.wire import unpack_priorities
+
+    calls: list[tuple] = []
+    handle = types.SimpleNamespace(sample=_RecordingMethod(calls))
+    transport = RayLearnerTransport([handle])
+    ids = np.array([5, 9, 11], dtype=np.int64)
+    prios = np.array([0.5, 2.0, 0.25], dtype=np.float32)
+    transport.sample(0, 64, 0.3, (ids, prios), batches=8)
+    transport.sample(0, 64, 0.3, None, batches=8)
+    (b, beta, packed, rest, k), first_without = calls[0], calls[1]
+    assert (b, beta, rest, k) == (64, 0.3, None, 8)
+    assert isinstance(packed, bytes)
+    got_ids, got_prios = unpack_priorities(packed)
+    np.testing.assert_array_equal(got_ids, ids)
+    np.testing.assert_array_equal(got_prios, prios)
+    assert first_without == (64, 0.3, None, None, 8)
+
+
+def test_weights_are_published_when_asked_for_not_in_the_loop(small_cfg):
+    """``publish_in_loop=False`` (the Ape-X learner): the learner thread never publishes; whoever
+    asks for weights (an actor's pull, in its own thread) publishes them if the published ones are
+    ``publish_interval`` or more updates old. A weights snapshot and its ``ray.put`` (about 1-2 ms
+    for the noisy state MLP here) leave the learner thread, and nothing is published that nobody
+    pulls."""
+    transport = LocalLearnerTransport([_filled_shard(small_cfg, 500)])
+    loop = LearnerLoop(
+        make_learner(small_cfg, (6,), 3), transport, 32, prefetch=2, publish_interval=5, publish_in_loop=False
+    )
+    loop.publish()
+    loop.run(max_updates=23)
+    assert transport.published == [0]
+    assert loop.publish_if_due() == 23 and transport.published == [0, 23]
+    assert loop.publish_if_due() == 23 and transport.published == [0, 23]
+    loop.run(max_updates=4)  # 27: fewer than 5 newer than the published 23
+    assert loop.publish_if_due() == 23 and transport.published == [0, 23]
+    loop.run(max_updates=1)
+    assert loop.publish_if_due() == 28 and loop.stats()["weights_version"] == 28
+
+
+def test_weights_asked_for_from_many_threads_while_learning_are_published_in_order(small_cfg):
+    transport = LocalLearnerTransport([_filled_shard(small_cfg, 500)])
+    loop = LearnerLoop(
+        make_learner(small_cfg, (6,), 3), transport, 32, prefetch=2, publish_interval=3, publish_in_loop=False
+    )
+    loop.publish()
+    learner = threading.Thread(target=loop.run, kwargs={"max_updates": 150})
+    learner.start()
+    seen: list[int] = []
+
+    def pull() -> None:
+        while learner.is_alive():
+            seen.append(loop.publish_if_due())
+            time.sleep(0.001)
+
+    pullers = [threading.Thread(target=pull) for _ in range(4)]
+    for t in pullers:
+        t.start()
+    learner.join()
+    for t in pullers:
+        t.join()
+    versions = transport.published
+    assert len(versions) > 3 and versions[0] == 0
+    assert all(b - a >= 3 for a, b in itertools.pairwise(versions))  # increasing, never too often
+    assert set(seen) <= set(versions)
+
+
+def test_the_apex_learner_publishes_on_a_pull(small_cfg, monkeypatch):
+    """ApexLearner.get_weights: an actor's pull publishes due weights (Ray's put replaced here)."""
+    import torch
+
+    from apex_pong.apex.learner import ApexLearner, RayLearnerTransport
+
+    def put(self, version, weights):
+        self.published = (int(version), dict(weights))
+
+    monkeypatch.setattr(RayLearnerTransport, "publish", put)
+    threads = torch.get_num_threads()
+    try:
+        learner = ApexLearner(dataclasses.asdict(small_cfg), (6,), 3, shards=[object()])
+    finally:
+        torch.set_num_threads(threads)  # the actor sets its own process's threads
+    assert learner.loop.publish_in_loop is False
+    assert learner.get_weights(-1)[0] == 0 and learner.get_weights(0) is None
+    shard = _filled_shard(small_cfg, 500)
+    n = small_cfg.weights_publish_interval
+    for _ in range(n - 1):
+        learner.core.update(shard.sample(32))
+    assert learner.get_weights(0) is None  # not due yet: nothing newer than version 0
+    learner.core.update(shard.sample(32))
+    version, weights, newest = learner.get_weights(0)
+    assert version == newest == n
+    assert set(weights) == set(learner.core.get_weights())
+    assert learner.stats()["weights_version"] == n

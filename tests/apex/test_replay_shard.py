@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from apex_pong.apex.replay_actor import ReplayShard, shard_capacity, shard_min_size
 
@@ -133,3 +134,26 @@ def test_one_request_for_several_batches_gives_what_the_ratio_allows(small_cfg):
     assert shard.sample(32, batches=4) is None
     assert shard.stats()["refused_samples"] == refused + 1
     assert shard.replay.samples == 6 * 32
+
+
+def test_priorities_packed_in_one_bytes_object_are_applied_like_arrays(small_cfg):
+    """The learner sends the priorities riding on a sample request as one ``pack_priorities``
+    bytes object (cheaper for Ray than two arrays); the shard applies them exactly as arrays."""
+    from apex_pong.replay.wire import pack_priorities
+
+    rng = np.random.default_rng(0)
+    shards = [ReplayShard(small_cfg, (6,)) for _ in range(2)]
+    data = _batch(300, rng)
+    for shard in shards:
+        shard.add(data)
+    ids = shards[0].sample(32)["indices"].copy()
+    prios = np.linspace(0.1, 5.0, ids.size).astype(np.float32)
+    before = shards[1].replay.tree.total
+    shards[0].sample(32, None, ids, prios)
+    shards[1].sample(32, None, pack_priorities(ids, prios))
+    assert shards[1].replay.tree.total != pytest.approx(before)
+    assert shards[1].replay.tree.total == pytest.approx(shards[0].replay.tree.total)
+    with pytest.raises(ValueError, match="priorities"):
+        shards[1].sample(32, None, b"\x00" * 13)
+    with pytest.raises(ValueError, match="priorities"):
+        shards[1].sample(32, None, pack_priorities(ids, prios), prios)  # both forms at once

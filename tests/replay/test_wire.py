@@ -77,3 +77,39 @@ def test_object_arrays_are_refused_on_both_sides() -> None:
 def test_malformed_input_is_a_value_error(data: bytes, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         unpack_batch(data)
+
+
+def test_priorities_round_trip_through_one_bytes_object() -> None:
+    from apex_pong.replay.wire import pack_priorities, unpack_priorities
+
+    ids = np.array([0, 7, 2**40, 3], dtype=np.int64)
+    prios = np.array([0.5, 1e-6, 3.25, 0.0], dtype=np.float32)
+    data = pack_priorities(ids, prios)
+    assert isinstance(data, bytes) and len(data) == 4 * 12
+    got_ids, got_prios = unpack_priorities(data)
+    np.testing.assert_array_equal(got_ids, ids)
+    np.testing.assert_array_equal(got_prios, prios)
+    assert got_ids.dtype == np.int64 and got_prios.dtype == np.float32
+    # Other dtypes are converted; an empty pair packs to nothing.
+    i2, p2 = unpack_priorities(pack_priorities([1, 2], np.array([0.25, 4.0], dtype=np.float64)))
+    assert i2.tolist() == [1, 2] and p2.tolist() == [0.25, 4.0]
+    assert [a.size for a in unpack_priorities(pack_priorities([], []))] == [0, 0]
+
+
+@pytest.mark.parametrize(
+    "ids, prios, match",
+    [([1, 2], [0.5], "2 indices and 1 priorities"), ([[1], [2]], [0.5, 0.5], "one-dimensional")],
+)
+def test_packing_mismatched_priorities_is_a_value_error(ids, prios, match) -> None:
+    from apex_pong.replay.wire import pack_priorities
+
+    with pytest.raises(ValueError, match=match):
+        pack_priorities(np.array(ids), np.array(prios))
+
+
+@pytest.mark.parametrize("data", [b"\x00" * 11, b"\x00" * 13, "not bytes"])
+def test_malformed_priority_bytes_are_a_value_error(data) -> None:
+    from apex_pong.replay.wire import unpack_priorities
+
+    with pytest.raises(ValueError, match="priorities"):
+        unpack_priorities(data)
