@@ -96,8 +96,8 @@ class _FlatMLP:
     view into ``param`` (all layers' weights in order, then all their biases; noisy nets: that
     layout twice, all ``mu`` then all ``sigma``), so a noisy net's weights are built in one
     ``addcmul`` over the whole network (after one ``outer`` per layer into ``noise``), its sigma
-    gradients are one ``mul``, and the gradient norm, the clip and Adam each run once over one
-    tensor instead of once per parameter.
+    gradients are one ``mul``, and the gradient norm and Adam each run once over one tensor
+    instead of once per parameter (the clip rides in the Adam kernel as its ``grad_scale``).
 
     ``noise`` (noisy nets) is laid out like ``mu`` with the layers' ``eps_in`` appended: its bias
     part is the layers' ``eps_out`` buffers themselves, and the factorised noise of the whole
@@ -359,8 +359,9 @@ class FusedMLPUpdate:
             else:
                 torch.mul(g_mu, flat.noise[: flat.size], out=g_sigma)
         norm = torch.linalg.vector_norm(flat.grad)
-        flat.grad.mul_(torch.clamp(self.grad_clip / (norm + 1e-6), max=1.0))
-        self._adam(flat)
+        # The clip (coef = min(1, clip / (norm + 1e-6)), as the autograd path) divides the
+        # gradient by 1 / coef inside the Adam kernel: one pass fewer over the buffer.
+        self._adam(flat, torch.clamp((norm + 1e-6) / self.grad_clip, min=1.0))
         return loss, q_sa.mean(), norm, td_abs
 
     def _backward(
@@ -386,10 +387,12 @@ class FusedMLPUpdate:
             if i:
                 dh = torch.mm(dh, used[i].w)
 
-    def _adam(self, flat: _FlatMLP) -> None:
+    def _adam(self, flat: _FlatMLP, grad_scale: torch.Tensor) -> None:
+        """Adam on the gradient divided by ``grad_scale`` (a float32 scalar tensor >= 1)."""
         opt = self.optimizer
         state = [opt.state.get(p) for p in self.params]
         if self._kernel is None or not all(s and "exp_avg" in s for s in state):
+            flat.grad.div_(grad_scale)
             opt.step()  # the first step creates the state; elsewhere the fallback
             return
         if self._adam_flat is None or any(
@@ -417,10 +420,12 @@ class FusedMLPUpdate:
                 weight_decay=0.0,
                 eps=float(group["eps"]),
                 maximize=False,
+                grad_scale=grad_scale,
             )
         except (TypeError, RuntimeError):  # another torch's kernel signature: use the optimizer
             torch._foreach_sub_(steps, 1)
             self._kernel = None
+            flat.grad.div_(grad_scale)
             opt.step()
 
     def _home_adam_state(self, flat: _FlatMLP, state: list[dict[str, Any]]) -> None:

@@ -246,3 +246,35 @@ def test_a_flat_noisy_network_draws_the_same_noise_in_four_ops():
     before = layers[0].eps_in.clone()
     flat_net.reset_noise(g1)
     assert not torch.equal(layers[0].eps_in, before)
+
+
+class _WritesTo(torch.utils._python_dispatch.TorchDispatchMode):
+    """Records the aten operators that write into (or read) a given storage."""
+
+    def __init__(self, tensor):
+        super().__init__()
+        self.ptr = tensor.untyped_storage().data_ptr()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        flat_args = torch.utils._pytree.tree_leaves((args, kwargs or {}))
+        if any(isinstance(a, torch.Tensor) and a.untyped_storage().data_ptr() == self.ptr for a in flat_args):
+            self.ops.append(str(func))
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_the_clip_rides_in_the_adam_kernel_not_a_pass_of_its_own(noisy):
+    """Clipping scales the gradient inside the fused Adam kernel (its ``grad_scale``), so the flat
+    gradient buffer is not read and written once more just to be scaled: one pass fewer over all
+    parameters (twice as many for noisy nets). The clipped update is the same maths."""
+    fused, _ = _pair(noisy=noisy, dueling=True, double_q=True, grad_clip=0.01)
+    rng = np.random.default_rng(0)
+    for _ in range(2):  # Adam's state exists after the first update: the kernel path from here
+        fused.update(_batch(rng))
+    flat = fused._fused._layout()
+    with _WritesTo(flat.grad) as seen:
+        out = fused.update(_batch(rng))
+    assert out["grad_norm"] > 0.01  # the clip acted
+    assert not [op for op in seen.ops if op.startswith("aten.mul_.Tensor")], seen.ops
+    assert any("_fused_adam_" in op for op in seen.ops)
