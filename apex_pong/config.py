@@ -150,7 +150,8 @@ class TrainConfig:
     )
     weights_publish_interval: int = _f(
         50,
-        "learner updates between weight publications (ray.put once per version; actors pull every "
+        "fewest learner updates between weight publications (ray.put once per version, made when "
+        "an actor pulls and the published weights are this many updates old; actors pull every "
         "weight_sync_interval env steps)",
         "distributed",
     )
