@@ -3,13 +3,41 @@
 ``import apex_pong`` registers ``apex_pong/RefractivePong-v0`` with gymnasium;
 ``apex_pong.train(TrainConfig(...))`` trains without the CLI (see :mod:`apex_pong.api`) and
 ``apex_pong.load_policy("runs/<run>")`` gives its greedy policy (see :mod:`apex_pong.inference`).
+
+``train``, ``load_policy`` and ``GreedyPolicy`` are imported on first use: a process that only
+needs numpy (a replay shard's Ray worker) imports the package without torch.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
 from apex_pong import envs as _envs  # noqa: F401  (registers the environment)
-from apex_pong.api import train
 from apex_pong.config import TrainConfig
-from apex_pong.inference import GreedyPolicy, load_policy
+
+if TYPE_CHECKING:
+    from apex_pong.api import train
+    from apex_pong.inference import GreedyPolicy, load_policy
 
 __all__ = ["GreedyPolicy", "TrainConfig", "__version__", "load_policy", "train"]
+
+_LAZY = {
+    "train": "apex_pong.api",
+    "GreedyPolicy": "apex_pong.inference",
+    "load_policy": "apex_pong.inference",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value  # once: later lookups skip this function
+        return value
+    raise AttributeError(f"module 'apex_pong' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -157,3 +159,23 @@ def test_priorities_packed_in_one_bytes_object_are_applied_like_arrays(small_cfg
         shards[1].sample(32, None, b"\x00" * 13)
     with pytest.raises(ValueError, match="priorities"):
         shards[1].sample(32, None, pack_priorities(ids, prios), prios)  # both forms at once
+
+
+def test_a_replay_shard_process_does_not_import_torch():
+    """A shard only stores and samples numpy arrays: its Ray worker imports the shard's module,
+    and through it ``apex_pong``, without torch (about 1.5 s of CPU and a few hundred MB of
+    memory in each shard process, at the moment the learner and the actors start too). The
+    package's torch-backed names still import on first use."""
+    code = (
+        "import sys\n"
+        "import apex_pong.apex.replay_actor\n"
+        "import apex_pong\n"
+        "assert 'torch' not in sys.modules, sorted(m for m in sys.modules if m.startswith('apex_pong'))\n"
+        "from apex_pong import GreedyPolicy, TrainConfig, load_policy, train\n"
+        "assert 'torch' in sys.modules and callable(train) and callable(load_policy)\n"
+        "assert sorted(apex_pong.__all__) == sorted(n for n in apex_pong.__all__ if hasattr(apex_pong, n))\n"
+        "assert {'train', 'load_policy', 'GreedyPolicy'} <= set(dir(apex_pong))\n"
+        "print('ok')\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
