@@ -150,15 +150,12 @@ class LearnerLoop:
         self.published_version = version
         return version
 
-    def _publish_due(self) -> bool:
-        return self.core.num_updates - max(self.published_version, 0) >= self.publish_interval
-
     def publish_if_due(self) -> int:
         """Publish the online weights if they are ``publish_interval`` or more updates newer than
         the published ones; returns the published version. Safe from any thread: the learner
         thread waits only for the snapshot (about 0.2 ms), the caller's thread does the rest."""
         with self._publish_lock:
-            if self._publish_due():
+            if self.core.num_updates - max(self.published_version, 0) >= self.publish_interval:
                 self.publish()
             return self.published_version
 
@@ -290,8 +287,8 @@ class LearnerLoop:
                 self._sample_waits_total += 1
             self._last = {"loss": stats["loss"], "q_mean": stats["q_mean"], "grad_norm": stats["grad_norm"]}
         self._due.setdefault(shard, []).append((batch["indices"], stats["priorities"]))
-        if self.publish_in_loop and self._publish_due():
-            self.publish()
+        if self.publish_in_loop:
+            self.publish_if_due()
 
     def run_safely(self) -> None:
         """:meth:`run` that records an exception in :attr:`error` instead of losing it in a thread."""

@@ -296,7 +296,7 @@ class _Runner:
         store = self.store
         # The learner publishes when asked (ApexLearner.get_weights): compare with its update
         # count, not with the version last published, so the store's copy is asked for.
-        if store is None or max(self.weights_version, self.learner_updates) <= store.weights_version:
+        if store is None or self.learner_updates <= store.weights_version:
             return
         reply = ray.get(self.learner.get_weights.remote(store.weights_version), timeout=30)
         if reply is not None:
