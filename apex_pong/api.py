@@ -95,8 +95,14 @@ def prepare_run(
 
 
 def check_device(cfg: TrainConfig) -> None:
-    """``device=cuda`` without CUDA is a ValueError (``auto`` falls back to the CPU)."""
-    from apex_pong.agents import resolve_device
+    """``device=cuda`` without CUDA is a ValueError (``auto`` falls back to the CPU).
+
+    Only a CUDA device needs torch to be checked: ``auto`` and ``cpu`` cannot fail here (their
+    names were checked with the other settings), and importing torch before a distributed run
+    starts Ray would put its 1-2 s of CPU in front of ``ray.init`` instead of beside it."""
+    if not str(cfg.device).startswith("cuda"):
+        return
+    from apex_pong.agents.learner import resolve_device
 
     resolve_device(cfg.device)
 

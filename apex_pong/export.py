@@ -14,7 +14,6 @@ packages: ``pip install "apex-pong[export]"``); run it with onnxruntime. TorchSc
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import logging
@@ -26,12 +25,9 @@ from typing import Any
 
 import torch
 
-FORMATS = ("onnx", "torchscript")
-EXAMPLES = """examples:
-  apex-pong export --checkpoint runs/mine --format onnx --out policy.onnx
-  apex-pong export --checkpoint runs/mine/checkpoint.pt --format torchscript --out policy.pt
-  python -c "import onnxruntime as ort, numpy as np; s = ort.InferenceSession('policy.onnx'); \\
-      print(s.run(['action'], {'obs': np.zeros((1, 6), np.float32)}))\""""
+from apex_pong.export_cli import EXAMPLES, FORMATS
+
+__all__ = ["EXAMPLES", "FORMATS", "GreedyModule", "export_policy", "export_policy_module"]
 
 
 class GreedyModule(torch.nn.Module):
@@ -150,38 +146,3 @@ def export_policy(
     export_policy_module(module, policy, out, fmt)
     atomic_write_text(contract_path, json.dumps(contract, indent=2, sort_keys=True) + "\n")
     return contract
-
-
-def add_parser(subparsers: Any, formatter_class: Any = None) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser(
-        "export",
-        help="write a run's greedy policy as ONNX or TorchScript, with its observation contract",
-        description="Write the greedy policy of a checkpoint (noisy nets on their mean weights) as one "
-        "file, and FILE.json with the observation contract.",
-        epilog=EXAMPLES,
-        **({"formatter_class": formatter_class} if formatter_class else {}),
-    )
-    parser.add_argument(
-        "--checkpoint", required=True, metavar="RUN", help="a run directory or its checkpoint.pt"
-    )
-    parser.add_argument("--format", required=True, choices=FORMATS, help="file format")
-    parser.add_argument(
-        "--out", required=True, metavar="FILE", help="the file to write (FILE.json beside it)"
-    )
-    parser.add_argument("--force", action="store_true", help="replace FILE if it exists")
-    parser.add_argument("--json", action="store_true", help="print the contract as JSON")
-    return parser
-
-
-def run(args: argparse.Namespace) -> int:
-    """The command; ValueError is the caller's one-line error (exit 2)."""
-    contract = export_policy(args.checkpoint, args.out, args.format, force=args.force)
-    if args.json:
-        print(json.dumps(contract, sort_keys=True))
-    else:
-        size = Path(args.out).stat().st_size
-        print(
-            f"apex-pong: wrote {args.out} ({args.format}, {size / 1024:.0f} KiB; {contract['obs_type']} "
-            f"observations {contract['input_shape']} {contract['dtype']}) and {args.out}.json (its contract)"
-        )
-    return 0

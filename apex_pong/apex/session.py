@@ -34,6 +34,7 @@ import platform
 import socket
 import sys
 import tempfile
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -346,6 +347,7 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
     if ray.is_initialized():
         return False
     refresh_ray_token()  # the head started below inherits os.environ's token: present that one
+    warm = _import_torch_beside()
     ray.init(
         num_cpus=num_cpus or os.cpu_count() or 1,
         include_dashboard=False,
@@ -356,10 +358,32 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
         log_to_driver=False,
         logging_level=logging.WARNING,
     )
+    if warm is not None:
+        warm.join()
     from apex_pong.apex.ray_watchdog import guard_local_ray
 
     guard_local_ray()  # a SIGKILL of this process takes the local Ray down with it
     return True
+
+
+def _import_torch_beside() -> threading.Thread | None:
+    """Import torch in a thread of its own while ``ray.init`` runs, if nothing has yet.
+
+    ``ray.init`` mostly waits for Ray's processes to start (measured on a 2-core machine: 3.9 s,
+    42% of both cores idle), and the driver needs torch once the run is built (its greedy
+    evaluations and checkpoints), 1.3-1.8 s of CPU that can fill that wait. A failed import is
+    left to the import that needs it, which raises it there.
+    """
+    if "torch" in sys.modules:
+        return None
+
+    def run() -> None:
+        with contextlib.suppress(Exception):
+            import torch  # noqa: F401
+
+    thread = threading.Thread(target=run, name="apex-pong-import-torch", daemon=True)
+    thread.start()
+    return thread
 
 
 def stop_ray() -> None:

@@ -21,8 +21,6 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from apex_pong.config import TrainConfig, dump_toml, load_records, load_toml
 
 EPISODE_FIELDS = (
@@ -81,6 +79,8 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     errno) off the disk: a full disk is an OSError naming `path`, and the previous checkpoint
     stays as it was."""
     buffer = io.BytesIO()
+    import torch  # here, not at the top: making a run directory needs no torch
+
     torch.save({"format": CHECKPOINT_FORMAT, **payload}, buffer)
     atomic_write_bytes(Path(path), buffer.getbuffer().tobytes())
 
@@ -93,6 +93,8 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ValueError(f"checkpoint {str(path)!r} does not exist")
     try:
+        import torch
+
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         # torch wraps every failure of its safe unpickler in "Weights only load failed"; only an
