@@ -45,6 +45,7 @@ EXAMPLES = {
     "bench": """examples:
   apex-pong bench env --json
   apex-pong bench policy --json
+  apex-pong bench startup --json
   apex-pong bench learner -- --help""",
 }
 
@@ -165,9 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop the video after N frames (default: 0, the whole game)",
     )  # fmt: skip
 
-    from apex_pong import export
+    from apex_pong import export_cli
 
-    export.add_parser(sub, formatter_class=_Formatter)
+    export_cli.add_parser(sub, formatter_class=_Formatter)
 
     bench = sub.add_parser(
         "bench",
@@ -175,7 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EXAMPLES["bench"],
         formatter_class=_Formatter,
     )
-    bench.add_argument("which", choices=["env", "learner", "replay", "actors", "trainer", "policy"])
+    bench.add_argument(
+        "which", choices=["env", "learner", "replay", "actors", "trainer", "policy", "startup"]
+    )
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
     from apex_pong import cluster
 
@@ -334,6 +337,8 @@ def _bench(args: argparse.Namespace) -> int:
         from apex_pong.bench.trainer_bench import main as bench_main
     elif args.which == "policy":
         from apex_pong.bench.policy_bench import main as bench_main
+    elif args.which == "startup":
+        from apex_pong.bench.startup_bench import main as bench_main
     else:
         from apex_pong.bench.actors_bench import main as bench_main
     return int(bench_main(rest) or 0)
@@ -350,10 +355,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "eval":
             return _eval(args)
         if args.command == "export":
-            from apex_pong import export
+            from apex_pong import export_cli
 
             try:
-                return export.run(args)
+                return export_cli.run(args)
             except ValueError as exc:
                 raise CliError(str(exc)) from None
         if args.command == "cluster":
