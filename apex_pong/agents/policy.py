@@ -1,22 +1,18 @@
-"""Exploration schedules and the actor-side :class:`Policy` (acting and Ape-X initial priorities).
+"""The actor-side :class:`Policy` (acting and Ape-X initial priorities), and the schedules.
 
-This module owns:
-
-- ``exp_epsilon(t, eps0, k, floor)``: the paper's eps = eps0 * exp(-t / k) (section 4.4), with a floor;
-- ``linear_epsilon(t, start, end, decay_steps)``: the common linear decay (Mnih et al. 2015);
-- ``apex_epsilons(num_actors, base, alpha)``: Ape-X's per-actor eps_i = base^(1 + alpha i/(N-1))
-  (Horgan et al. 2018, section 4.1: base 0.4, alpha 7);
 - :class:`Policy`: a CPU (or GPU) copy of the Q-network for actors: epsilon-greedy or noisy-greedy
   actions for a batch of K observations, weight updates with a version, and the initial priorities
   |TD| of a transition batch computed with the same formula as the learner (:mod:`losses`).
+- ``exp_epsilon``, ``linear_epsilon``, ``apex_epsilons``: the exploration schedules, defined in
+  :mod:`apex_pong.agents.exploration` (no torch there) and importable from here as before.
+- State observations have a torch-free twin of :class:`Policy`,
+  :class:`apex_pong.agents.numpy_policy.NumpyMLPPolicy`: the Ape-X actors use it.
 
 Departures from the paper:
 
-- The paper's decay constant "k=1000k" is ambiguous (1,000 or 1,000 x 1,000 steps). Here ``k`` is
-  counted in env steps (one step of one game), default 1,000,000 (reading "1000k" as 1000 thousand);
-  pass ``k=1000`` for the other reading. ``t`` is whatever env-step counter the caller owns (all
-  games of the sequential trainer summed). A floor (default 0.01) keeps some exploration; the paper
-  lets eps go to 0.
+- The paper's decay constant "k=1000k" is read as 1,000,000 env steps (see :mod:`exploration`).
+  ``t`` is whatever env-step counter the caller owns (all games of the sequential trainer summed).
+  A floor (default 0.01) keeps some exploration; the paper lets eps go to 0.
 - Noisy nets act greedily on the noisy network with the noise resampled on every ``act`` call (one
   noise sample for all K rows of the call); epsilon is ignored (paper section 4.7).
 - Initial priorities use the policy's single network as both online and target network (actors
@@ -28,71 +24,19 @@ Threads: :class:`Policy` never calls ``torch.set_num_threads``. An actor process
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
 
+from apex_pong.agents.exploration import apex_epsilons, epsilon_greedy, exp_epsilon, linear_epsilon
 from apex_pong.agents.fused_mlp import FusedMLPUpdate, plain_mlp_q
 from apex_pong.agents.losses import batch_tensors, double_q_td
 from apex_pong.agents.networks import DEFAULT_HIDDEN, QNetwork
 from apex_pong.agents.noisy import DEFAULT_SIGMA_0
 
 __all__ = ["Policy", "apex_epsilons", "exp_epsilon", "linear_epsilon"]
-
-
-def _check_unit(name: str, value: float) -> None:
-    if not 0.0 <= value <= 1.0:
-        raise ValueError(f"{name}={value} is invalid; allowed: 0 <= {name} <= 1")
-
-
-def exp_epsilon(t: float, eps0: float = 1.0, k: float = 1_000_000.0, floor: float = 0.01) -> float:
-    """The paper's schedule, ``max(floor, eps0 * exp(-t / k))`` (section 4.4: eps0 = 1.0, "k=1000k").
-
-    ``t`` and ``k`` are in env steps; see the module docstring for the reading of "1000k".
-    """
-    if t < 0:
-        raise ValueError(f"t={t} is invalid; allowed: t >= 0 (env steps)")
-    if not k > 0:
-        raise ValueError(f"k={k} is invalid; allowed: k > 0 (env steps)")
-    _check_unit("eps0", eps0)
-    _check_unit("floor", floor)
-    return max(float(floor), float(eps0) * math.exp(-float(t) / float(k)))
-
-
-def linear_epsilon(t: float, start: float = 1.0, end: float = 0.01, decay_steps: float = 100_000.0) -> float:
-    """Linear decay from ``start`` to ``end`` over ``decay_steps`` env steps, then ``end``.
-
-    The Nature DQN's schedule (Mnih et al. 2015: 1.0 -> 0.1 over 1M frames); defaults are this project's.
-    """
-    if t < 0:
-        raise ValueError(f"t={t} is invalid; allowed: t >= 0 (env steps)")
-    if not decay_steps > 0:
-        raise ValueError(f"decay_steps={decay_steps} is invalid; allowed: decay_steps > 0 (env steps)")
-    _check_unit("start", start)
-    _check_unit("end", end)
-    frac = min(1.0, float(t) / float(decay_steps))
-    return float(start) + frac * (float(end) - float(start))
-
-
-def apex_epsilons(num_actors: int, base: float = 0.4, alpha: float = 7.0) -> np.ndarray:
-    """Ape-X per-actor epsilons ``eps_i = base^(1 + alpha * i / (N - 1))``, i = 0..N-1; N = 1 gives base.
-
-    Horgan et al. 2018, section 4.1 (Atari): base 0.4, alpha 7. Returns float64 ``(num_actors,)``.
-    """
-    if int(num_actors) != num_actors or num_actors < 1:
-        raise ValueError(f"num_actors={num_actors} is invalid; allowed: an integer >= 1")
-    if not 0.0 < base < 1.0:
-        raise ValueError(f"base={base} is invalid; allowed: 0 < base < 1")
-    if alpha < 0:
-        raise ValueError(f"alpha={alpha} is invalid; allowed: alpha >= 0")
-    n = int(num_actors)
-    if n == 1:
-        return np.array([float(base)])
-    i = np.arange(n, dtype=np.float64)
-    return float(base) ** (1.0 + float(alpha) * i / (n - 1))
 
 
 class Policy:
@@ -184,21 +128,10 @@ class Policy:
         Epsilon-greedy (paper eq. 15: with probability epsilon a uniformly random action) with a
         scalar or per-row ``epsilon`` in [0, 1]. Noisy nets: greedy on the noisy net, epsilon ignored.
         """
-        obs = np.asarray(obs)
-        k = obs.shape[0]
-        greedy = self.greedy_q(obs).argmax(axis=1).astype(np.int64)
+        greedy = self.greedy_q(np.asarray(obs)).argmax(axis=1).astype(np.int64)
         if self.noisy:
             return greedy
-        eps = np.asarray(epsilon, dtype=np.float64)
-        if eps.ndim not in (0, 1) or (eps.ndim == 1 and eps.shape[0] != k):
-            raise ValueError(f"epsilon of shape {eps.shape} is invalid; allowed: a scalar or shape ({k},)")
-        if np.any(eps < 0) or np.any(eps > 1):
-            raise ValueError(f"epsilon={epsilon} is invalid; allowed: 0 <= epsilon <= 1")
-        if not np.any(eps > 0):
-            return greedy
-        explore = self._rng.random(k) < eps
-        random_actions = self._rng.integers(0, self.num_actions, size=k, dtype=np.int64)
-        return np.where(explore, random_actions, greedy)
+        return epsilon_greedy(greedy, epsilon, self._rng, self.num_actions)
 
     def initial_priorities(self, batch: Mapping[str, np.ndarray]) -> np.ndarray:
         """Ape-X initial priorities |TD| float32 ``(B,)`` of a transition batch, with this policy's weights.

@@ -23,8 +23,14 @@ This module owns three layers, thinnest last:
   is timed (``ray_seconds``) so the benchmark can report the share of an actor's time spent in
   Ray. (A sender thread was tried: it moves the submissions off the acting thread, but they hold
   the GIL, so env steps/s fell by ~5% while the acting thread's "Ray share" looked 4x smaller.)
-- :class:`ApexActor`: the Ray actor shell (``torch.set_num_threads(1)``; built by
+- :class:`ApexActor`: the Ray actor shell (``torch.set_num_threads(1)`` on pixels; built by
   :func:`apex_actor_class` with fractional CPUs and ``max_restarts``).
+
+The policy: on state observations :class:`~apex_pong.agents.numpy_policy.NumpyMLPPolicy`, the
+same MLP in numpy, so an actor's process never imports torch (1.3-1.8 s of CPU and about 200 MB
+each, while the learner starts beside it); on pixels the torch :class:`~apex_pong.agents.Policy`
+(a CNN, one torch thread). Ray starts actor workers with ``OMP_NUM_THREADS=1``, which numpy's BLAS
+follows too.
 
 Exploration: Ape-X gives every one of its explorers a fixed epsilon; here an explorer is a game,
 so game j of DQN actor i of N (K games each) uses eps_g = base^(1 + alpha g / (N K - 1)) with
@@ -46,9 +52,8 @@ from collections.abc import Mapping
 from typing import Any, Protocol
 
 import numpy as np
-import torch
 
-from apex_pong.agents import Policy, apex_epsilons
+from apex_pong.agents.exploration import apex_epsilons
 from apex_pong.config import TrainConfig, config_from_dict
 from apex_pong.replay import NStepAdder, batch_size, concat_batches
 from apex_pong.replay.batches import FrameSender
@@ -76,6 +81,17 @@ def actor_epsilons(cfg: TrainConfig, actor_id: int, num_actors: int) -> np.ndarr
         return np.zeros(k)
     spread = apex_epsilons(num_actors * k, cfg.apex_epsilon_base, cfg.apex_epsilon_alpha)
     return spread[actor_id * k : (actor_id + 1) * k].copy()
+
+
+def actor_policy_class(cfg: TrainConfig) -> type:
+    """The actor's policy for ``cfg.obs``: numpy on state observations, torch on pixels."""
+    if cfg.obs == "state":
+        from apex_pong.agents.numpy_policy import NumpyMLPPolicy
+
+        return NumpyMLPPolicy
+    from apex_pong.agents.policy import Policy
+
+    return Policy
 
 
 def actor_seed(cfg: TrainConfig, actor_id: int, incarnation: int = 0) -> int:
@@ -153,7 +169,7 @@ class ActorCore:
         self.venv = RefractivePongVectorEnv(cfg.envs, **env_kwargs)
         self.num_envs = int(cfg.envs)
         obs_shape = tuple(self.venv.single_observation_space.shape)
-        self.policy = Policy(
+        self.policy = actor_policy_class(cfg)(
             obs_shape,
             int(self.venv.single_action_space.n),
             noisy=cfg.algo == "noisy",
@@ -574,7 +590,10 @@ class ApexActor:
         from apex_pong.apex.placement import pin_this_process
 
         pin_this_process(cpus)  # before torch starts threads: they inherit the CPU set
-        torch.set_num_threads(1)  # many actors share the cores; batch-K inference is small
+        if cfg.get("obs") == "pixels":  # state actors act in numpy and never import torch
+            import torch
+
+            torch.set_num_threads(1)  # many actors share the cores; batch-K inference is small
         nice = int(cfg.get("actor_nice", 0))
         if nice:
             # Actors produce more than the learner consumes; on a busy CPU the learner should win.
