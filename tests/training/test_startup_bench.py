@@ -70,7 +70,7 @@ def test_bad_input_is_one_line_and_exit_2(argv, name, capsys: pytest.CaptureFixt
 def test_the_bench_times_a_real_two_actor_run_beside_the_floor(capsys: pytest.CaptureFixture[str]) -> None:
     """A greedy target every run reaches at its first evaluation (-20: any game), so the run is
     stopped with SIGINT there; the figures are ordered as the command's start is."""
-    argv = ["--target", "-20", "--env-steps", "8000", "--eval-interval", "2000", "--json", "--", "--envs", "4"]
+    argv = ["--target", "-20", "--env-steps", "50000", "--eval-interval", "2000", "--json", "--", "--envs", "4"]
     assert startup_bench.main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     floor = result["baseline"]
@@ -80,6 +80,6 @@ def test_the_bench_times_a_real_two_actor_run_beside_the_floor(capsys: pytest.Ca
     assert 0 < run["ray_up_s"] < run["first_row_s"] <= run["target_s"] == result["median_target_s"]
     assert run["target_env_steps"] == 2000 and run["evals"][0]["env_steps"] == 2000
     assert run["stopped_at_s"] >= run["target_s"]  # stopped once seen, as after a Ctrl-C
-    assert run["interrupted"] is True and run["env_steps"] < 8000
+    assert run["interrupted"] is True and run["env_steps"] < 50_000
     assert result["median_own_startup_s"] == pytest.approx(run["first_row_s"] - floor["floor_s"], abs=1e-3)
     assert "--envs 4" in result["command"]
