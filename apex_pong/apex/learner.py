@@ -30,14 +30,15 @@ import threading
 import time
 import traceback
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
-import torch
 
-from apex_pong.agents import DQNLearnerCore
 from apex_pong.config import TrainConfig, config_from_dict
 from apex_pong.replay.wire import pack_priorities
+
+if TYPE_CHECKING:
+    from apex_pong.agents import DQNLearnerCore
 
 __all__ = ["ApexLearner", "LearnerLoop", "LearnerTransport", "RayLearnerTransport", "apex_learner_class"]
 
@@ -424,6 +425,10 @@ class ApexLearner:
         state: Mapping[str, Any] | None = None,
         torch_threads: int = 1,
     ) -> None:
+        # torch here, not at the module's top: an actor that looks the learner up by name
+        # (ray.get_actor) loads this class, and with it this module, for the method table.
+        import torch
+
         from apex_pong.training.sequential import make_learner
 
         torch.set_num_threads(max(1, int(torch_threads)))

@@ -146,6 +146,30 @@ def test_pinned_actor_process_has_every_thread_on_its_cpus(ray_runtime, tmp_path
     ray.kill(shard)
 
 
+def test_a_state_actor_process_never_loads_torch(ray_runtime, tmp_path):
+    """A state actor acts in numpy; looking its learner and shard up by name loads their Ray
+    classes (for the method tables), and neither module imports torch for that. Checked in the
+    process's memory map, after it played a chunk with the learner's weights."""
+    from apex_pong.apex.actor import apex_actor_class
+    from apex_pong.apex.learner import apex_learner_class
+    from apex_pong.apex.replay_actor import replay_shard_actor
+
+    cfg = _cfg(tmp_path).to_dict()
+    shard = replay_shard_actor().options(name="no-torch/replay").remote(cfg, (6,), 0)
+    learner = apex_learner_class(0.01).options(name="no-torch/learner").remote(cfg, (6,), 3, [shard])
+    actor = apex_actor_class(0.01, max_restarts=0).remote(cfg, 0, 1, "no-torch/replay", "no-torch/learner")
+    try:
+        res = ray.get(actor.run_chunk.remote(200), timeout=120)
+        assert res["env_steps"] >= 200 and res["weights_version"] >= 0
+        for name, handle in (("actor", actor), ("shard", shard)):
+            pid = ray.get(handle.placement.remote())["pid"]
+            maps = Path(f"/proc/{pid}/maps").read_text()
+            assert "libtorch" not in maps, f"the {name}'s process loaded torch"
+    finally:
+        for handle in (actor, learner, shard):
+            ray.kill(handle)
+
+
 def test_weights_reach_actors_with_bounded_lag(two_actor_run):
     cfg, _, summary = two_actor_run
     final = summary["weights_version"]
