@@ -70,11 +70,12 @@ def test_bad_input_is_one_line_and_exit_2(argv, name, capsys: pytest.CaptureFixt
 def test_the_bench_times_a_real_two_actor_run_beside_the_floor(capsys: pytest.CaptureFixture[str]) -> None:
     """A greedy target every run reaches at its first evaluation (-20: any game), so the run is
     stopped with SIGINT there; the figures are ordered as the command's start is."""
-    argv = ["--target", "-20", "--env-steps", "50000", "--eval-interval", "2000", "--json", "--", "--envs", "4"]
+    argv = ["--target", "-20", "--env-steps", "50000", "--eval-interval", "2000", "--json"]
+    argv += ["--", "--envs", "4"]  # passed on to `apex-pong train`
     assert startup_bench.main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     floor = result["baseline"]
-    assert 0 < floor["import_torch_s"] and 0 < floor["ray_up_s"] < floor["floor_s"]
+    assert floor["import_torch_s"] > 0 and 0 < floor["ray_up_s"] < floor["floor_s"]
     (run,) = result["rounds"]
     assert run["exit_status"] == 0 and result["reached"] == "1/1"
     assert 0 < run["ray_up_s"] < run["first_row_s"] <= run["target_s"] == result["median_target_s"]
