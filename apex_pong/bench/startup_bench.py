@@ -42,6 +42,15 @@ from typing import Any
 from apex_pong.argparsing import OneLineParser
 
 POLL_S = 0.05
+
+
+class CommandFailed(Exception):
+    """The timed command (or the floor's) ended with an error: its exit status and last line."""
+
+    def __init__(self, what: str, status: int, stderr: str) -> None:
+        lines = [line for line in stderr.strip().splitlines() if line.strip()]
+        super().__init__(f"{what} failed (exit {status}): {lines[-1] if lines else 'no message'}")
+        self.status = int(status)
 FLOOR_CODE = """
 import time
 t0 = time.perf_counter()
@@ -168,7 +177,7 @@ def time_one_run(args: Any, run_dir: Path) -> dict[str, Any]:
     with contextlib.suppress(ValueError):
         summary = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
     if proc.returncode not in (0, 130) or watcher.offset is None:
-        raise RuntimeError(f"the training command failed (exit {proc.returncode}): {err.strip()[-1500:]}")
+        raise CommandFailed("the training command", proc.returncode, err)
     learner = summary.get("learner", {}) if isinstance(summary, dict) else {}
     return {
         **figures,
@@ -190,7 +199,7 @@ def measure_floor() -> dict[str, float]:
     spawned = time.time()
     proc = subprocess.run([sys.executable, "-c", FLOOR_CODE], capture_output=True, text=True, timeout=300)
     if proc.returncode != 0:
-        raise RuntimeError(f"the floor's Ray start failed: {proc.stderr.strip()[-1500:]}")
+        raise CommandFailed("the floor's Ray start", proc.returncode, proc.stderr)
     ray_up, actor_ready = (float(v) for v in proc.stdout.split()[-2:])
     return {
         "import_torch_s": round(import_torch, 3),
@@ -235,16 +244,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     if problem:
         print(f"apex-pong bench startup: error: {problem}", file=sys.stderr)
         return 2
-    floor = measure_floor()
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="apex-bench-startup-"))
-    base.mkdir(parents=True, exist_ok=True)
     rounds = []
     seed0 = args.seed
     try:
+        floor = measure_floor()
+        base.mkdir(parents=True, exist_ok=True)
         for i in range(args.rounds):
             args.seed = seed0 + i
             run_dir = base / f"round-{i}-seed-{args.seed}"
             rounds.append({"seed": args.seed, **time_one_run(args, run_dir)})
+    except CommandFailed as exc:
+        # A bad `apex-pong train` argument after -- is the bench's bad input (exit 2 there too).
+        print(f"apex-pong bench startup: error: {exc}", file=sys.stderr)
+        return 2 if exc.status == 2 else 1
     finally:
         args.seed = seed0
         if not args.keep:
@@ -252,7 +265,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     reached = [r["target_s"] for r in rounds if r["target_s"] is not None]
     result = {
         "bench": "startup",
-        "command": " ".join(train_command(args, Path("<run>"))[1:]),
+        "command": " ".join(["apex-pong", *train_command(args, Path("<run>"))[3:]]),
         "target": args.target,
         "cpus": os.cpu_count(),
         "baseline": floor,

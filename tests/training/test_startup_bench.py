@@ -84,3 +84,16 @@ def test_the_bench_times_a_real_two_actor_run_beside_the_floor(capsys: pytest.Ca
     assert run["interrupted"] is True and run["env_steps"] < 50_000
     assert result["median_own_startup_s"] == pytest.approx(run["first_row_s"] - floor["floor_s"], abs=1e-3)
     assert "--envs 4" in result["command"]
+
+
+def test_a_bad_train_argument_is_the_benchs_one_line_and_exit_2(monkeypatch, capsys) -> None:
+    """What follows -- goes to `apex-pong train`; its one-line refusal becomes the bench's (the
+    floor, which starts Ray, is left out of this unit test)."""
+    floor = {"import_torch_s": 1.0, "ray_up_s": 1.0, "floor_s": 2.0}
+    monkeypatch.setattr(startup_bench, "measure_floor", lambda: floor)
+    assert startup_bench.main(["--json", "--", "--lr", "-1"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    (line,) = captured.err.strip().splitlines()
+    assert line.startswith("apex-pong bench startup: error: the training command failed (exit 2)")
+    assert "lr=-1" in line
