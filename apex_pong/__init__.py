@@ -10,12 +10,12 @@ needs numpy (a replay shard's Ray worker) imports the package without torch.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
 
 from apex_pong import envs as _envs  # noqa: F401  (registers the environment)
+from apex_pong._lazy import lazy_names
 from apex_pong.config import TrainConfig
 
 if TYPE_CHECKING:
@@ -30,14 +30,4 @@ _LAZY = {
     "load_policy": "apex_pong.inference",
 }
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value  # once: later lookups skip this function
-        return value
-    raise AttributeError(f"module 'apex_pong' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_LAZY})
+__getattr__, __dir__ = lazy_names(__name__, _LAZY, globals())

@@ -9,8 +9,9 @@ process does without torch (``from apex_pong.agents import Policy`` imports torc
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from apex_pong._lazy import lazy_names
 
 if TYPE_CHECKING:
     from apex_pong.agents.exploration import apex_epsilons, exp_epsilon, linear_epsilon
@@ -67,14 +68,4 @@ __all__ = [
     "resolve_device",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value  # once: later lookups skip this function
-        return value
-    raise AttributeError(f"module 'apex_pong.agents' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_LAZY})
+__getattr__, __dir__ = lazy_names(__name__, _LAZY, globals())

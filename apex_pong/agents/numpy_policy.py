@@ -32,9 +32,6 @@ from apex_pong.agents.exploration import epsilon_greedy
 
 __all__ = ["NumpyMLPPolicy"]
 
-MLP_HIDDEN = (256, 256)  # QNetwork's default hidden sizes (apex_pong.agents.networks)
-SIGMA_0 = 0.5  # NoisyLinear's default sigma_0 (Fortunato et al. 2017)
-
 
 class _Layer:
     """One fully connected layer's parameters (float32), plain or noisy."""
@@ -73,7 +70,10 @@ class NumpyMLPPolicy:
 
     Args:
         obs_shape: ``(D,)``, the state vector's size.
-        num_actions, noisy, dueling, hidden, sigma_0: as :class:`~apex_pong.agents.QNetwork`.
+        num_actions, noisy, dueling, hidden, sigma_0: as :class:`~apex_pong.agents.QNetwork`;
+            ``hidden`` and ``sigma_0`` have no defaults here: the caller passes its run's
+            (``TrainConfig.hidden``, ``TrainConfig.noisy_sigma0``), so no second copy of the
+            network's defaults can drift from the learner's.
         seed: seeds the initial weights, the epsilon-greedy draws and the noise (None: fresh entropy).
 
     The same interface as :class:`~apex_pong.agents.Policy`: ``act``, ``greedy_q``,
@@ -86,8 +86,9 @@ class NumpyMLPPolicy:
         num_actions: int,
         noisy: bool = False,
         dueling: bool = False,
-        hidden: Sequence[int] = MLP_HIDDEN,
-        sigma_0: float = SIGMA_0,
+        *,
+        hidden: Sequence[int],
+        sigma_0: float,
         seed: int | None = None,
     ) -> None:
         obs_shape = tuple(int(d) for d in obs_shape)
@@ -120,7 +121,9 @@ class NumpyMLPPolicy:
         else:
             self.head = [_Layer("head.q", last, self.num_actions, self.noisy)]
         self.layers = self.torso + self.head  # QNetwork's module order (the noise draw's order)
-        self._noise_sizes = [m.out_features for m in self.layers] + [m.in_features for m in self.layers]
+        sizes = [m.out_features for m in self.layers] + [m.in_features for m in self.layers]
+        self._noise_size = sum(sizes)
+        self._noise_splits = np.cumsum(sizes)[:-1]  # once: _draw_noise runs on every act
         self._init_weights(np.random.default_rng(None if seed is None else [int(seed), 2]))
         self._version = -1
 
@@ -169,9 +172,9 @@ class NumpyMLPPolicy:
     def _draw_noise(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """One draw for the whole network: every layer's eps_out (in module order), then every
         layer's eps_in, each f(x) = sgn(x) sqrt(|x|) of x ~ N(0, 1)."""
-        x = self._noise_rng.standard_normal(sum(self._noise_sizes), dtype=np.float32)
+        x = self._noise_rng.standard_normal(self._noise_size, dtype=np.float32)
         x = np.copysign(np.sqrt(np.abs(x)), x)
-        parts = np.split(x, np.cumsum(self._noise_sizes)[:-1])
+        parts = np.split(x, self._noise_splits)
         n = len(self.layers)
         return list(zip(parts[:n], parts[n:], strict=True))
 

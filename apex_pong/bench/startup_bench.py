@@ -114,18 +114,15 @@ class RunWatcher:
 
     def figures(self) -> dict[str, Any]:
         """Seconds on the command's clock (None where not seen)."""
-        if self.offset is None:
-            return {"ray_up_s": None, "first_row_s": None, "first_update_s": None, "evals": [],
-                    "target_s": None}  # fmt: skip
         off = self.offset
 
         def at(row: dict[str, str] | None) -> float | None:
-            return None if row is None else round(off + float(row["wall_time_s"]), 3)
+            return None if row is None or off is None else round(off + float(row["wall_time_s"]), 3)
 
         updated = next((r for r in self.metrics if int(float(r["learner_updates"] or 0)) > 0), None)
         hit = self.reached()
         return {
-            "ray_up_s": round(off, 3),
+            "ray_up_s": None if off is None else round(off, 3),
             "first_row_s": at(self.metrics[0] if self.metrics else None),
             "first_update_s": at(updated),  # the first metrics row that shows an update (log_interval apart)
             "evals": [
@@ -158,33 +155,38 @@ def time_one_run(args: Any, run_dir: Path) -> dict[str, Any]:
     """Start the command, watch it until the target or its end, stop it with SIGINT."""
     watcher = RunWatcher(run_dir, args.target)
     cmd = train_command(args, run_dir)
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    stopped_at: float | None = None
-    while proc.poll() is None:
-        now = time.perf_counter() - t0
-        watcher.observe(now)
-        if stopped_at is None and (watcher.reached() is not None or now > args.timeout):
-            proc.send_signal(signal.SIGINT)  # the run ends as after Ctrl-C: flushed, checkpointed
-            stopped_at = now
-        if stopped_at is not None and now - stopped_at > 180:
-            proc.kill()
-        time.sleep(POLL_S)
-    out, err = proc.communicate()
-    watcher.observe(time.perf_counter() - t0)
-    figures = watcher.figures()
-    summary: dict[str, Any] = {}
-    with contextlib.suppress(ValueError):
-        summary = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
+    # The command's output goes to files, not pipes: nothing reads a pipe while the run goes
+    # on, and a full one (64 KiB of warnings) would stop the run mid-write.
+    with tempfile.TemporaryFile("w+") as out_file, tempfile.TemporaryFile("w+") as err_file:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out_file, stderr=err_file, text=True)
+        stopped_at: float | None = None
+        while proc.poll() is None:
+            now = time.perf_counter() - t0
+            watcher.observe(now)
+            if stopped_at is None and (watcher.reached() is not None or now > args.timeout):
+                proc.send_signal(signal.SIGINT)  # the run ends as after Ctrl-C: flushed, checkpointed
+                stopped_at = now
+            if stopped_at is not None and now - stopped_at > 180:
+                proc.kill()
+            time.sleep(POLL_S)
+        watcher.observe(time.perf_counter() - t0)
+        out_file.seek(0)
+        err_file.seek(0)
+        out, err = out_file.read(), err_file.read()
     if proc.returncode not in (0, 130) or watcher.offset is None:
         raise CommandFailed("the training command", proc.returncode, err)
-    learner = summary.get("learner", {}) if isinstance(summary, dict) else {}
+    summary: Any = None
+    with contextlib.suppress(ValueError, IndexError):
+        summary = json.loads(out.strip().splitlines()[-1])
+    summary = summary if isinstance(summary, dict) else {}
+    learner = summary.get("learner") or {}
     return {
-        **figures,
+        **watcher.figures(),
         "stopped_at_s": None if stopped_at is None else round(stopped_at, 3),
         "exit_status": proc.returncode,
-        "interrupted": summary.get("interrupted") if isinstance(summary, dict) else None,
-        "env_steps": summary.get("env_steps") if isinstance(summary, dict) else None,
+        "interrupted": summary.get("interrupted"),
+        "env_steps": summary.get("env_steps"),
         "learner_busy_fraction": learner.get("busy_fraction"),
         "learner_fill_seconds": learner.get("fill_seconds"),
     }

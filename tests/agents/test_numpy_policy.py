@@ -28,7 +28,9 @@ NETS = [
 
 def _pair(noisy: bool, dueling: bool, hidden=(32, 16), seed=0):
     torch_policy = Policy((6,), 3, noisy=noisy, dueling=dueling, hidden=hidden, seed=seed)
-    np_policy = NumpyMLPPolicy((6,), 3, noisy=noisy, dueling=dueling, hidden=hidden, seed=seed + 1)
+    np_policy = NumpyMLPPolicy(
+        (6,), 3, noisy=noisy, dueling=dueling, hidden=hidden, sigma_0=0.5, seed=seed + 1
+    )
     np_policy.set_weights(torch_policy.get_weights(), 5)
     return torch_policy, np_policy
 
@@ -36,7 +38,7 @@ def _pair(noisy: bool, dueling: bool, hidden=(32, 16), seed=0):
 @pytest.mark.parametrize("kind", NETS)
 def test_the_same_weights_under_the_same_keys(kind):
     torch_policy = Policy((6,), 3, hidden=(32, 16), seed=0, **kind)
-    np_policy = NumpyMLPPolicy((6,), 3, hidden=(32, 16), seed=0, **kind)
+    np_policy = NumpyMLPPolicy((6,), 3, hidden=(32, 16), sigma_0=0.5, seed=0, **kind)
     theirs, ours = torch_policy.get_weights(), np_policy.get_weights()
     assert sorted(theirs) == sorted(ours)
     assert all(theirs[k].shape == ours[k].shape and ours[k].dtype == np.float32 for k in ours)
@@ -83,8 +85,8 @@ def test_noisy_q_values_match_for_the_same_noise(dueling):
 
 
 def test_noise_is_resampled_per_call_and_seeded():
-    a = NumpyMLPPolicy((6,), 3, noisy=True, hidden=(16,), seed=4)
-    b = NumpyMLPPolicy((6,), 3, noisy=True, hidden=(16,), seed=4)
+    a = NumpyMLPPolicy((6,), 3, noisy=True, hidden=(16,), sigma_0=0.5, seed=4)
+    b = NumpyMLPPolicy((6,), 3, noisy=True, hidden=(16,), sigma_0=0.5, seed=4)
     obs = make_batch((6,), 8, seed=5)["obs"]
     q1, q2 = a.greedy_q(obs), a.greedy_q(obs)
     assert not np.allclose(q1, q2)
@@ -94,7 +96,7 @@ def test_noise_is_resampled_per_call_and_seeded():
 
 
 def test_epsilon_greedy_like_the_torch_policy():
-    policy = NumpyMLPPolicy((6,), 3, hidden=(16,), seed=0)
+    policy = NumpyMLPPolicy((6,), 3, hidden=(16,), sigma_0=0.5, seed=0)
     obs = make_batch((6,), 3000)["obs"]
     counts = np.bincount(policy.act(obs, 1.0), minlength=3)
     assert counts.min() > 850  # uniform
@@ -116,14 +118,14 @@ def test_epsilon_greedy_like_the_torch_policy():
     ],
 )
 def test_bad_arguments_name_the_value_and_the_range(kwargs, name):
-    args = {"obs_shape": (6,), "num_actions": 3, **kwargs}
+    args = {"obs_shape": (6,), "num_actions": 3, "hidden": (16,), "sigma_0": 0.5, **kwargs}
     with pytest.raises(ValueError, match="allowed") as err:
         NumpyMLPPolicy(**args)
     assert name in str(err.value)
 
 
 def test_weights_of_another_network_are_refused_and_change_nothing():
-    policy = NumpyMLPPolicy((6,), 3, dueling=True, hidden=(16,), seed=0)
+    policy = NumpyMLPPolicy((6,), 3, dueling=True, hidden=(16,), sigma_0=0.5, seed=0)
     before = policy.get_weights()
     other = Policy((6,), 3, dueling=False, hidden=(16,)).get_weights()
     with pytest.raises(ValueError, match="missing"):
