@@ -717,6 +717,7 @@ class _Runner:
         self.run_dir.close()
         if self.store is not None:
             self.store.finish(summary)
+        self.metrics.await_final_scrape()  # a short run's last figures reach Prometheus
         self.metrics.close()
         return summary
 

@@ -24,11 +24,16 @@ plain DQN run.
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import math
 import os
+import statistics
+import sys
 import threading
+import time
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,6 +54,10 @@ DEFAULT_PORT = 8000
 # on the compose network can reach it (the port is then published on the host's 127.0.0.1 only).
 DEFAULT_HOST = "127.0.0.1"
 HOST_ENV_VAR = "APEX_METRICS_HOST"
+# The longest a finished run waits for a scraper's next visit (see Metrics.await_final_scrape);
+# 0 turns the wait off.
+FINAL_SCRAPE_ENV_VAR = "APEX_FINAL_SCRAPE_S"
+FINAL_SCRAPE_MAX_S = 30.0
 
 RUN_LABELS = ("run", "algo")
 ACTOR_LABELS = ("run", "algo", "actor")
@@ -162,6 +171,63 @@ def _resolve_host(host: str | None) -> str:
     return host if host is not None else os.environ.get(HOST_ENV_VAR, DEFAULT_HOST)
 
 
+class _ScrapeLog:
+    """The registry as the HTTP exporter sees it: every ``collect()`` is one scrape, and its start
+    is noted (only the exporter reads through this; `Metrics.exposition` does not count)."""
+
+    def __init__(self, registry: CollectorRegistry) -> None:
+        self._registry = registry
+        self._cond = threading.Condition()
+        self.starts: deque[float] = deque(maxlen=16)  # time.monotonic() of the latest scrapes
+
+    def collect(self) -> Iterable[Any]:
+        with self._cond:
+            self.starts.append(time.monotonic())
+            self._cond.notify_all()
+        return self._registry.collect()
+
+    def restricted_registry(self, names: Iterable[str]) -> Any:  # ``/metrics?name[]=...``
+        with self._cond:
+            self.starts.append(time.monotonic())
+            self._cond.notify_all()
+        return self._registry.restricted_registry(names)
+
+    def interval(self) -> float | None:
+        """The median gap between the scrapes seen (None before the second one)."""
+        with self._cond:
+            starts = list(self.starts)
+        gaps = [b - a for a, b in itertools.pairwise(starts) if b - a > 0.05]  # not one scrape's retry
+        return statistics.median(gaps) if gaps else None
+
+    def wait_after(self, since: float, timeout_s: float) -> bool:
+        """Wait until a scrape starts after ``since`` (monotonic); False if none within the timeout."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not (self.starts and self.starts[-1] > since):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return True
+
+
+def _stderr_line(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _final_scrape_limit() -> float:
+    raw = os.environ.get(FINAL_SCRAPE_ENV_VAR, "").strip()
+    if not raw:
+        return FINAL_SCRAPE_MAX_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"{FINAL_SCRAPE_ENV_VAR}={raw!r} is not allowed: seconds >= 0 (0: do not wait)")
+    return value
+
+
 def _check_finite_nonneg(name: str, value: float) -> float:
     value = float(value)
     if not math.isfinite(value) or value < 0:
@@ -212,6 +278,8 @@ class Metrics:
         if reward_window < 1:
             raise ValueError(f"reward_window must be >= 1, got {reward_window}")
         self.reward_window = int(reward_window)
+        # A bad $APEX_FINAL_SCRAPE_S fails here, at the start, not when the run is over.
+        self.final_scrape_max_s = _final_scrape_limit()
         self._recent_rewards: dict[str, deque[float]] = {}
         self.run = str(run)
         self.algo = str(algo)
@@ -247,9 +315,10 @@ class Metrics:
         self.host = _resolve_host(host)
         self.port: int | None = None
         self.register_actors(actors)
+        self._scrapes = _ScrapeLog(self.registry)
         if port != 0:
             self._server, self._thread = start_http_server(
-                0 if port == -1 else port, addr=self.host, registry=self.registry
+                0 if port == -1 else port, addr=self.host, registry=self._scrapes
             )
             self.port = int(self._server.server_address[1])
 
@@ -262,6 +331,39 @@ class Metrics:
             return None
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"http://{host}:{self.port}/metrics"
+
+    @property
+    def scrapes(self) -> int:
+        """How many of the latest scrapes of ``/metrics`` are on record (at most 16)."""
+        return len(self._scrapes.starts)
+
+    def await_final_scrape(
+        self, max_wait_s: float | None = None, say: Callable[[str], None] | None = _stderr_line
+    ) -> float | None:
+        """At the end of a run: wait until a scraper that has visited the exporter fetches the
+        final figures, so that a run shorter than a few scrape intervals (or one whose process, a
+        container, exits right after) still leaves its last values in Prometheus.
+
+        Returns at once (None) without an exporter or when nothing has scraped it; otherwise waits
+        up to 1.5 scrape intervals (measured from the scrapes seen; 10 s assumed after a single
+        one), at most ``max_wait_s`` (default ``$APEX_FINAL_SCRAPE_S`` or 30 s; 0: no wait), and
+        returns the seconds waited. ``say`` (default: stderr; None: silent) gets one line for people
+        when the wait may last over 2 s. Ctrl-C ends the wait.
+        """
+        limit = self.final_scrape_max_s
+        if max_wait_s is not None:
+            limit = _check_finite_nonneg("max_wait_s", max_wait_s)
+        if self._server is None or not self._scrapes.starts or limit == 0:
+            return None
+        interval = self._scrapes.interval() or 10.0
+        wait_s = min(limit, 1.5 * interval)
+        if say is not None and wait_s > 2:
+            say(f"apex-pong: waiting up to {wait_s:.0f} s for the last scrape of {self.url} "
+                f"({FINAL_SCRAPE_ENV_VAR}=0: no wait)")  # fmt: skip
+        t0 = time.monotonic()
+        with contextlib.suppress(KeyboardInterrupt):
+            self._scrapes.wait_after(t0, wait_s)
+        return time.monotonic() - t0
 
     def close(self) -> None:
         """Stop the exporter (if any). The registry stays readable. Safe to call twice."""

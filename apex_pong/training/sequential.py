@@ -277,6 +277,7 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     run.close()
     if store is not None:
         store.finish(summary)
+    metrics.await_final_scrape()
     metrics.close()
     venv.close()
     return summary

@@ -73,6 +73,15 @@ def two_hosts(tmp_path):
         shutil.rmtree(temp, ignore_errors=True)
 
 
+# Ray's GCS settings (read from RAY_<name> when the head starts) for how soon a node that stopped
+# answering is declared dead: a check every 0.5 s, 0.5 s to answer, dead after 3 misses.
+FAST_NODE_DEATH = {
+    "RAY_health_check_period_ms": "500",
+    "RAY_health_check_timeout_ms": "500",
+    "RAY_health_check_failure_threshold": "3",
+}
+
+
 def _env(token: str, **extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("RAY_", "APEX_"))}
     env.update(
@@ -98,8 +107,13 @@ def test_two_nodes_one_token_and_a_lost_worker_costs_no_run(two_hosts, tmp_path)
     address = f"{head_ip}:6379"
     logs = tmp_path / "logs"
     logs.mkdir()
+    # The GCS declares a silent node dead after about 1.5 s here (its default is 5 missed checks
+    # 3 s apart): the killed worker's actors then restart while most of the run is still to play,
+    # so each plays chunks on the head (at the default, the head's actors finished the run first
+    # on a fast day and a restarted actor never played again).
     head_env = _env(token, APEX_TRAIN="0", RAY_NODE_IP=head_ip, RAY_TEMP_DIR=str(temp / "h"),
-                    RAY_NUM_CPUS="4", RAY_HEAD_ARGS="--include-dashboard=false")  # fmt: skip
+                    RAY_NUM_CPUS="4", RAY_HEAD_ARGS="--include-dashboard=false",
+                    **FAST_NODE_DEATH)  # fmt: skip
     _in(
         head_ns,
         [str(ENTRY / "ray-head.sh")],

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import threading
+import time
 import urllib.request
 
 import pytest
@@ -198,3 +200,87 @@ def test_host_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     with Metrics("r", "dqn", port=-1) as m:
         assert m.host == "127.0.0.1"
     assert Metrics("r", "dqn", port=0).port is None
+
+
+class _Scraper:
+    """A scraper thread: fetches ``url`` every ``every`` seconds, ``times`` times (None: until
+    stopped), and keeps (start, body) of each fetch."""
+
+    def __init__(self, url: str, every: float, times: int | None = None) -> None:
+        self.url, self.every, self.times = url, every, times
+        self.fetches: list[tuple[float, str]] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        n = 0
+        while not self.stop.is_set() and (self.times is None or n < self.times):
+            start = time.monotonic()
+            body = urllib.request.urlopen(self.url, timeout=5).read().decode()
+            self.fetches.append((start, body))
+            n += 1
+            self.stop.wait(self.every)
+
+    def join(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=10)
+
+
+def test_final_scrape_is_not_waited_for_without_an_exporter_or_a_scraper() -> None:
+    assert Metrics("r", "dqn", port=0).await_final_scrape() is None
+    with Metrics("r", "dqn", port=-1) as m:  # nothing ever scraped it: a local run does not wait
+        t0 = time.monotonic()
+        assert m.await_final_scrape() is None
+        assert time.monotonic() - t0 < 0.5
+
+
+def test_the_final_figures_reach_a_scraper_that_was_seen() -> None:
+    lines: list[str] = []
+    with Metrics("run-a", "dqn", port=-1) as m:
+        scraper = _Scraper(m.url, every=0.3)
+        deadline = time.monotonic() + 10
+        while m.scrapes < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        m.learner_updates_total(7)  # the run's last figure, set after the scraper's latest visit
+        ended = time.monotonic()
+        waited = m.await_final_scrape(say=lines.append)
+        scraper.join()
+    assert waited is not None and waited < 2.0  # about one interval (0.3 s), at most 1.5 of them
+    after = [body for start, body in scraper.fetches if start >= ended]
+    assert after and 'apex_learner_updates_total{algo="dqn",run="run-a"} 7.0' in after[0]
+    assert lines == []  # a short wait says nothing
+
+
+def test_the_final_wait_is_bounded_when_the_scraper_is_gone() -> None:
+    with Metrics("r", "dqn", port=-1) as m:
+        scraper = _Scraper(m.url, every=0.2, times=3)
+        scraper.thread.join(timeout=10)
+        assert m.scrapes == 3
+        waited = m.await_final_scrape()
+    assert waited is not None and 0.25 <= waited < 1.5  # 1.5 x the 0.2 s interval, not forever
+
+
+def test_the_final_wait_after_a_single_scrape_says_so_and_ends_with_the_next() -> None:
+    lines: list[str] = []
+    with Metrics("r", "dqn", port=-1) as m:
+        urllib.request.urlopen(m.url, timeout=5).read()
+        late = threading.Timer(0.3, lambda: urllib.request.urlopen(m.url, timeout=5).read())
+        late.start()
+        waited = m.await_final_scrape(max_wait_s=20, say=lines.append)
+        late.join()
+    assert waited is not None and 0.2 <= waited < 5  # the next scrape ended it, not the 15 s bound
+    assert len(lines) == 1 and "up to 15 s" in lines[0] and "APEX_FINAL_SCRAPE_S=0" in lines[0]
+
+
+def test_the_final_wait_can_be_turned_off_and_bad_limits_are_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("APEX_FINAL_SCRAPE_S", "0")
+    with Metrics("r", "dqn", port=-1) as m:
+        urllib.request.urlopen(m.url, timeout=5).read()
+        assert m.await_final_scrape() is None
+        with pytest.raises(ValueError, match="max_wait_s"):
+            m.await_final_scrape(max_wait_s=-1)
+    for bad in ("-3", "soon", "nan"):
+        monkeypatch.setenv("APEX_FINAL_SCRAPE_S", bad)
+        with pytest.raises(ValueError, match=rf"APEX_FINAL_SCRAPE_S='{bad}'.*seconds >= 0"):
+            Metrics("r", "dqn", port=0)

@@ -1,0 +1,49 @@
+"""A run that ends between two scrapes still leaves its final figures in Prometheus.
+
+A real Prometheus scrapes a real `apex-pong train` every second; the run is a short sequential one,
+so its exporter goes away at the end. Without the exporter's wait for the scraper's next visit
+(`Metrics.await_final_scrape`), Prometheus keeps what it saw up to a second before the end, not
+the counts in ``summary.json`` (in a compose cluster, whose scrape interval is 10 s, a short run's
+learner updates were still 0 in Prometheus when the head container exited).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from typing import Any
+
+import pytest
+from prom_util import query, render_config
+
+pytestmark = pytest.mark.integration
+
+
+def test_prometheus_holds_the_final_counts_of_a_short_run(start_prometheus: Any, services: Any, tmp_path):
+    port = services.free_port()
+    prom = start_prometheus(render_config(f"127.0.0.1:{port}", tmp_path))
+    run_dir = tmp_path / "short"
+    cmd = [sys.executable, "-m", "apex_pong.cli", "train", "--num-actors", "0", "--obs", "state",
+           "--env-steps", "6000", "--learning-starts", "500", "--points-to-win", "3", "--hidden", "64,64",
+           "--eval-episodes", "0", "--metrics-port", str(port), "--run-dir", str(run_dir),
+           "--no-progress"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["learner_updates"] > 0
+
+    def seen(metric: str) -> float:
+        result = query(prom, f'max_over_time({metric}{{run="{run_dir.name}"}}[10m])')
+        return sum(float(r["value"][1]) for r in result)
+
+    # Prometheus stores a scrape's samples when the scrape ends: give the last one a few seconds.
+    want = {
+        "apex_learner_updates_total": summary["learner_updates"],
+        "apex_actor_env_steps_total": summary["env_steps"],
+    }
+    deadline = time.monotonic() + 10
+    while (got := {m: seen(m) for m in want}) != want and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert got == want, (got, want, done.stderr[-2000:])
