@@ -100,6 +100,26 @@ def run_apex_pong(
     }
 
 
+# Untimed env steps of each warm-up run: past learning_starts (1,000), so a few updates run too.
+WARM_UP_ENV_STEPS = 1_200
+
+
+def warm_up(algos: Sequence[str], envs: int, seed: int) -> float:
+    """Pay this process's one-time costs before anything is timed; returns the seconds spent.
+
+    The first run in a process pays for more than its training: the first torch optimizer
+    imports ``torch._dynamo`` (1.2-2.6 s on the 2-core VM of ``benchmarks/README.md``), and the
+    first calls of many modules load and compile them. Timed as part of the first run (DQN in
+    ``--noisy-vs-dqn``, apex-pong before SB3, whose optimizer is made before its clock starts),
+    they slowed that run alone. A short untimed run of each algorithm (state, sequential) takes
+    them out of every figure.
+    """
+    t0 = time.perf_counter()
+    for algo in algos:
+        run_apex_pong(WARM_UP_ENV_STEPS, 32, 4, envs, seed, same_algorithm_as_sb3=False, algo=algo)
+    return time.perf_counter() - t0
+
+
 def run_sb3(
     env_steps: int, batch_size: int, train_freq: int, seed: int, obs: str = "state"
 ) -> dict[str, Any] | None:
@@ -202,8 +222,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("apex-pong bench trainer: error: num_actors >= 0 and rounds >= 1 required", file=sys.stderr)
         return 2
     common = (args.env_steps, args.batch_size, args.train_freq, args.envs, args.seed)
+    algos = ("dqn", "noisy") if args.noisy_vs_dqn else ("dqn",)
+    # In-process (sequential) runs share this process's one-time costs; Ape-X runs start their
+    # learner and actors in processes of their own each time, alike for every run.
+    warm_up_s = warm_up(algos, args.envs, args.seed) if args.num_actors == 0 else 0.0
     if args.noisy_vs_dqn:
         res = run_noisy_vs_dqn(*common, rounds=args.rounds, num_actors=args.num_actors)
+        res["warm_up_s"] = round(warm_up_s, 2)
         print(json.dumps(res) if args.json else (
             f"noisy {res['noisy_env_steps_per_s']} vs dqn {res['dqn_env_steps_per_s']} env steps/s: "
             f"noisy/dqn {res['ratio_noisy_over_dqn']:.2f}"
@@ -226,6 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "apex_pong": ours,
         "apex_pong_defaults": defaults,
         "sb3": sb3,
+        "warm_up_s": round(warm_up_s, 2),
     }
     if sb3:
         result["ratio_env_steps_per_s"] = ours["env_steps_per_s"] / sb3["env_steps_per_s"]

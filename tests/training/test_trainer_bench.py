@@ -59,3 +59,30 @@ def test_noisy_vs_dqn_alternates_runs_and_reports_the_median_ratio(monkeypatch: 
     assert order == ["dqn", "noisy", "dqn", "noisy"]
     assert res["per_round_ratios"] == [0.8, 0.9]
     assert res["ratio_noisy_over_dqn"] == pytest.approx(0.85)
+
+
+@pytest.mark.parametrize("noisy_vs_dqn", [False, True])
+def test_sequential_benches_warm_up_untimed_before_the_timed_runs(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], noisy_vs_dqn: bool
+) -> None:
+    """The process's one-time costs (torch._dynamo's import by the first optimizer, first-call
+    compiles) are paid by short runs of each algorithm before any run is timed, not by the first
+    timed one; the JSON says how long they took. Ape-X runs (fresh processes each) skip it."""
+    calls: list[tuple[int, str]] = []
+
+    def fake_run(env_steps, *args, algo="dqn", **kwargs):
+        calls.append((env_steps, algo))
+        return {"env_steps": env_steps, "env_steps_per_s": 1000.0, "learner_updates": 1}
+
+    monkeypatch.setattr(trainer_bench, "run_apex_pong", fake_run)
+    extra = ["--noisy-vs-dqn", "--rounds", "1"] if noisy_vs_dqn else []
+    assert trainer_bench.main(["--env-steps", "5000", "--no-sb3", "--json", *extra]) == 0
+    warm = trainer_bench.WARM_UP_ENV_STEPS
+    if noisy_vs_dqn:
+        assert calls == [(warm, "dqn"), (warm, "noisy"), (5000, "dqn"), (5000, "noisy")]
+    else:
+        assert calls == [(warm, "dqn"), (5000, "dqn"), (5000, "dqn")]
+    assert json.loads(capsys.readouterr().out)["warm_up_s"] >= 0
+    calls.clear()
+    assert trainer_bench.main(["--env-steps", "5000", "--no-sb3", "--json", "--num-actors", "2", *extra]) == 0
+    assert all(steps == 5000 for steps, _ in calls)
