@@ -76,20 +76,15 @@ def run_apex_pong(
             progress=False,
         ).validate()
         run = RunDir.create(cfg)
-        t0, cpu0 = time.perf_counter(), time.process_time()
+        t0 = time.perf_counter()
         if num_actors:
             from apex_pong.apex.runner import train_distributed
 
             summary = train_distributed(cfg, run)
         else:
             summary = train_sequential(cfg, run)
-        seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - cpu0
+        seconds = time.perf_counter() - t0
     torch.set_num_threads(threads)
-    # CPU seconds of this process: a sequential run's whole work (one torch thread for the MLP),
-    # less moved by a VM's stolen time than the wall clock. Ape-X works in other processes.
-    cpu: dict[str, float] = {}
-    if not num_actors:
-        cpu = {"cpu_seconds": cpu_seconds, "env_steps_per_cpu_s": summary["env_steps"] / cpu_seconds}
     return {
         "algo": algo,
         "obs": obs,
@@ -100,7 +95,6 @@ def run_apex_pong(
         "learner_busy_fraction": (summary.get("learner") or {}).get("busy_fraction"),
         "seconds": seconds,
         "env_steps_per_s": summary["env_steps"] / seconds,
-        **cpu,
         "envs": envs,
         "algorithm": {key: getattr(cfg, key) for key in (*SB3_ALGORITHM, "target_update_interval")},
     }
@@ -185,17 +179,6 @@ def run_noisy_vs_dqn(
                 )
             )
     ratios = [n["env_steps_per_s"] / d["env_steps_per_s"] for d, n in zip(runs["dqn"], runs["noisy"])]
-    cpu: dict[str, Any] = {}
-    if all("env_steps_per_cpu_s" in r for r in runs["dqn"] + runs["noisy"]):  # sequential runs
-        cpu_ratios = [
-            n["env_steps_per_cpu_s"] / d["env_steps_per_cpu_s"] for d, n in zip(runs["dqn"], runs["noisy"])
-        ]
-        cpu = {
-            "dqn_env_steps_per_cpu_s": [round(r["env_steps_per_cpu_s"], 1) for r in runs["dqn"]],
-            "noisy_env_steps_per_cpu_s": [round(r["env_steps_per_cpu_s"], 1) for r in runs["noisy"]],
-            "ratio_noisy_over_dqn_cpu": round(statistics.median(cpu_ratios), 3),
-            "per_round_ratios_cpu": [round(r, 3) for r in cpu_ratios],
-        }
     return {
         "benchmark": "noisy_vs_dqn",
         "num_actors": num_actors,
@@ -206,7 +189,6 @@ def run_noisy_vs_dqn(
         "noisy_env_steps_per_s": [round(r["env_steps_per_s"], 1) for r in runs["noisy"]],
         "ratio_noisy_over_dqn": round(statistics.median(ratios), 3),
         "per_round_ratios": [round(r, 3) for r in ratios],
-        **cpu,
     }
 
 

@@ -18,7 +18,6 @@ def test_no_sb3_json_reports_both_algorithms(capsys: pytest.CaptureFixture[str])
     assert defaults["algorithm"]["prioritized"] and defaults["algorithm"]["double_q"]
     for run in (same, defaults):
         assert run["env_steps"] >= 1200 and run["env_steps_per_s"] > 0
-        assert run["cpu_seconds"] > 0 and run["env_steps_per_cpu_s"] > 0
         assert run["learner_updates"] > 0  # learning started after 1,000 transitions
     assert result["sb3"] is None and "ratio_env_steps_per_s" not in result
 
@@ -60,25 +59,6 @@ def test_noisy_vs_dqn_alternates_runs_and_reports_the_median_ratio(monkeypatch: 
     assert order == ["dqn", "noisy", "dqn", "noisy"]
     assert res["per_round_ratios"] == [0.8, 0.9]
     assert res["ratio_noisy_over_dqn"] == pytest.approx(0.85)
-    assert "ratio_noisy_over_dqn_cpu" not in res  # the fakes report no CPU time
-
-
-def test_noisy_vs_dqn_reports_env_steps_per_cpu_second_beside_the_wall_clock(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """Sequential runs also count their process's CPU seconds: on a VM whose stolen time moves
-    the wall clock by a third from run to run, their ratio is the steadier one."""
-    wall = iter([1000.0, 800.0, 1000.0, 700.0, 1000.0, 950.0])
-    cpu = iter([1100.0, 990.0, 1100.0, 968.0, 1100.0, 1001.0])
-
-    def fake_run(*args, algo, **kwargs):
-        return {"env_steps_per_s": next(wall), "env_steps_per_cpu_s": next(cpu)}
-
-    monkeypatch.setattr(trainer_bench, "run_apex_pong", fake_run)
-    res = trainer_bench.run_noisy_vs_dqn(1000, 32, 4, 8, 0, rounds=3)
-    assert res["per_round_ratios"] == [0.8, 0.7, 0.95] and res["ratio_noisy_over_dqn"] == 0.8
-    assert res["per_round_ratios_cpu"] == [0.9, 0.88, 0.91] and res["ratio_noisy_over_dqn_cpu"] == 0.9
-    assert res["noisy_env_steps_per_cpu_s"] == [990.0, 968.0, 1001.0]
 
 
 @pytest.mark.parametrize("noisy_vs_dqn", [False, True])
