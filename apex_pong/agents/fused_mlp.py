@@ -37,7 +37,40 @@ from torch import nn
 
 from apex_pong.agents.noisy import NoisyLinear
 
-__all__ = ["FusedMLPUpdate", "plain_mlp_q"]
+__all__ = ["FusedMLPUpdate", "plain_mlp_q", "skip_dynamo_import_of_optimizer_methods"]
+
+# The methods of torch.optim.Optimizer that PyTorch wraps with torch._disable_dynamo.
+_DYNAMO_WRAPPED = ("add_param_group", "state_dict", "load_state_dict", "zero_grad")
+
+
+def skip_dynamo_import_of_optimizer_methods() -> bool:
+    """Let this process make, save and load torch optimizers without importing ``torch._dynamo``.
+
+    PyTorch wraps ``Optimizer.add_param_group`` (called by every optimizer's constructor),
+    ``state_dict``, ``load_state_dict`` and ``zero_grad`` so that ``torch.compile`` does not trace
+    them; the wrapper imports ``torch._dynamo`` on its first call, which took 1.4-1.7 s on the
+    2-core VM of ``benchmarks/README.md`` (about as long as ``import torch``), in every process
+    that trains: a learner actor's start, a sequential run's. The wrapper keeps the function it
+    will call in an attribute of the wrapped one, filled on that first call; this fills it with
+    the plain function, so nothing is imported. Only :class:`FusedMLPUpdate`'s callers use it:
+    they never call ``optimizer.step()`` (which imports ``torch._dynamo`` itself) and compile
+    nothing. Once ``torch._dynamo`` is loaded (``torch.compile`` anywhere in the process) it does
+    nothing; a method whose wrapper differs (another PyTorch) is left alone. Returns whether every
+    method is now served without the import.
+    """
+    import sys
+
+    if "torch._dynamo" in sys.modules:
+        return False
+    done = True
+    for name in _DYNAMO_WRAPPED:
+        wrapped = getattr(getattr(torch.optim.Optimizer, name, None), "__wrapped__", None)
+        if wrapped is None or not callable(wrapped):
+            done = False
+            continue
+        if getattr(wrapped, "__dynamo_disable", None) is None:
+            setattr(wrapped, "__dynamo_disable", wrapped)
+    return done
 
 
 def _layer_ok(m: nn.Module) -> bool:
@@ -391,6 +424,8 @@ class FusedMLPUpdate:
         """Adam on the gradient divided by ``grad_scale`` (a float32 scalar tensor >= 1)."""
         opt = self.optimizer
         state = [opt.state.get(p) for p in self.params]
+        if self._kernel is not None and not any(state):
+            state = [self._new_adam_state(p) for p in self.params]
         if self._kernel is None or not all(s and "exp_avg" in s for s in state):
             flat.grad.div_(grad_scale)
             opt.step()  # the first step creates the state; elsewhere the fallback
@@ -427,6 +462,16 @@ class FusedMLPUpdate:
             self._kernel = None
             flat.grad.div_(grad_scale)
             opt.step()
+
+    def _new_adam_state(self, p: torch.Tensor) -> dict[str, Any]:
+        """A new optimizer's state of ``p``, as fused Adam's first ``step()`` makes it (a float32
+        step count on ``p``'s device, zero moments): the kernel then takes that first step, and
+        ``optimizer.step()``, which would import ``torch._dynamo``, is never called."""
+        state = self.optimizer.state[p]
+        state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+        state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        return state
 
     def _home_adam_state(self, flat: _FlatMLP, state: list[dict[str, Any]]) -> None:
         """Move Adam's moments into buffers laid out like the parameters (the optimizer keeps

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from apex_pong.agents.fused_mlp import FusedMLPUpdate
+from apex_pong.agents.fused_mlp import FusedMLPUpdate, skip_dynamo_import_of_optimizer_methods
 from apex_pong.agents.losses import batch_tensors, double_q_loss
 from apex_pong.agents.networks import DEFAULT_HIDDEN, QNetwork
 from apex_pong.agents.noisy import DEFAULT_SIGMA_0, noisy_sigma_mean
@@ -160,10 +160,13 @@ class DQNLearnerCore:
         self.online.train()
         self.target.train()
         self._params = [p for p in self.online.parameters()]
-        self.optimizer = torch.optim.Adam(self._params, lr=self.lr, eps=self.adam_eps, **self._adam_impl())
         # MLPs of plain layers in fp32 take the hand-written update (same maths, half the time).
+        fused = bool(fused_mlp) and self.precision == "fp32" and FusedMLPUpdate.supports(self.online)
+        if fused:  # it never calls optimizer.step(), the one Adam method that needs torch._dynamo
+            skip_dynamo_import_of_optimizer_methods()
+        self.optimizer = torch.optim.Adam(self._params, lr=self.lr, eps=self.adam_eps, **self._adam_impl())
         self._fused: FusedMLPUpdate | None = None
-        if fused_mlp and self.precision == "fp32" and FusedMLPUpdate.supports(self.online):
+        if fused:
             self._fused = FusedMLPUpdate(
                 self.online, self.target, self.optimizer, self.grad_clip, self.huber_delta, self.double_q
             )

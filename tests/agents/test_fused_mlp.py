@@ -278,3 +278,61 @@ def test_the_clip_rides_in_the_adam_kernel_not_a_pass_of_its_own(noisy):
     assert out["grad_norm"] > 0.01  # the clip acted
     assert not [op for op in seen.ops if op.startswith("aten.mul_.Tensor")], seen.ops
     assert any("_fused_adam_" in op for op in seen.ops)
+
+
+_NO_DYNAMO = """
+import sys, tempfile
+import numpy as np
+import torch
+from apex_pong.agents import DQNLearnerCore
+from apex_pong.config import TrainConfig
+from apex_pong.training.rundir import RunDir
+from apex_pong.training.sequential import train_sequential
+
+rng = np.random.default_rng(0)
+def batch(n=32):
+    return {"obs": rng.standard_normal((n, 6), dtype=np.float32),
+            "action": rng.integers(0, 3, n), "reward": rng.standard_normal(n, dtype=np.float32),
+            "next_obs": rng.standard_normal((n, 6), dtype=np.float32),
+            "discount": np.full(n, 0.97, np.float32), "weights": np.ones(n, np.float32)}
+for noisy in (False, True):
+    core = DQNLearnerCore(obs_shape=(6,), num_actions=3, noisy=noisy, seed=0)
+    for _ in range(3):
+        core.update(batch())
+    other = DQNLearnerCore(obs_shape=(6,), num_actions=3, noisy=noisy, seed=1)
+    other.load_state_dict(core.state_dict())
+    other.update(batch())
+with tempfile.TemporaryDirectory() as tmp:
+    cfg = TrainConfig(obs="state", env_steps=800, learning_starts=400, metrics_port=0, eval_episodes=1,
+                      checkpoint_interval=400, progress=False, run_dir=tmp + "/run").validate()
+    assert train_sequential(cfg, RunDir.create(cfg))["learner_updates"] > 0
+print("torch._dynamo" in sys.modules)
+"""
+
+
+def test_the_fused_path_trains_saves_and_loads_without_importing_torch_dynamo():
+    """torch.optim's wrappers import torch._dynamo on their first call (1.4-1.7 s here, in each
+    learner process); the fused update's learners never load it: not to make Adam, nor for its
+    first step, a checkpoint, a load or a short sequential run with its evaluation."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _NO_DYNAMO], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_a_new_optimizer_takes_its_first_step_in_the_kernel_like_adam_does():
+    """The state the fused update gives a new optimizer is Adam's own (same keys, dtypes and
+    values after the first step as ``optimizer.step()`` makes them)."""
+    rng = np.random.default_rng(3)
+    fused, plain = _pair(noisy=True)
+    t = _batch(rng)
+    fused.update(t)
+    plain.update(t)
+    states = (fused.optimizer.state_dict()["state"], plain.optimizer.state_dict()["state"])
+    for a, b in zip(*(s.values() for s in states)):
+        assert set(a) == set(b) == {"step", "exp_avg", "exp_avg_sq"}
+        assert a["step"].dtype == b["step"].dtype and float(a["step"]) == float(b["step"]) == 1.0
+        torch.testing.assert_close(a["exp_avg"], b["exp_avg"], rtol=1e-5, atol=1e-7)
+        torch.testing.assert_close(a["exp_avg_sq"], b["exp_avg_sq"], rtol=1e-5, atol=1e-9)
