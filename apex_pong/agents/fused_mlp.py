@@ -428,7 +428,7 @@ class FusedMLPUpdate:
             state = [self._new_adam_state(p) for p in self.params]
         if self._kernel is None or not all(s and "exp_avg" in s for s in state):
             flat.grad.div_(grad_scale)
-            opt.step()  # the first step creates the state; elsewhere the fallback
+            opt.step()  # no kernel here, or a state this path did not make: the optimizer's own step
             return
         if self._adam_flat is None or any(
             s["exp_avg"] is not m or s["exp_avg_sq"] is not v for s, (m, v) in zip(state, self._adam_views)

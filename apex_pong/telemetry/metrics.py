@@ -180,16 +180,17 @@ class _ScrapeLog:
         self._cond = threading.Condition()
         self.starts: deque[float] = deque(maxlen=16)  # time.monotonic() of the latest scrapes
 
-    def collect(self) -> Iterable[Any]:
+    def _note(self) -> None:
         with self._cond:
             self.starts.append(time.monotonic())
             self._cond.notify_all()
+
+    def collect(self) -> Iterable[Any]:
+        self._note()
         return self._registry.collect()
 
     def restricted_registry(self, names: Iterable[str]) -> Any:  # ``/metrics?name[]=...``
-        with self._cond:
-            self.starts.append(time.monotonic())
-            self._cond.notify_all()
+        self._note()
         return self._registry.restricted_registry(names)
 
     def interval(self) -> float | None:
