@@ -427,12 +427,19 @@ class ApexLearner:
     ) -> None:
         # torch here, not at the module's top: an actor that looks the learner up by name
         # (ray.get_actor) loads this class, and with it this module, for the method table.
+        import dataclasses
+
+        import ray
         import torch
 
         from apex_pong.training.sequential import make_learner
 
         torch.set_num_threads(max(1, int(torch_threads)))
         self.cfg: TrainConfig = config_from_dict(dict(cfg))
+        self.gpu_ids = [str(i) for i in ray.get_gpu_ids()]
+        if self.gpu_ids and self.cfg.device.startswith("cuda:"):
+            # Ray made the one GPU it gave this actor the only one it sees: cuda:0, whatever N was.
+            self.cfg = dataclasses.replace(self.cfg, device="cuda")
         self.core = make_learner(self.cfg, tuple(obs_shape), int(num_actions))
         if state is not None:
             self.core.load_state_dict(state)
@@ -481,7 +488,9 @@ class ApexLearner:
         self.loop.beta_progress = min(1.0, max(0.0, float(fraction)))
 
     def stats(self) -> dict[str, Any]:
-        return self.loop.stats()
+        """The loop's :meth:`LearnerLoop.stats`, with where the learner trains: ``device`` (the
+        torch device of its networks) and ``gpu_ids`` (the GPUs Ray gave this actor)."""
+        return {**self.loop.stats(), "device": str(self.core.device), "gpu_ids": list(self.gpu_ids)}
 
     def state_dict(self) -> dict[str, Any]:
         return self.loop.state_dict()
@@ -496,12 +505,16 @@ class ApexLearner:
         return process_placement()
 
 
-def apex_learner_class(num_cpus: float, node_id: str | None = None, max_concurrency: int = 8) -> Any:
-    """The Ray actor class of :class:`ApexLearner` (threaded, pinned to ``node_id`` if given)."""
+def apex_learner_class(
+    num_cpus: float, node_id: str | None = None, max_concurrency: int = 8, num_gpus: float = 0.0
+) -> Any:
+    """The Ray actor class of :class:`ApexLearner` (threaded, pinned to ``node_id`` if given,
+    with ``num_gpus`` of its node's GPUs: :func:`apex_pong.apex.session.learner_gpus`)."""
     import ray
 
     options: dict[str, Any] = {
         "num_cpus": float(num_cpus),
+        "num_gpus": float(num_gpus),
         "max_restarts": 0,
         "max_concurrency": max_concurrency,
     }

@@ -24,7 +24,10 @@ Starting or joining Ray (token, loopback, the cluster's versions) is
 Placement: the learner and the replay shards are pinned to the driver's node (the node where
 ``apex-pong train`` runs: the head in the compose cluster); ``summary.json`` names it
 (``learner_node``). Learner threads: ``torch_threads`` when set, else that node's CPUs less
-those its actors can take (:func:`apex_pong.apex.session.learner_threads`). CPU placement
+those its actors can take (:func:`apex_pong.apex.session.learner_threads`). GPU: the learner
+asks Ray for one GPU of that node when ``device`` is ``auto`` or ``cuda`` and Ray counts one there
+(:func:`apex_pong.apex.session.learner_gpus`); ``summary.json``'s ``learner`` block names the
+device it trained on and the GPU Ray gave it (``device``, ``gpu_ids``). CPU placement
 (``pin_cpus``, :mod:`apex_pong.apex.placement`): on a local Ray that many CPUs
 are kept for the learner and the actors and shards are pinned to the others; the plan is in
 ``summary.json`` (``cpu_plan``).
@@ -64,6 +67,7 @@ from apex_pong.apex.session import (  # noqa: E402, F401  (re-exported)
     LOOPBACK_ENV,
     _split_address,
     check_ray_address,
+    learner_gpus,
     learner_node,
     learner_threads,
     ray_temp_dir,
@@ -208,6 +212,7 @@ class _Runner:
         free = max(0.0, total_cpus - learner_cpus)
         actor_cpus = cfg.actor_cpus or max(0.01, math.floor(min(1.0, free / n) * 1e4) / 1e4)
         self.learner_node = learner_node(node_id)
+        gpus = learner_gpus(cfg.device, self.learner_node["gpus"], ray.available_resources().get("GPU", 0.0))
         threads = learner_threads(cfg.torch_threads, self.learner_node["cpus"], n, actor_cpus)
         self.learner_node["torch_threads"] = threads
         # Actors and shards stay off the learner's cores, on a one-node Ray on this machine only.
@@ -223,7 +228,7 @@ class _Runner:
             for s, name in enumerate(self.shard_names)
         ]
         self.learner = (
-            apex_learner_class(learner_cpus, node_id)
+            apex_learner_class(learner_cpus, node_id, num_gpus=gpus)
             .options(name=self.learner_name)
             .remote(self.cfg_dict, self.obs_shape, self.num_actions, self.shards, self.learner_state, threads)
         )
@@ -776,6 +781,7 @@ class _Runner:
                 for k in (
                     "busy_fraction", "busy_fraction_after_fill", "fill_seconds", "refused_samples",
                     "noisy_sigma", "updates_total", "step_seconds_total", "wait_seconds_total",
+                    "device", "gpu_ids",
                 )
             },
             replay_refused_inserts=sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
@@ -828,6 +834,10 @@ def train_distributed(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | No
         raise ValueError(f"num_actors={cfg.num_actors!r} is out of range; allowed: an integer >= 1 on Ray")
     started = start_ray(address=cfg.ray_address)  # a joined cluster is checked first
     try:
+        import ray
+
+        # --device cuda where Ray counts no GPU on the learner's node: a ValueError before any work.
+        learner_gpus(cfg.device, learner_node(ray.get_runtime_context().get_node_id())["gpus"])
         return _Runner(cfg, run, resume).run()
     finally:
         if started:

@@ -396,17 +396,49 @@ def stop_ray() -> None:
 
 
 def learner_node(node_id: str) -> dict[str, Any]:
-    """The Ray node ``node_id`` as ``{"id", "address", "cpus"}`` (its logical CPUs)."""
+    """The Ray node ``node_id`` as ``{"id", "address", "cpus", "gpus"}`` (its logical CPUs and
+    the GPUs Ray counts on it)."""
     import ray
 
     for node in ray.nodes():
         if node["NodeID"] == node_id:
+            resources = node.get("Resources", {})
             return {
                 "id": node_id,
                 "address": node["NodeManagerAddress"],
-                "cpus": float(node.get("Resources", {}).get("CPU", 0.0)),
+                "cpus": float(resources.get("CPU", 0.0)),
+                "gpus": float(resources.get("GPU", 0.0)),
             }
-    return {"id": node_id, "address": None, "cpus": 0.0}
+    return {"id": node_id, "address": None, "cpus": 0.0, "gpus": 0.0}
+
+
+def learner_gpus(device: str, node_gpus: float, free_gpus: float | None = None) -> float:
+    """The GPUs the learner actor asks Ray for: one when ``device`` may use CUDA (``auto``,
+    ``cuda``, ``cuda:N``) and its node has one, else none; never more than ``free_gpus`` (what
+    Ray has not given to others, ``ray.available_resources()``), so that a second run on a
+    cluster whose GPU another learner holds still starts (its learner then asks for none).
+
+    Ray gives a GPU only to an actor that asks for it: then it sets that process's
+    ``CUDA_VISIBLE_DEVICES`` to the GPU it chose and counts it as taken. An actor that asks for
+    none sees whatever the node's environment shows (Ray 2.61), or no GPU at all (Ray releases
+    before 2.4x's change of that default, which this project's range admits), so ``--device auto``
+    could train on the CPU beside an idle GPU. A node with a fraction of a GPU (a declared
+    resource) gives the learner that fraction.
+
+    Raises ValueError for ``cuda`` when Ray counts no GPU on the learner's node.
+    """
+    device = str(device)
+    if device == "cpu":
+        return 0.0
+    gpus = min(1.0, max(0.0, float(node_gpus)))
+    if device.startswith("cuda") and gpus <= 0:
+        raise ValueError(
+            f"device={device!r} is invalid for this run: Ray counts no GPU on the learner's node "
+            "(the driver's); allowed: auto, cpu, or cuda on a node whose Ray has a GPU"
+        )
+    if free_gpus is not None:
+        gpus = min(gpus, max(0.0, float(free_gpus)))
+    return gpus
 
 
 def learner_threads(torch_threads: int, node_cpus: float, num_actors: int, actor_cpus: float) -> int:

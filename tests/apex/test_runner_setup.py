@@ -12,7 +12,7 @@ import time
 import pytest
 
 from apex_pong.apex.runner import LOOPBACK_ENV, _split_address, check_ray_address
-from apex_pong.apex.session import learner_threads, speaks_grpc, version_mismatches
+from apex_pong.apex.session import learner_gpus, learner_threads, speaks_grpc, version_mismatches
 from apex_pong.config import TrainConfig
 
 
@@ -118,6 +118,37 @@ def test_version_mismatches_name_the_node_and_what_differs():
 )
 def test_learner_threads_come_from_its_node(torch_threads, node_cpus, actors, actor_cpus, expected):
     assert learner_threads(torch_threads, node_cpus, actors, actor_cpus) == expected
+
+
+@pytest.mark.parametrize(
+    ("device", "node_gpus", "expected"),
+    [
+        ("auto", 0.0, 0.0),  # no GPU on the learner's node: the CPU
+        ("auto", 1.0, 1.0),  # one: ask Ray for it, so that it is given (and counted) to the learner
+        ("auto", 4.0, 1.0),  # several: the learner takes one
+        ("auto", 0.5, 0.5),  # a declared fraction of one: that fraction
+        ("cuda", 2.0, 1.0),
+        ("cuda:1", 1.0, 1.0),
+        ("cpu", 2.0, 0.0),  # the CPU asked for: no GPU taken from the others
+    ],
+)
+def test_the_learner_asks_ray_for_a_gpu_when_its_device_may_use_one(device, node_gpus, expected):
+    assert learner_gpus(device, node_gpus) == expected
+    assert learner_gpus(device, node_gpus, free_gpus=node_gpus) == expected
+
+
+@pytest.mark.parametrize("device", ["auto", "cuda"])
+def test_a_gpu_another_learner_holds_is_not_asked_for(device):
+    """A second run on a cluster whose one GPU another run's learner holds: asking for it would
+    leave this learner pending; it asks for none (and shares the card if it can see it)."""
+    assert learner_gpus(device, 1.0, free_gpus=0.0) == 0.0
+    assert learner_gpus(device, 2.0, free_gpus=0.25) == 0.25
+
+
+@pytest.mark.parametrize("device", ["cuda", "cuda:0"])
+def test_cuda_without_a_gpu_on_the_learners_node_is_a_clear_error(device):
+    with pytest.raises(ValueError, match=rf"device='{device}'.*no GPU.*allowed: auto, cpu"):
+        learner_gpus(device, 0.0)
 
 
 def test_loopback_setting_is_the_documented_one():

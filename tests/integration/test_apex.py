@@ -99,6 +99,25 @@ def test_both_actors_episodes_arrive(two_actor_run):
     assert sum(a["env_steps"] for a in summary["actors"].values()) == cfg.env_steps
 
 
+def test_the_summary_names_the_learners_device_and_node(two_actor_run):
+    """No GPU here: the learner trained on the CPU and Ray gave it none."""
+    _, _, summary = two_actor_run
+    assert summary["learner"]["device"] == "cpu"
+    assert summary["learner"]["gpu_ids"] == []
+    assert summary["learner_node"]["gpus"] == 0.0
+
+
+def test_cuda_where_ray_counts_no_gpu_fails_before_any_work(ray_runtime, tmp_path):
+    """The driver may see a GPU that the learner's Ray node does not offer (a Ray started with
+    no GPUs): --device cuda is then a ValueError naming the value, before any actor starts."""
+    cfg = _cfg(tmp_path, device="cuda")
+    run = RunDir.create(cfg)
+    with pytest.raises(ValueError, match=r"device='cuda' is invalid.*no GPU.*allowed: auto, cpu"):
+        train_distributed(cfg, run)
+    mine = f"apex-pong/{run.path.name}/"
+    assert not [name for name in ray.util.list_named_actors() if name.startswith(mine)]  # none started
+
+
 def test_learner_updates_and_replay_ratio(two_actor_run):
     cfg, _, summary = two_actor_run
     assert summary["learner_updates"] > 50
