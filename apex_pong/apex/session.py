@@ -420,10 +420,10 @@ def learner_gpus(device: str, node_gpus: float, free_gpus: float | None = None) 
 
     Ray gives a GPU only to an actor that asks for it: then it sets that process's
     ``CUDA_VISIBLE_DEVICES`` to the GPU it chose and counts it as taken. An actor that asks for
-    none sees whatever the node's environment shows (Ray 2.61), or no GPU at all (Ray releases
-    before 2.4x's change of that default, which this project's range admits), so ``--device auto``
-    could train on the CPU beside an idle GPU. A node with a fraction of a GPU (a declared
-    resource) gives the learner that fraction.
+    none sees, uncounted, whatever the node's environment shows (Ray 2.61), or no GPU at all
+    (earlier releases that this project's range admits set its ``CUDA_VISIBLE_DEVICES`` empty),
+    so ``--device auto`` could train on the CPU beside an idle GPU. A node with a fraction of a
+    GPU (a declared resource) gives the learner that fraction.
 
     Raises ValueError for ``cuda`` when Ray counts no GPU on the learner's node.
     """
