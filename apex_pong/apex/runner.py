@@ -24,7 +24,8 @@ Starting or joining Ray (token, loopback, the cluster's versions) is
 Placement: the learner and the replay shards are pinned to the driver's node (the node where
 ``apex-pong train`` runs: the head in the compose cluster); ``summary.json`` names it
 (``learner_node``). Learner threads: ``torch_threads`` when set, else that node's CPUs less
-those its actors can take (:func:`apex_pong.apex.session.learner_threads`). GPU: the learner
+those its actors can take, or all of them for pixels
+(:func:`apex_pong.apex.session.learner_threads`). GPU: the learner
 asks Ray for one GPU of that node when ``device`` is ``auto`` or ``cuda`` and Ray counts one there
 (:func:`apex_pong.apex.session.learner_gpus`); ``summary.json``'s ``learner`` block names the
 device it trained on and the GPU Ray gave it (``device``, ``gpu_ids``). CPU placement
@@ -213,7 +214,7 @@ class _Runner:
         actor_cpus = cfg.actor_cpus or max(0.01, math.floor(min(1.0, free / n) * 1e4) / 1e4)
         self.learner_node = learner_node(node_id)
         gpus = learner_gpus(cfg.device, self.learner_node["gpus"], ray.available_resources().get("GPU", 0.0))
-        threads = learner_threads(cfg.torch_threads, self.learner_node["cpus"], n, actor_cpus)
+        threads = learner_threads(cfg.torch_threads, self.learner_node["cpus"], n, actor_cpus, cfg.obs)
         self.learner_node["torch_threads"] = threads
         # Actors and shards stay off the learner's cores, on a one-node Ray on this machine only.
         one_node = sum(1 for node in ray.nodes() if node.get("Alive")) == 1

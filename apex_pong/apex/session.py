@@ -441,17 +441,29 @@ def learner_gpus(device: str, node_gpus: float, free_gpus: float | None = None) 
     return gpus
 
 
-def learner_threads(torch_threads: int, node_cpus: float, num_actors: int, actor_cpus: float) -> int:
-    """Torch threads of the learner: ``torch_threads`` when set, else its node's CPUs less those
-    the actors can take on that node (at least 1).
+def learner_threads(
+    torch_threads: int, node_cpus: float, num_actors: int, actor_cpus: float, obs: str = "state"
+) -> int:
+    """Torch threads of the learner: ``torch_threads`` when set; else, for state observations,
+    its node's CPUs less those the actors can take on that node (at least 1), and for pixels all
+    of its node's CPUs.
 
-    The actors' share is at most ``num_actors * actor_cpus`` and at most what is left on the
-    node after the learner's one CPU; on a one-node Ray with one CPU per core this is the
+    State: the actors' share is at most ``num_actors * actor_cpus`` and at most what is left on
+    the node after the learner's one CPU; on a one-node Ray with one CPU per core this is the
     machine's cores minus the actors, on a cluster whose actors run elsewhere it is the node.
+    The small MLP's update gains little from a second thread, and a thread that has to share its
+    core with a busy actor slows every step of the others.
+
+    Pixels: the CNN update is the run's bottleneck and the actors wait for it most of the time
+    (throttled 72% of a two-actor run on 2 cores), so the learner's threads share the actors'
+    cores too. Measured on a 2-core VM (``benchmarks/README.md``): 103-104 env steps/s with two
+    threads against 79-89 with one, 44 ms an update against 53-59 ms.
     """
     if torch_threads:
         return int(torch_threads)
     cpus = int(node_cpus)
+    if obs == "pixels":
+        return max(1, cpus)
     actors_here = min(max(0.0, node_cpus - 1.0), num_actors * actor_cpus)
     return max(1, int(cpus - actors_here))
 

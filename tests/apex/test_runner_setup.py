@@ -118,6 +118,20 @@ def test_version_mismatches_name_the_node_and_what_differs():
 )
 def test_learner_threads_come_from_its_node(torch_threads, node_cpus, actors, actor_cpus, expected):
     assert learner_threads(torch_threads, node_cpus, actors, actor_cpus) == expected
+    assert learner_threads(torch_threads, node_cpus, actors, actor_cpus, "state") == expected
+
+
+@pytest.mark.parametrize(
+    ("torch_threads", "node_cpus", "actors", "actor_cpus", "expected"),
+    [
+        (0, 2, 2, 0.5, 2),  # the 2-core machine: the CNN learner takes both cores beside the actors
+        (0, 8, 4, 1.0, 8),
+        (0, 1, 4, 1.0, 1),
+        (3, 16, 4, 1.0, 3),  # set explicitly
+    ],
+)
+def test_a_pixel_learner_takes_every_cpu_of_its_node(torch_threads, node_cpus, actors, actor_cpus, expected):
+    assert learner_threads(torch_threads, node_cpus, actors, actor_cpus, "pixels") == expected
 
 
 @pytest.mark.parametrize(
