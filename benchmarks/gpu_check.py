@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""A short, prepared check of the learner on an NVIDIA GPU: one command, about 5-8 minutes.
+"""A short, prepared check of the learner on an NVIDIA GPU: one command, 9 minutes at most.
 
 Run it on a machine with a GPU and a CUDA build of torch, from the repository's root:
 
