@@ -222,12 +222,11 @@ def main(argv: list[str] | None = None) -> int:
             "--env-steps", str(min(args.env_steps, 1000)), "--learning-starts", "250", "--batch-size", "16",
             "--replay-capacity", "2000", "--points-to-win", "2", "--envs", "4",
         ]  # fmt: skip
-        limits = {"machine": 60, "learner": 200, "train": 280}
     else:
         sweep = ["--seconds", "3", "--rounds", "3"]
         train = ["--env-steps", str(args.env_steps)]
-        limits = {"machine": 60, "learner": 200, "train": 280}
 
+    limits = {"machine": 60, "learner": 200, "train": 280}  # seconds: 9 minutes in all at most
     steps: dict[str, dict[str, Any]] = {}
     t0 = time.perf_counter()
     steps["machine"] = run_step("machine", [py, "-c", MACHINE_PROBE], limits["machine"], env, out, scratch)
