@@ -35,14 +35,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="the paper's figures 4-7 and the actor scaling, with tables and a figure",
         description=(
             "Train every algorithm and seed of one experiment into DIR/<experiment>/, then write "
-            "results.csv, summary.csv (means and 95%% bootstrap CIs over seeds), figure.png and, for "
+            "results.csv, summary.csv (means and 95% bootstrap CIs over seeds), figure.png and, for "
             "fig7, forgetting.csv. fig4: baseline; fig5: half-speed layer; fig6: changing medium "
             "(random walk clipped to [0.5, 2]; distributed runs on one shared medium); fig7: trained "
             "on the baseline (DIR/fig4's runs when there), then fine-tuned on a double-speed layer; "
             "scaling: time to a 10-episode average of +10 against --num-actors. Run it again with "
             "the same DIR to skip finished runs and resume cut-off ones."
         ),
-        epilog=f"Budgets: {budgets}.".replace("%", "%%"),
+        # argparse %-formats a description or epilog only when it holds "%(prog)": no escaping here.
+        epilog=f"Budgets: {budgets}.",
     )
     p.add_argument(
         "experiment",
