@@ -72,6 +72,7 @@ def prepare_run(
         path = RunDir.check_new(cfg)
         cfg.run_dir = str(path)
     check_device(cfg)
+    check_precision(cfg)
     check_actors(cfg)
     check_services(cfg)
     records = None
@@ -105,6 +106,41 @@ def check_device(cfg: TrainConfig) -> None:
     from apex_pong.agents.learner import resolve_device
 
     resolve_device(cfg.device)
+
+
+# Device nodes of a GPU driver: with ``device=auto`` a learner may find a GPU where one exists.
+GPU_DEVICE_NODES = ("/dev/nvidiactl", "/dev/nvidia0", "/dev/kfd")
+
+
+def _may_use_gpu(device: str) -> bool:
+    """Whether a learner with ``device`` may run on a GPU here (``auto``: if torch, when already
+    imported, sees CUDA, else if a GPU driver's device node exists; no torch import for this)."""
+    if str(device).startswith("cuda"):
+        return True
+    if device != "auto":
+        return False
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        return bool(torch.cuda.is_available())
+    return any(os.path.exists(node) for node in GPU_DEVICE_NODES)
+
+
+def check_precision(cfg: TrainConfig) -> None:
+    """``precision=bf16`` for a CPU learner on a CPU without bf16 kernels is a warning: it runs,
+    several times slower than fp32 (``apex_pong.cpu_features``). The learner runs on the driver's
+    node, sequential or Ape-X, so this machine's CPU is the one that matters."""
+    if cfg.precision != "bf16" or _may_use_gpu(cfg.device):
+        return
+    from apex_pong.cpu_features import native_bf16
+
+    if native_bf16() is False:
+        print(
+            "apex-pong: warning: precision=bf16 on a CPU without bf16 kernels (they need AVX-512 or "
+            "AMX on x86, the bf16 extension on ARM): torch converts to fp32 around every operation and "
+            "the learner runs several times slower than with --precision fp32 (0.12x for the pixel "
+            "network measured on an AVX2 CPU)",
+            file=sys.stderr,
+        )
 
 
 def check_actors(cfg: TrainConfig) -> None:

@@ -43,6 +43,7 @@ from torch.nn import functional as F
 from apex_pong.agents import DQNLearnerCore, QNetwork
 from apex_pong.agents.learner import PRECISIONS, resolve_device
 from apex_pong.argparsing import OneLineParser
+from apex_pong.cpu_features import native_bf16
 
 __all__ = ["main", "run_learner_benchmark", "run_precision_sweep"]
 
@@ -404,6 +405,9 @@ def run_precision_sweep(
         "benchmark": "learner_sweep",
         "obs": obs,
         "device": str(dev),
+        # bf16 kernels on this CPU (apex_pong.cpu_features; None: unknown): without them a CPU's
+        # bf16 runs converted to fp32 around each op, and bf16/fp32 falls far below 1.
+        "cpu_native_bf16": native_bf16() if dev.type == "cpu" else None,
         "dueling": dueling,
         "noisy": noisy,
         "torch_threads": torch.get_num_threads(),
@@ -572,6 +576,8 @@ def _main_sweep(args: argparse.Namespace) -> int:
         print(json.dumps(result))
         return 0
     print(f"learner sweep {result['obs']} on {result['device']}, {result['torch_threads']} torch threads")
+    if result.get("cpu_native_bf16") is False:
+        print("  (this CPU has no bf16 kernels: bf16 runs converted to fp32, expect bf16/fp32 well below 1)")
     for b, e in result["batches"].items():
         line = (
             f"  batch {b:>4}: bare fp32 {e['bare_fp32']:8.1f} bf16 {e['bare_bf16']:8.1f} | "

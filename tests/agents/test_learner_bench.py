@@ -33,3 +33,25 @@ def test_main_json_and_bad_input(capsys: pytest.CaptureFixture[str], monkeypatch
     assert json.loads(capsys.readouterr().out)["obs"] == "state"
     assert learner_bench.main(["--batch-size", "0", "--seconds", "0.05"]) == 2
     assert "batch_size=0" in capsys.readouterr().err
+
+
+def test_sweep_reports_both_precisions_and_the_cpus_bf16(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from apex_pong.cpu_features import native_bf16
+
+    monkeypatch.setattr(learner_bench, "_default_capacity", lambda obs: 64)
+    argv = ["--obs", "state", "--sweep", "--batch-sizes", "4,8", "--seconds", "0.03", "--rounds", "1"]
+    assert learner_bench.main([*argv, "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["benchmark"] == "learner_sweep"
+    assert result["cpu_native_bf16"] is native_bf16()
+    assert set(result["batches"]) == {"4", "8"}
+    for entry in result["batches"].values():
+        for key in ("bare_fp32", "real_fp32", "bare_bf16", "real_bf16"):
+            assert entry[key] > 0
+        assert entry["bf16_over_fp32_real"] > 0
+    assert learner_bench.main(argv) == 0
+    text = capsys.readouterr().out
+    assert "batch    8" in text
+    assert ("no bf16 kernels" in text) is (native_bf16() is False)
