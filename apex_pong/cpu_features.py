@@ -24,6 +24,9 @@ CPUINFO = Path("/proc/cpuinfo")
 # oneDNN's bf16 kernels on x86-64 need at least the avx512_core set (its ``mayiuse(avx512_core)``).
 X86_AVX512_CORE = frozenset({"avx512f", "avx512bw", "avx512vl", "avx512dq"})
 X86_BF16 = frozenset({"avx512_bf16", "amx_bf16"})
+# platform.machine() names of the architectures whose flags are read.
+X86_MACHINES = ("x86_64", "amd64", "i686", "i386")
+ARM_MACHINES = ("aarch64", "arm64")
 
 
 def cpu_flags(text: str | None = None) -> frozenset[str] | None:
@@ -50,8 +53,8 @@ def native_bf16(text: str | None = None, machine: str | None = None) -> bool | N
     if flags is None:
         return None
     arch = (machine if machine is not None else platform.machine()).lower()
-    if arch in ("x86_64", "amd64", "i686", "i386"):
+    if arch in X86_MACHINES:
         return bool(flags & X86_BF16) or flags >= X86_AVX512_CORE
-    if arch in ("aarch64", "arm64"):
+    if arch in ARM_MACHINES:
         return "bf16" in flags
     return None

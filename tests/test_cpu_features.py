@@ -51,7 +51,7 @@ def test_this_machine_agrees_with_torch():
 
     ours = native_bf16()
     if ours is None:  # unknown only without /proc/cpuinfo's flags or off x86 and ARM
-        known = ("x86_64", "amd64", "i686", "i386", "aarch64", "arm64")
+        known = (*cpu_features.X86_MACHINES, *cpu_features.ARM_MACHINES)
         assert cpu_flags() is None or platform.machine().lower() not in known
         return
     assert ours is bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
