@@ -60,11 +60,14 @@ class TrainConfig:
     n_step: int = _f(3, "n of n-step double Q-learning (Ape-X: 3)", "learning rule")
     double_q: bool = _f(True, "double Q-learning targets (false: plain DQN's max target)", "learning rule")
     gamma: float = _f(0.99, "discount per env step", "learning rule")
-    lr: float = _f(5e-4, "Adam learning rate", "learning rule")
+    # lr 1e-3 with a target copy every 100 updates (5e-4 and 1,000 before): README command 1 reaches
+    # a greedy +15 after a median 5.5k updates instead of 8.6k-18.1k, figures 4-7 were re-run with
+    # both (benchmarks/README.md, "A learning rate of 1e-3 with a target copy every 100 updates").
+    lr: float = _f(1e-3, "Adam learning rate", "learning rule")
     adam_eps: float = _f(1.5e-4, "Adam epsilon (Rainbow's value)", "learning rule")
     batch_size: int = _f(64, "learner batch size (transitions)", "learning rule")
     grad_clip: float = _f(10.0, "gradient-norm clip (Ape-X: 40; 10 here, smaller nets)", "learning rule")
-    target_update_interval: int = _f(1000, "learner updates between target-network copies", "learning rule")
+    target_update_interval: int = _f(100, "learner updates between target-network copies", "learning rule")
     # Measured (noisy, state, seed 0, 150k env steps; docs/internals.md "Replay ratio"): a 10-game
     # average of +10 at 73k env steps with 64, 114k with 16, not within 150k with 8; 16 costs a
     # quarter of 64's learner updates, so an Ape-X learner keeps up with 4x the actors' steps.
