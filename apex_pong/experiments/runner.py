@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -138,6 +139,8 @@ class Experiment:
         for spec in self.plan():
             config_from_dict(spec.overrides).validate()
         self._check_existing()
+        for spec in self.plan():
+            check_run_settings(spec)
         return self
 
     # ----------------------------------------------------------------- the runs
@@ -296,6 +299,36 @@ class Experiment:
 
 
 # ---------------------------------------------------------------- one run
+#: Setting groups that decide what a run learns; a finished or cut-off run of an experiment is
+#: reused only when its config.toml matches this version's in all of them. The other groups
+#: (distributed: Ray calls and placement; run: threads, evaluation, logging) change its speed.
+LEARNING_GROUPS = ("algorithm", "learning rule", "exploration", "replay", "env")
+
+
+def check_run_settings(spec: RunSpec) -> None:
+    """Refuse (ValueError, one line) a run directory trained with other learning settings than
+    ``spec`` would train with now, e.g. by an apex-pong of other defaults: reusing it would mix
+    two learning rules in one figure (or fine-tune in fig7 with another one)."""
+    from apex_pong.config import load_toml
+
+    path = spec.path / "config.toml"
+    if not path.is_file():
+        return
+    try:
+        saved = load_toml(path)
+    except ValueError:
+        return  # unreadable: run_state treats the run as cut off and trains it again
+    now = config_from_dict(spec.overrides).to_dict()
+    keys = [f.name for f in dataclasses.fields(TrainConfig) if f.metadata.get("group") in LEARNING_GROUPS]
+    differ = [k for k in keys if saved.get(k) != now.get(k)]
+    if differ:
+        what = ", ".join(f"{k}={saved.get(k)!r} (now {now.get(k)!r})" for k in differ)
+        raise ValueError(
+            f"{str(spec.path)!r} was trained with other settings: {what}; "
+            "use another --out, or remove that run to train it again"
+        )
+
+
 def run_state(spec: RunSpec) -> str:
     """``done``, ``resume`` (checkpoint present), ``stale`` (files but no checkpoint) or ``new``."""
     summary = load_summary(spec.path)

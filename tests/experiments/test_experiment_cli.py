@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
@@ -50,6 +51,45 @@ def test_a_folder_of_other_settings_is_refused(tmp_path, capsys):
         "budget='short'",
     )
     assert sorted(p.name for p in (tmp_path / "fig4").iterdir()) == ["experiment.json"]
+
+
+def _write_run(spec, **changed):
+    """A finished run of ``spec`` as an apex-pong run directory holds it, with ``changed`` settings."""
+    from apex_pong.config import config_from_dict, dump_toml
+
+    spec.path.mkdir(parents=True)
+    cfg = config_from_dict({**spec.overrides, **changed})
+    (spec.path / "config.toml").write_text(dump_toml(cfg))
+    summary = {"interrupted": False, "error": None, "env_steps": spec.env_steps, "episodes": 50}
+    (spec.path / "summary.json").write_text(json.dumps(summary))
+
+
+def test_a_run_trained_with_other_learning_settings_is_refused_not_reused(tmp_path, capsys):
+    """A folder started by an apex-pong with other defaults (lr 5e-4, a target copy every 1,000
+    updates before 0.4's 1e-3 and 100) must not be mixed into this version's figure, nor
+    fine-tuned in fig7 with the new settings: one line, exit 2, nothing trained or removed."""
+    exp = make_experiment("fig4", tmp_path, "smoke", seeds=1, algos=("dqn", "noisy"))
+    dqn, noisy = exp.plan()
+    _write_run(dqn)  # this version's settings: fine
+    _write_run(noisy, lr=5e-4, target_update_interval=1000)
+    argv = ["experiment", "fig4", "--out", str(tmp_path), "--budget", "smoke", "--seeds", "1",
+            "--algos", "dqn,noisy"]
+    one_line_error(capsys, argv, "lr=0.0005 (now 0.001)")
+    assert sorted(p.name for p in noisy.path.iterdir()) == ["config.toml", "summary.json"]
+    with pytest.raises(ValueError, match=r"target_update_interval=1000 \(now 100\)"):
+        exp.validate()
+    # Run-only settings (threads, evaluation, Ray calls) may differ: the run is reused.
+    shutil.rmtree(noisy.path)
+    _write_run(noisy, torch_threads=2, eval_episodes=3, sample_batches=1)
+    exp.validate()
+    # fig7 fine-tunes fig4's runs: a pretraining run of other settings is refused there too.
+    (exp.folder / "experiment.json").write_text(json.dumps({"identity": exp.identity()}))
+    fig7 = make_experiment("fig7", tmp_path, "smoke", seeds=1, algos=("dqn", "noisy"))
+    assert {s.path for s in fig7.plan()} >= {dqn.path, noisy.path}
+    shutil.rmtree(dqn.path)
+    _write_run(dqn, gamma=0.98)
+    with pytest.raises(ValueError, match=r"gamma=0\.98"):
+        fig7.validate()
 
 
 def test_plot_refuses_a_folder_without_a_run(tmp_path, capsys):
