@@ -28,6 +28,53 @@ def _algos(text: str) -> list[str]:
     return values
 
 
+#: Settings an experiment decides itself, and the flag that sets them where there is one.
+OWN_SETTINGS = {
+    "algo": "--algos",
+    "num_actors": "--num-actors",
+    "obs": "--obs",
+    "env_steps": "--env-steps",
+    "samples_per_insert": "--samples-per-insert",
+    "ray_address": "--ray-address",
+    "env_preset": None,
+    "seed": None,
+    "run_dir": None,
+    "init_from": None,
+    "medium_sync": None,
+}
+
+
+def parse_settings(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items as training settings; ValueError (one line) for a bad one.
+
+    VALUE is read as a TOML value (``5e-4``, ``1000``, ``true``, ``[64, 64]``, ``"text"``); a
+    bare word that is not one (``linear``) is a string. KEY is a setting of ``apex-pong train``
+    (``-`` or ``_``); the settings an experiment decides itself are refused."""
+    import tomllib
+
+    from apex_pong.config import FIELD_NAMES, unknown_setting_message
+
+    out: dict = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key or not text.strip():
+            raise ValueError(f"--set {item!r} is invalid; allowed: KEY=VALUE, e.g. lr=5e-4")
+        if key not in FIELD_NAMES:
+            raise ValueError(unknown_setting_message(key))
+        if key in OWN_SETTINGS:
+            flag = OWN_SETTINGS[key]
+            raise ValueError(
+                f"--set {key}: use {flag}" if flag else f"--set {key}: the experiment sets it for each run"
+            )
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        out[key] = value
+    return out
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     budgets = "; ".join(f"{b.name}: {b.describe}" for b in BUDGETS.values())
     p = subparsers.add_parser(
@@ -93,6 +140,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "one at a time. 1: every run one after another",
     )
     p.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="run on this Ray cluster")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a training setting for every run, by `apex-pong train`'s names (repeatable; TOML "
+        "values), e.g. --set lr=5e-4 --set target_update_interval=1000 for the earlier learning "
+        "defaults; part of the folder's settings",
+    )
     p.set_defaults(run_command=run)
     return p
 
@@ -137,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
         kw["num_actors"] = (args.num_actors or [2])[0]
         kw["algos"] = tuple(args.algos or ALGORITHM_KEYS)
     try:
+        kw["extra"] = parse_settings(args.set)
         exp = make_experiment(args.experiment, args.out, args.budget, **kw).validate()
         if exp.ray_address:  # joined (or refused) before DIR/<experiment>/ is written
             from types import SimpleNamespace

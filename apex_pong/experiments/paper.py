@@ -146,8 +146,8 @@ BUDGETS: dict[str, Budget] = {
             describe="150,000 env steps a run (fig7: fine-tuning 50,000 after fig4's runs; scaling: "
             "150,000 per actor count); sized for a figure of 4 algorithms x 3 seeds in under 30 "
             "minutes on 2 quiet cores with --obs state at 16 samples per insert (measured: figures "
-            "took 11-21 minutes; 1,060-1,560 env steps/s a sequential run, two at a time, and "
-            "880-1,740 a two-actor run)",
+            "fig4-6 took 13-14 minutes, fig7 5 after fig4; 1,150-1,720 env steps/s a sequential run, "
+            "two at a time, and 1,580-2,220 a two-actor run)",
             overrides={"checkpoint_interval": 25_000, "eval_episodes": 10},
         ),
         Budget(

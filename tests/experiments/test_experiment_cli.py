@@ -32,6 +32,13 @@ def one_line_error(capsys, argv, match):
         (["--budget", "huge"], "invalid choice"),
         (["--env-steps", "0"], "env_steps=0"),
         (["--jobs", "0"], "jobs=0 is out of range; allowed: an integer >= 1"),
+        (["--set", "lr"], "--set 'lr' is invalid; allowed: KEY=VALUE"),
+        (["--set", "lr_rate=1e-3"], "unknown setting 'lr_rate'; did you mean `lr`?"),
+        (["--set", "lr=-1"], "lr=-1"),
+        (["--set", "gamma=high"], "gamma='high' has the wrong type"),
+        (["--set", "algo=dqn"], "--set algo: use --algos"),
+        (["--set", "seed=3"], "--set seed: the experiment sets it"),
+        (["--set", "samples_per_insert=4"], "--set samples_per_insert: use --samples-per-insert"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2_with_nothing_written(tmp_path, capsys, argv, match):
@@ -66,7 +73,7 @@ def _write_run(spec, **changed):
 
 def test_a_run_trained_with_other_learning_settings_is_refused_not_reused(tmp_path, capsys):
     """A folder started by an apex-pong with other defaults (lr 5e-4, a target copy every 1,000
-    updates before 0.4's 1e-3 and 100) must not be mixed into this version's figure, nor
+    updates, where this one has 1e-3 and 100) must not be mixed into this version's figure, nor
     fine-tuned in fig7 with the new settings: one line, exit 2, nothing trained or removed."""
     exp = make_experiment("fig4", tmp_path, "smoke", seeds=1, algos=("dqn", "noisy"))
     dqn, noisy = exp.plan()
@@ -90,6 +97,26 @@ def test_a_run_trained_with_other_learning_settings_is_refused_not_reused(tmp_pa
     _write_run(dqn, gamma=0.98)
     with pytest.raises(ValueError, match=r"gamma=0\.98"):
         fig7.validate()
+
+
+def test_set_passes_training_settings_to_every_run_and_into_the_identity(tmp_path, monkeypatch):
+    """`--set KEY=VALUE` (TOML values; a bare word is a string): every run of the plan trains
+    with it, and a folder started with it must be continued with it."""
+    from apex_pong.experiments import runner
+
+    seen = []
+    monkeypatch.setattr(runner, "run_experiment", lambda exp: seen.append(exp) or {"folder": "x"})
+    argv = ["experiment", "fig6", "--out", str(tmp_path), "--budget", "smoke", "--seeds", "1",
+            "--set", "lr=5e-4", "--set", "target-update-interval=1000", "--set", "hidden=[64, 64]",
+            "--set", "epsilon_schedule=linear", "--set", "dueling=false"]
+    assert main(argv) == 0
+    (exp,) = seen
+    want = {"lr": 5e-4, "target_update_interval": 1000, "hidden": [64, 64],
+            "epsilon_schedule": "linear", "dueling": False}
+    assert exp.extra == want and exp.identity()["extra"] == dict(sorted(want.items()))
+    for spec in exp.plan():
+        assert {k: spec.overrides[k] for k in want} == want
+        assert spec.overrides["env_preset"] == "changing"  # the experiment's own settings stay
 
 
 def test_plot_refuses_a_folder_without_a_run(tmp_path, capsys):

@@ -142,12 +142,19 @@ def test_fig7_fine_tunes_fig4s_runs_and_measures_forgetting(fig4):
 
 
 def test_fig5_trains_on_the_half_speed_layer(ray_runtime, tmp_path):
+    """With extra settings (`--set` on the CLI): both trainers' runs record and use them."""
     algos = ("dqn", "apex-noisy")
+    extra = {"lr": 5e-4, "target_update_interval": 1000}
     result = run_experiment(
-        make_experiment("fig5", tmp_path, "smoke", seeds=1, algos=algos), log=lambda m: None
+        make_experiment("fig5", tmp_path, "smoke", seeds=1, algos=algos, extra=extra), log=lambda m: None
     )
     results, _, _ = check_experiment(tmp_path, "fig5", result, algos)
     assert {float(r["medium_speed"]) for r in results} == {0.5}
+    for algo in algos:
+        saved = load_toml(tmp_path / "fig5" / f"{algo}__seed0" / "config.toml")
+        assert (saved["lr"], saved["target_update_interval"]) == (5e-4, 1000)
+    with pytest.raises(ValueError, match="other settings"):  # without them: another folder
+        make_experiment("fig5", tmp_path, "smoke", seeds=1, algos=algos).validate()
 
 
 def test_fig6_trains_all_four_in_the_changing_medium(ray_runtime, tmp_path):
