@@ -311,13 +311,17 @@ def check_run_settings(spec: RunSpec) -> None:
     two learning rules in one figure (or fine-tune in fig7 with another one)."""
     from apex_pong.config import load_toml
 
+    if run_state(spec) not in ("done", "resume"):
+        return  # new, or cut off before its first checkpoint: trained from the start
     path = spec.path / "config.toml"
-    if not path.is_file():
-        return
     try:
-        saved = load_toml(path)
-    except ValueError:
-        return  # unreadable: run_state treats the run as cut off and trains it again
+        # A setting the run's version did not have yet reads as its default here.
+        saved = config_from_dict(load_toml(path)).to_dict()
+    except ValueError as exc:
+        raise ValueError(
+            f"{str(spec.path)!r} cannot be reused: its settings do not load ({exc}); "
+            "use another --out, or remove that run to train it again"
+        ) from None
     now = config_from_dict(spec.overrides).to_dict()
     keys = [f.name for f in dataclasses.fields(TrainConfig) if f.metadata.get("group") in LEARNING_GROUPS]
     differ = [k for k in keys if saved.get(k) != now.get(k)]

@@ -89,6 +89,19 @@ def test_a_run_trained_with_other_learning_settings_is_refused_not_reused(tmp_pa
     shutil.rmtree(noisy.path)
     _write_run(noisy, torch_threads=2, eval_episodes=3, sample_batches=1)
     exp.validate()
+    # A run cut off before its first checkpoint is trained again from the start: not refused.
+    (noisy.path / "summary.json").unlink()
+    (noisy.path / "config.toml").write_text("lr = 0.0005\n")
+    exp.validate()
+    # A reused run of a version that lacked a setting reads it as its default.
+    toml = (dqn.path / "config.toml").read_text().splitlines()
+    (dqn.path / "config.toml").write_text("\n".join(ln for ln in toml if not ln.startswith("double_q")))
+    exp.validate()
+    (dqn.path / "config.toml").write_text("lr = [\n")  # a reused run whose settings do not load
+    with pytest.raises(ValueError, match="cannot be reused: its settings do not load"):
+        exp.validate()
+    shutil.rmtree(dqn.path)
+    _write_run(dqn)
     # fig7 fine-tunes fig4's runs: a pretraining run of other settings is refused there too.
     (exp.folder / "experiment.json").write_text(json.dumps({"identity": exp.identity()}))
     fig7 = make_experiment("fig7", tmp_path, "smoke", seeds=1, algos=("dqn", "noisy"))
