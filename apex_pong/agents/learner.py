@@ -8,10 +8,12 @@ Choices and departures:
 
 - Loss: n-step double Q-learning with a Huber loss and importance-sampling weights
   (:mod:`apex_pong.agents.losses`); the paper (section 4.2) writes the one-step update.
-- Optimizer: Adam (the paper does not name one; Ape-X used centred RMSProp). Defaults lr 1e-4
-  (SB3's DQN default) and eps 1.5e-4 (Rainbow, Hessel et al. 2018). Gradient-norm clipping at 10
-  (Wang et al. 2016 clip dueling nets at 10; Ape-X clips at 40).
-- Target network copied every ``target_update_interval`` updates (Ape-X: 2,500 batches; default here).
+- Optimizer: Adam (the paper does not name one; Ape-X used centred RMSProp). This class's defaults:
+  lr 1e-4 (SB3's DQN default) and eps 1.5e-4 (Rainbow, Hessel et al. 2018). Gradient-norm clipping
+  at 10 (Wang et al. 2016 clip dueling nets at 10; Ape-X clips at 40).
+- Target network copied every ``target_update_interval`` updates (Ape-X: 2,500 batches; this
+  class's default). The trainers pass ``TrainConfig``'s values instead (lr 1e-3, a copy every 100
+  updates, measured on this project's Pong; see ``apex_pong/config.py``).
 - Noisy nets: online and target noise resampled before every batch (Fortunato et al. 2017, NoisyNet-DQN).
 - ``precision='bf16'``: the forward passes run under a bfloat16 autocast (master weights, gradients
   and Adam state stay fp32); on CPU the CNN is also stored and fed channels-last (oneDNN's fast path).
