@@ -136,10 +136,11 @@ class Experiment:
             raise ValueError(f"env_steps={self.env_steps!r} is out of range; allowed: an integer >= 1")
         if self.out.exists() and not self.out.is_dir():
             raise ValueError(f"out={str(self.out)!r} is a file; allowed: a directory")
-        for spec in self.plan():
+        specs = self.plan()
+        for spec in specs:
             config_from_dict(spec.overrides).validate()
         self._check_existing()
-        for spec in self.plan():
+        for spec in specs:
             check_run_settings(spec)
         return self
 
@@ -303,6 +304,9 @@ class Experiment:
 #: reused only when its config.toml matches this version's in all of them. The other groups
 #: (distributed: Ray calls and placement; run: threads, evaluation, logging) change its speed.
 LEARNING_GROUPS = ("algorithm", "learning rule", "exploration", "replay", "env")
+LEARNING_KEYS = tuple(
+    f.name for f in dataclasses.fields(TrainConfig) if f.metadata["group"] in LEARNING_GROUPS
+)
 
 
 def check_run_settings(spec: RunSpec) -> None:
@@ -323,8 +327,7 @@ def check_run_settings(spec: RunSpec) -> None:
             "use another --out, or remove that run to train it again"
         ) from None
     now = config_from_dict(spec.overrides).to_dict()
-    keys = [f.name for f in dataclasses.fields(TrainConfig) if f.metadata.get("group") in LEARNING_GROUPS]
-    differ = [k for k in keys if saved.get(k) != now.get(k)]
+    differ = [k for k in LEARNING_KEYS if saved.get(k) != now.get(k)]
     if differ:
         what = ", ".join(f"{k}={saved.get(k)!r} (now {now.get(k)!r})" for k in differ)
         raise ValueError(
