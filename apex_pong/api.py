@@ -49,7 +49,7 @@ def prepare_run(
     Every check comes first (settings, device, a resume's network and budget, the run directory,
     Ray and Redis, the metrics port, which is bound here); only then is anything written.
     """
-    from apex_pong.training.rundir import RunDir
+    from apex_pong.run.rundir import RunDir
 
     overrides = dict(overrides or {})
     payload = None
@@ -77,7 +77,7 @@ def prepare_run(
     check_services(cfg)
     records = None
     if cfg.init_from is not None and payload is None:
-        from apex_pong.training.init_from import RECORD_TABLE, resolve_init_from
+        from apex_pong.run.init_from import RECORD_TABLE, resolve_init_from
 
         source = resolve_init_from(cfg)  # a mismatch is refused before anything is written
         cfg.init_from = str(source.path)

@@ -220,7 +220,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, sort_keys=True))
     else:
-        from apex_pong.training.report import summary_text
+        from apex_pong.run.report import summary_text
 
         print(summary_text(summary, run.path, cfg))
     return 1 if summary.get("error") else 0
@@ -249,8 +249,8 @@ def stdout_to_stderr():
 
 def _eval(args: argparse.Namespace) -> int:
     from apex_pong.config import config_from_dict
-    from apex_pong.training.evaluate import evaluate, record_video
-    from apex_pong.training.rundir import load_checkpoint
+    from apex_pong.run.evaluate import evaluate, record_video
+    from apex_pong.run.rundir import load_checkpoint
     from apex_pong.training.sequential import make_learner, resolve_device
 
     if args.episodes < 1:

@@ -29,7 +29,7 @@ MEDIUM_SYNC = ("none", "shared")  # apex_pong.apex.shared_medium
 #: Older names of TOML tables, still read (settings are flat keys; tables only group them).
 LEGACY_GROUPS = {"environment": "env"}
 #: Tables of a run's config.toml that record facts, not settings (never read back as settings):
-#: ``init_from_source`` says where fine-tuned weights came from (apex_pong.training.init_from).
+#: ``init_from_source`` says where fine-tuned weights came from (apex_pong.run.init_from).
 RECORD_TABLES = ("init_from_source",)
 
 # The env knobs below start from the env's own defaults (one source of the values).

@@ -120,7 +120,7 @@ def export_policy(
     """
     from apex_pong import __version__
     from apex_pong.inference import load_policy
-    from apex_pong.training.rundir import atomic_write_text
+    from apex_pong.run.rundir import atomic_write_text
 
     if fmt not in FORMATS:
         raise ValueError(f"format={fmt!r} is not allowed; allowed: {', '.join(FORMATS)}")

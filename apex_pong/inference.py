@@ -165,7 +165,7 @@ def load_policy(run_dir_or_checkpoint: str | Path, device: str = "cpu") -> Greed
     that is not there, raises ValueError.
     """
     from apex_pong.agents import resolve_device
-    from apex_pong.training.rundir import load_checkpoint
+    from apex_pong.run.rundir import load_checkpoint
 
     where = resolve_device(device)  # a bad or absent device: ValueError before any file is read
     payload = load_checkpoint(run_dir_or_checkpoint)

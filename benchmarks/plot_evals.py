@@ -20,7 +20,7 @@ def read_evals(run_dir: Path) -> list[dict[str, float]]:
         raise ValueError(
             f"run_dir={str(run_dir)!r} has no evals.csv; allowed: a run directory with evaluations"
         )
-    from apex_pong.training.runlog import read_csv
+    from apex_pong.run.runlog import read_csv
 
     rows = read_csv(path)
     by_step: dict[float, dict[str, float]] = {}

@@ -47,8 +47,8 @@ import numpy as np
 
 from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line, start_failure
 from apex_pong.config import TrainConfig
-from apex_pong.training.records import checkpoint_payload, run_summary
-from apex_pong.training.rundir import RunDir, save_checkpoint
+from apex_pong.run.records import checkpoint_payload, run_summary
+from apex_pong.run.rundir import RunDir, save_checkpoint
 
 __all__ = ["actor_name", "check_ray_address", "ray_temp_dir", "start_ray", "train_distributed"]
 
@@ -196,8 +196,8 @@ class _Runner:
         if self.resume is None and cfg.init_from:  # fine-tuning: the source's online and target weights
             import dataclasses
 
-            from apex_pong.training.init_from import fine_tune_state
-            from apex_pong.training.rundir import load_checkpoint
+            from apex_pong.run.init_from import fine_tune_state
+            from apex_pong.run.rundir import load_checkpoint
             from apex_pong.training.sequential import make_learner
 
             core = make_learner(dataclasses.replace(cfg, device="cpu"), self.obs_shape, self.num_actions)
@@ -327,7 +327,7 @@ class _Runner:
         core each small forward waited on a busy sibling thread: five greedy games of the state
         MLP took 24.8 s that way beside two busy cores, 0.75 s on one thread."""
         from apex_pong.agents import Policy
-        from apex_pong.training.evaluate import evaluate
+        from apex_pong.run.evaluate import evaluate
 
         policy = Policy(
             self.obs_shape,
@@ -639,10 +639,10 @@ class _Runner:
     def run(self) -> dict[str, Any]:
         import ray
 
+        from apex_pong.run.records import EpisodeLog, StopFlag, open_metrics
+        from apex_pong.run.runlog import RunLog
         from apex_pong.store import open_store
         from apex_pong.telemetry.progress import Progress
-        from apex_pong.training.records import EpisodeLog, StopFlag, open_metrics
-        from apex_pong.training.runlog import RunLog
 
         cfg = self.cfg
         self.metrics = open_metrics(cfg, self.run_dir.path.name, actors=list(range(cfg.num_actors)))

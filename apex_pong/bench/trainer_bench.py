@@ -45,7 +45,7 @@ def run_apex_pong(
     import torch
 
     from apex_pong.config import TrainConfig
-    from apex_pong.training.rundir import RunDir
+    from apex_pong.run.rundir import RunDir
     from apex_pong.training.sequential import train_sequential
 
     threads = torch.get_num_threads()

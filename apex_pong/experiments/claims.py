@@ -229,7 +229,7 @@ def claims_markdown(out: str | Path) -> str:
 
 
 def write_claims(out: str | Path) -> Path:
-    from apex_pong.training.rundir import atomic_write_text
+    from apex_pong.run.rundir import atomic_write_text
 
     path = Path(out) / "claims.md"
     atomic_write_text(path, claims_markdown(out))

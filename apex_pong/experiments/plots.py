@@ -239,7 +239,7 @@ def groups_from_run_dirs(run_dirs: Sequence[str | Path]) -> Groups:
     the medium is added to the name when the runs do not all share one."""
     from apex_pong.config import load_toml
     from apex_pong.experiments.paper import label_of
-    from apex_pong.training.rundir import read_episodes
+    from apex_pong.run.rundir import read_episodes
 
     found = []
     for d in run_dirs:

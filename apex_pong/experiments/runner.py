@@ -423,7 +423,7 @@ def _fmt(x: Any) -> str:
 
 # ---------------------------------------------------------------- the tables
 def run_rows(spec: RunSpec) -> list[dict[str, Any]]:
-    from apex_pong.training.rundir import read_episodes
+    from apex_pong.run.rundir import read_episodes
 
     if not (spec.path / "episodes.csv").is_file():
         return []
@@ -546,8 +546,8 @@ def evaluate_run(path: Path, preset: str, games: int, seed: int = EVAL_SEED) -> 
     import torch
 
     from apex_pong.envs import RefractivePongEnv
-    from apex_pong.training.evaluate import evaluate
-    from apex_pong.training.rundir import load_checkpoint
+    from apex_pong.run.evaluate import evaluate
+    from apex_pong.run.rundir import load_checkpoint
     from apex_pong.training.sequential import make_learner
 
     payload = load_checkpoint(path)
@@ -602,7 +602,7 @@ def forgetting_rows(exp: Experiment, specs: Sequence[RunSpec], log: Callable[[st
 
 # ---------------------------------------------------------------- files
 def write_csv(path: Path, rows: list[dict[str, Any]], fields: Sequence[str] | None = None) -> None:
-    from apex_pong.training.rundir import atomic_write_text
+    from apex_pong.run.rundir import atomic_write_text
 
     names = list(fields or [])
     for row in rows:
@@ -655,7 +655,7 @@ def machine() -> dict[str, Any]:
 
 
 def write_experiment_json(exp: Experiment, specs: Sequence[RunSpec], extra: dict[str, Any]) -> None:
-    from apex_pong.training.rundir import atomic_write_text
+    from apex_pong.run.rundir import atomic_write_text
 
     sample = specs[0].overrides if specs else {}
     body = {

@@ -16,7 +16,7 @@ ended:
 - ``env_steps``: this loop's env steps (K per vector step) when it ended;
 - ``time``: ``time.perf_counter()`` when it ended.
 
-The trainers turn those into rows of ``episodes.csv`` with :class:`apex_pong.training.records.EpisodeLog`.
+The trainers turn those into rows of ``episodes.csv`` with :class:`apex_pong.run.records.EpisodeLog`.
 """
 
 from __future__ import annotations

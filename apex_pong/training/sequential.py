@@ -28,14 +28,14 @@ from apex_pong.agents import (
 from apex_pong.config import TrainConfig
 from apex_pong.envs.vector import RefractivePongVectorEnv
 from apex_pong.replay import NStepAdder, make_replay
+from apex_pong.run import records as _records
+from apex_pong.run.evaluate import evaluate
+from apex_pong.run.records import EpisodeLog, StopFlag, checkpoint_payload, run_summary
+from apex_pong.run.rundir import RunDir, save_checkpoint
+from apex_pong.run.runlog import RunLog
 from apex_pong.store import open_store
 from apex_pong.telemetry.progress import Progress
-from apex_pong.training import records as _records
 from apex_pong.training.acting import ActingLoop
-from apex_pong.training.evaluate import evaluate
-from apex_pong.training.records import EpisodeLog, StopFlag, checkpoint_payload, run_summary
-from apex_pong.training.rundir import RunDir, save_checkpoint
-from apex_pong.training.runlog import RunLog
 
 
 def learner_threads(cfg: TrainConfig) -> int:
@@ -81,7 +81,7 @@ def acting_seed(seed: int) -> int:
     return int(np.random.SeedSequence([int(seed), 0xAC7]).generate_state(1)[0])
 
 
-# Re-exported: the exporters bound before a run starts live in training/records.py.
+# Re-exported: the exporters bound before a run starts live in run/records.py.
 PREOPENED_METRICS = _records.PREOPENED_METRICS
 open_metrics = _records.open_metrics
 
@@ -122,8 +122,8 @@ def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | Non
     num_actions = int(venv.single_action_space.n)
     learner = make_learner(cfg, obs_shape, num_actions)
     if resume is None and cfg.init_from:  # fine-tuning: the source's online and target weights
-        from apex_pong.training.init_from import fine_tune_state
-        from apex_pong.training.rundir import load_checkpoint
+        from apex_pong.run.init_from import fine_tune_state
+        from apex_pong.run.rundir import load_checkpoint
 
         fine_tune_state(learner, load_checkpoint(cfg.init_from))
     policy = make_acting_policy(cfg, learner)

@@ -286,7 +286,7 @@ import numpy as np
 import torch
 from apex_pong.agents import DQNLearnerCore
 from apex_pong.config import TrainConfig
-from apex_pong.training.rundir import RunDir
+from apex_pong.run.rundir import RunDir
 from apex_pong.training.sequential import train_sequential
 
 rng = np.random.default_rng(0)

@@ -246,7 +246,7 @@ def test_driver_evaluation_plays_on_one_thread_off_the_learners_cpus(monkeypatch
 
     import torch
 
-    import apex_pong.training.evaluate as evaluate_mod
+    import apex_pong.run.evaluate as evaluate_mod
     from apex_pong.agents import Policy
 
     cpus = sorted(os.sched_getaffinity(0))

@@ -16,7 +16,7 @@ import apex_pong
 from apex_pong import TrainConfig, load_policy, train
 from apex_pong.cli import main
 from apex_pong.inference import greedy_network
-from apex_pong.training.rundir import load_checkpoint
+from apex_pong.run.rundir import load_checkpoint
 
 TINY = dict(
     envs=4, points_to_win=2, learning_starts=64, batch_size=16, replay_capacity=2000, eval_episodes=1,

@@ -214,7 +214,7 @@ def test_a_stopped_experiment_skips_finished_runs_and_resumes_the_cut_off_one(tm
     episodes = read(second / "episodes.csv")
     assert episodes[: len(episodes_before)] == episodes_before  # continued, not started over
     assert [int(r["episode"]) for r in episodes] == list(range(1, len(episodes) + 1))
-    from apex_pong.training.rundir import load_checkpoint
+    from apex_pong.run.rundir import load_checkpoint
 
     assert load_checkpoint(second)["counters"]["resumes"] == 1
 

@@ -27,7 +27,7 @@ ray = pytest.importorskip("ray")
 
 from apex_pong.apex.runner import actor_name, start_ray, train_distributed  # noqa: E402
 from apex_pong.config import TrainConfig  # noqa: E402
-from apex_pong.training.rundir import RunDir, load_checkpoint, read_episodes  # noqa: E402
+from apex_pong.run.rundir import RunDir, load_checkpoint, read_episodes  # noqa: E402
 
 pytestmark = pytest.mark.integration
 
@@ -863,7 +863,7 @@ def test_distributed_run_keeps_weights_and_episodes_in_redis(ray_runtime, tmp_pa
 def test_run_logs_on_disk(two_actor_run):
     from itertools import pairwise
 
-    from apex_pong.training.runlog import read_csv
+    from apex_pong.run.runlog import read_csv
 
     cfg, path, summary = two_actor_run
     rows = read_csv(path / "metrics.csv")

@@ -14,7 +14,7 @@ ray = pytest.importorskip("ray")
 
 from apex_pong.apex.runner import start_ray, train_distributed  # noqa: E402
 from apex_pong.config import TrainConfig  # noqa: E402
-from apex_pong.training.rundir import RunDir  # noqa: E402
+from apex_pong.run.rundir import RunDir  # noqa: E402
 
 pytestmark = pytest.mark.integration
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from apex_pong.config import TrainConfig
+from apex_pong.run.rundir import RunDir, read_episodes
 from apex_pong.store import RedisStore
-from apex_pong.training.rundir import RunDir, read_episodes
 from apex_pong.training.sequential import train_sequential
 
 pytestmark = pytest.mark.integration

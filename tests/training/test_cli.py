@@ -10,7 +10,7 @@ import pytest
 
 import apex_pong
 from apex_pong.cli import main
-from apex_pong.training.rundir import load_checkpoint, read_episodes
+from apex_pong.run.rundir import load_checkpoint, read_episodes
 
 TINY = [
     "--env-steps", "400", "--envs", "4", "--points-to-win", "2", "--learning-starts", "64",

@@ -88,7 +88,7 @@ def test_sequential_acting_noise_is_not_the_learners_noise():
 def test_sequential_episodes_log_the_ended_games_medium_speed(tmp_path):
     cfg = tiny(tmp_path, env_preset="changing", medium_sigma=0.2, env_steps=3000)
     train(cfg)
-    from apex_pong.training.rundir import read_episodes
+    from apex_pong.run.rundir import read_episodes
 
     speeds = [row["medium_speed"] for row in read_episodes(tmp_path / "run")]
     assert len(speeds) >= 4
@@ -99,7 +99,7 @@ def test_sequential_episodes_log_the_ended_games_medium_speed(tmp_path):
 
 # ---------------------------------------------------------------- 1: fine-tuning (--init-from)
 def _weights(run_dir):
-    from apex_pong.training.rundir import load_checkpoint
+    from apex_pong.run.rundir import load_checkpoint
 
     learner = load_checkpoint(run_dir)["learner"]
     return learner["online"], learner["target"], learner["num_updates"]

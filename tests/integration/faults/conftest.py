@@ -178,7 +178,7 @@ def wait_for(predicate: Callable[[], object], timeout_s: float, what: str, inter
 # ---------------------------------------------------------------------- run directory
 def checkpoint_counters(run_dir: Path) -> dict | None:
     """The counters of the run's checkpoint, None while there is none (or it cannot be read)."""
-    from apex_pong.training.rundir import load_checkpoint
+    from apex_pong.run.rundir import load_checkpoint
 
     if not (run_dir / "checkpoint.pt").is_file():
         return None

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from apex_pong.training.rundir import load_checkpoint
+from apex_pong.run.rundir import load_checkpoint
 
 pytestmark = pytest.mark.integration
 

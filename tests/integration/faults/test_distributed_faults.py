@@ -168,7 +168,7 @@ def test_failed_fire_and_forget_adds_are_counted_and_reported_once(faulty_run):
 
 
 def test_episode_numbers_have_no_gap(faulty_run):
-    from apex_pong.training.rundir import read_episodes
+    from apex_pong.run.rundir import read_episodes
 
     rows = read_episodes(faulty_run["run_dir"])
     assert [r["episode"] for r in rows] == list(range(1, len(rows) + 1))

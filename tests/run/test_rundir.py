@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from apex_pong.config import TrainConfig
-from apex_pong.training.rundir import RunDir, load_checkpoint, read_episodes, save_checkpoint
+from apex_pong.run.rundir import RunDir, load_checkpoint, read_episodes, save_checkpoint
 
 
 def test_create_writes_config_and_header(tmp_path):
@@ -76,7 +76,7 @@ def test_summary_is_atomic_json(tmp_path):
 def test_resume_upgrades_an_older_episodes_csv(tmp_path):
     import csv
 
-    from apex_pong.training.rundir import EPISODE_FIELDS, save_checkpoint
+    from apex_pong.run.rundir import EPISODE_FIELDS, save_checkpoint
 
     run = RunDir.create(TrainConfig(run_dir=str(tmp_path / "r")))
     run.close()

@@ -9,7 +9,7 @@ import struct
 import pytest
 
 from apex_pong.cli import main
-from apex_pong.training.runlog import EVAL_FIELDS, METRIC_FIELDS, RunLog, read_csv
+from apex_pong.run.runlog import EVAL_FIELDS, METRIC_FIELDS, RunLog, read_csv
 
 TINY = [
     "--env-steps", "400", "--envs", "4", "--points-to-win", "2", "--learning-starts", "64",
