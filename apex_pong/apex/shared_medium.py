@@ -222,7 +222,11 @@ class MediumClock:
             except Exception as exc:  # Redis went away: the run goes on with its run directory
                 import sys
 
-                print(f"apex-pong: warning: the medium no longer goes to Redis ({exc})", file=sys.stderr)
+                redact = getattr(self.store, "redact", str)  # no password in the message
+                print(
+                    f"apex-pong: warning: the medium no longer goes to Redis ({redact(str(exc))})",
+                    file=sys.stderr,
+                )
                 self.store = None
 
     def close(self) -> None:

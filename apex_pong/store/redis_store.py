@@ -136,19 +136,23 @@ class RedisStore:
         # The password: the URL's (redis://:PASSWORD@HOST...) or else REDIS_PASSWORD's.
         extra: dict[str, Any] = {}
         env_password = os.environ.get("REDIS_PASSWORD")
-        if env_password and redis.connection.parse_url(url).get("password") is None:
+        try:
+            url_password = redis.connection.parse_url(url).get("password")
+        except ValueError:  # malformed: from_url below says so, redacted
+            url_password = None
+        if env_password and url_password is None:
             extra["password"] = env_password
+        # What no message may show: the URL as given and either password.
+        self._secrets = tuple(filter(None, (url, url_password, env_password)))
         try:
             self.client = redis.Redis.from_url(
                 url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s, **extra
             )
             self.client.ping()
         except (redis.RedisError, OSError, ValueError) as exc:
-            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            why = self.redact(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
             if isinstance(exc, redis.AuthenticationError) or "NOAUTH" in why or "WRONGPASS" in why:
                 why += " (the password comes from the URL, redis://:PASSWORD@HOST:PORT/DB, or REDIS_PASSWORD)"
-            for secret in filter(None, (env_password, redis.connection.parse_url(url).get("password"))):
-                why = why.replace(secret, "***")
             raise ValueError(f"redis_url={self.shown_url!r} could not be reached: {why}") from None
         self._set_if_newer = self.client.register_script(_SET_IF_NEWER)
         self.weights_version = -1  # the newest version this process wrote
@@ -165,6 +169,13 @@ class RedisStore:
 
     def key(self, name: str) -> str:
         return self.prefix + name
+
+    def redact(self, text: str) -> str:
+        """``text`` (an error's message) with this store's URL shown as :attr:`shown_url` and its
+        password (the URL's or REDIS_PASSWORD's) as ``***``: what every message of the store uses."""
+        for secret in self._secrets:  # the URL first: it contains the URL's password
+            text = text.replace(secret, self.shown_url if secret == self.url else "***")
+        return text
 
     # ------------------------------------------------------------------ run
     def write_run(self, config: Mapping[str, Any] | None = None, **state: Any) -> None:
@@ -239,9 +250,9 @@ class RedisStore:
             self.on_error()
         if not self._outage:
             self._outage = True
-            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            why = self.redact(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
             print(
-                f"apex-pong: warning: Redis at {self.url} failed ({why}); the run goes on, keeps "
+                f"apex-pong: warning: Redis at {self.shown_url} failed ({why}); the run goes on, keeps "
                 "its episodes for Redis and retries (failures: apex_store_errors_total)",
                 file=sys.stderr,
                 flush=True,
@@ -255,7 +266,7 @@ class RedisStore:
             self._outage = False
             self._retry_s = 1.0
             print(
-                f"apex-pong: Redis at {self.url} answers again ({sent} waiting episode(s) sent)",
+                f"apex-pong: Redis at {self.shown_url} answers again ({sent} waiting episode(s) sent)",
                 file=sys.stderr,
                 flush=True,
             )
@@ -272,7 +283,11 @@ class RedisStore:
                 eval_mean_reward=(summary.get("eval") or {}).get("mean_reward"),
             )
         except Exception as exc:
-            print(f"apex-pong: warning: run state not written to Redis ({exc})", file=sys.stderr)
+            print(
+                f"apex-pong: warning: run state not written to Redis at {self.shown_url} "
+                f"({self.redact(str(exc))})",
+                file=sys.stderr,
+            )
         self.close()
 
     # ------------------------------------------------------------------ shared medium
