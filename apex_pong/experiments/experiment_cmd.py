@@ -50,9 +50,7 @@ def parse_settings(items: list[str]) -> dict:
     VALUE is read as a TOML value (``5e-4``, ``1000``, ``true``, ``[64, 64]``, ``"text"``); a
     bare word that is not one (``linear``) is a string. KEY is a setting of ``apex-pong train``
     (``-`` or ``_``); the settings an experiment decides itself are refused."""
-    import tomllib
-
-    from apex_pong.config import FIELD_NAMES, unknown_setting_message
+    from apex_pong.config import FIELD_NAMES, tomllib, unknown_setting_message
 
     out: dict = {}
     for item in items:

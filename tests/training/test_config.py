@@ -170,7 +170,7 @@ def test_bad_env_knobs_name_value_and_range(key, value, message):
 
 
 def test_env_group_is_written_as_env_table_and_old_environment_tables_still_load(tmp_path):
-    import tomllib
+    from apex_pong.config import tomllib
 
     cfg = TrainConfig(medium_sigma=0.04, layer=[0.35, 0.65])
     data = tomllib.loads(dump_toml(cfg))

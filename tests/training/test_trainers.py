@@ -106,8 +106,9 @@ def _weights(run_dir):
 
 
 def test_init_from_starts_from_the_sources_online_and_target_weights(tmp_path):
-    import tomllib
     import torch
+
+    from apex_pong.config import tomllib
 
     source = train(tiny(tmp_path, "source", env_steps=1600, target_update_interval=7))
     assert source["learner_updates"] > 0
