@@ -269,7 +269,8 @@ class TrainConfig:
         _in_range("gamma", self.gamma, 0.0, 1.0)
         _in_range("epsilon0", self.epsilon0, 0.0, 1.0)
         _in_range("epsilon_floor", self.epsilon_floor, 0.0, 1.0)
-        _in_range("apex_epsilon_base", self.apex_epsilon_base, 0.0, 1.0)
+        # The actors' rule (apex_pong.agents.exploration.apex_epsilons): 0 < base < 1.
+        _in_open_range("apex_epsilon_base", self.apex_epsilon_base, 0.0, 1.0)
         _in_range("priority_beta0", self.priority_beta0, 0.0, 1.0)
         _positive("lr", self.lr)
         _positive("adam_eps", self.adam_eps)
@@ -339,6 +340,11 @@ def _int_at_least(name: str, value: Any, low: int) -> None:
 def _in_range(name: str, value: Any, low: float, high: float) -> None:
     if not isinstance(value, (int, float)) or not math.isfinite(value) or not low <= value <= high:
         raise ValueError(f"{name}={value!r} is out of range; allowed: [{low}, {high}]")
+
+
+def _in_open_range(name: str, value: Any, low: float, high: float) -> None:
+    if not isinstance(value, (int, float)) or not math.isfinite(value) or not low < value < high:
+        raise ValueError(f"{name}={value!r} is out of range; allowed: ({low}, {high}), both ends excluded")
 
 
 def _positive(name: str, value: Any) -> None:
