@@ -266,7 +266,15 @@ def _eval(args: argparse.Namespace) -> int:
         overrides["refraction_speed"] = args.refraction_speed
     try:
         payload = load_checkpoint(args.checkpoint)
-        cfg = config_from_dict(overrides, config_from_dict(dict(payload["config"]))).validate()
+        saved = config_from_dict(dict(payload["config"]))
+        # Evaluation is one process playing on one env: how the run was distributed (its shared
+        # medium, Ray, Redis, metrics, fine-tuning source) is none of its settings, and is not
+        # checked against the evaluation's env (a shared medium needs a changing one).
+        one_process = dataclasses.replace(
+            saved, medium_sync="none", ray_address=None, redis_url=None, init_from=None, run_dir=None,
+            metrics_port=0,
+        )  # fmt: skip
+        cfg = config_from_dict(overrides, one_process).validate()
         device = resolve_device(cfg.device)
         if args.video and not str(args.video).lower().endswith((".gif", ".mp4")):
             raise ValueError(f"--video={args.video!r} has an unsupported suffix; allowed: .gif, .mp4")
