@@ -23,19 +23,33 @@ Late priority updates: ``sample`` returns ``indices`` that are *insert ids* (int
 transition's number among all inserts of this buffer; slot = id % capacity). Ape-X priorities
 come back several updates later, when the slot may hold a newer transition;
 :meth:`update_priorities` compares the id with the one stored in the slot and drops stale ones.
+
+Snapshots: :meth:`ReplayBuffer.snapshot` returns the buffer's whole state as JSON-able counters
+(the ring position follows from ``inserts``; the RNG's ``bit_generator.state``; beta; max
+priority) and the filled part of every array (views: nothing copied), and
+:meth:`ReplayBuffer.restore` puts them back into a buffer of the same :meth:`~ReplayBuffer.layout`,
+which then samples exactly what the original would have sampled next. ``snapshot.py`` writes them
+to a file.
 """
 
 from __future__ import annotations
 
 import abc
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
 
-from apex_pong.replay.storage import PixelStorage, StateStorage, TransitionStorage
+from apex_pong.replay.storage import (
+    PixelStorage,
+    StateStorage,
+    TransitionStorage,
+    check_source,
+    fill_array,
+    state_int,
+)
 from apex_pong.replay.sum_tree import SumTree
 
 __all__ = ["PrioritizedReplay", "Replay", "ReplayBuffer", "UniformReplay", "make_replay"]
@@ -68,6 +82,18 @@ def _refcounts(arrays: tuple[np.ndarray, ...]) -> list[int]:
     return [sys.getrefcount(a) for a in arrays]
 
 
+def _layout_differences(got: object, want: Mapping[str, Any]) -> str:
+    """``key: snapshot X, this buffer Y`` for every setting that differs ('' when none)."""
+    if not isinstance(got, Mapping):
+        return f"layout: snapshot {got!r}, this buffer {dict(want)}"
+    keys = sorted(set(got) | set(want))
+    return "; ".join(
+        f"{k}: snapshot {got.get(k, '(none)')!r}, this buffer {want.get(k, '(none)')!r}"
+        for k in keys
+        if got.get(k) != want.get(k)
+    )
+
+
 def _check_batch_size(batch_size: object) -> int:
     if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
         raise ValueError(f"batch_size={batch_size!r} is invalid; allowed: an integer >= 1")
@@ -87,6 +113,7 @@ class ReplayBuffer(abc.ABC):
     """
 
     _POOL_SETS = 8  # output sets kept per batch size; more batches held at once get fresh arrays
+    KIND = ""  # "uniform" or "prioritized": part of the layout a snapshot must match
 
     def __init__(self, storage: TransitionStorage, seed: int | None = None) -> None:
         self.storage = storage
@@ -295,9 +322,120 @@ class ReplayBuffer(abc.ABC):
     def __repr__(self) -> str:
         return f"{type(self).__name__}(size={len(self)}, capacity={self.capacity}, inserts={self._inserts})"
 
+    # ---------------------------------------------------------------- snapshots
+    def layout(self) -> dict[str, Any]:
+        """The settings a snapshot must match to be restored here (JSON): buffer kind, storage
+        layout (capacity, observation shape and dtype, pixel frame settings) and, prioritized,
+        ``alpha`` and ``eps`` (the stored priorities are ``(|p| + eps) ** alpha``)."""
+        return {"kind": self.KIND, **self.storage.layout()}
+
+    def snapshot(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """``(state, arrays)``: the counters, RNG state and layout as JSON-able values, and the
+        filled part of every array (views of the buffer's own: nothing is copied; write them out
+        before the buffer changes). :meth:`restore` takes both back."""
+        filled = min(self._inserts, self.capacity)  # the ring fills slots 0.. in order
+        storage_state, arrays = self.storage.snapshot(filled)
+        arrays["ids"] = self._ids[:filled]
+        state: dict[str, Any] = {
+            "layout": self.layout(),
+            "inserts": self._inserts,
+            "samples": self._samples,
+            "sample_calls": self._sample_calls,
+            "invalidated": self._invalidated,
+            "stale_updates": self._stale_updates,
+            "num_live": self._num_live,
+            "beta_progress": self._beta_progress,
+            "rng": self._rng.bit_generator.state,
+            "storage": storage_state,
+        }
+        return state, arrays
+
+    def restore(self, state: Mapping[str, Any], arrays: Mapping[str, Any]) -> None:
+        """Become the buffer :meth:`snapshot` saw: same contents, counters, priorities, beta state
+        and RNG state, so the next samples are the ones the original would have drawn.
+
+        ``arrays`` maps names to numpy arrays, or to sources that read themselves into the
+        buffer's arrays (``storage.ArraySource``: how a file loads without a full-size copy).
+        Everything is checked before anything changes: another layout, or arrays whose shapes do
+        not match the counters, raise ``ValueError`` and leave the buffer as it was. If filling
+        fails later (a damaged source), the buffer is left empty (:meth:`clear`) and the error
+        raised. ``beta0`` and ``beta_steps`` stay this buffer's own (not part of the layout).
+        """
+        if not isinstance(state, Mapping):
+            raise ValueError(f"state is a {type(state).__name__}; allowed: the dict snapshot() returned")
+        diff = _layout_differences(state.get("layout"), self.layout())
+        if diff:
+            raise ValueError(f"the snapshot is of another replay ({diff}); allowed: the same settings")
+        inserts = state_int(state, "inserts")
+        counters = {
+            key: state_int(state, key)
+            for key in ("samples", "sample_calls", "invalidated", "stale_updates", "num_live")
+        }
+        progress = state.get("beta_progress")
+        if progress is not None and (
+            isinstance(progress, bool) or not isinstance(progress, (int, float)) or not 0.0 <= progress <= 1.0
+        ):
+            raise ValueError(f"the snapshot's beta_progress={progress!r} is invalid; allowed: null or 0..1")
+        rng = np.random.default_rng()
+        try:
+            rng.bit_generator.state = state.get("rng")
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ValueError(f"the snapshot's rng state is invalid ({exc}); allowed: a PCG64 state") from None
+        storage_state = state.get("storage")
+        if not isinstance(storage_state, Mapping):
+            raise ValueError("the snapshot lacks its storage state; allowed: the dict snapshot() returned")
+        filled = min(inserts, self.capacity)
+        plan, commit_storage = self.storage.restore_plan(storage_state, arrays, filled)
+        ids = np.empty(filled, dtype=np.int64)
+        plan.append((ids, check_source(arrays, "ids", (filled,), np.int64)))
+        extra, commit_own = self._restore_plan(state, arrays, filled)
+        plan += extra
+        self.clear()
+        try:
+            for dst, src in plan:
+                fill_array(dst, src)
+            live = ids >= 0
+            slots = np.arange(filled)
+            if int(np.count_nonzero(live)) != counters["num_live"] or np.any(
+                (ids[live] % self.capacity != slots[live]) | (ids[live] >= inserts)
+            ):
+                raise ValueError(
+                    "the snapshot's insert ids do not match its counters; allowed: a snapshot() of one buffer"
+                )
+            self._ids[:filled] = ids
+            commit_storage()
+            commit_own()
+            self._inserts = inserts
+            self._samples = counters["samples"]
+            self._sample_calls = counters["sample_calls"]
+            self._invalidated = counters["invalidated"]
+            self._stale_updates = counters["stale_updates"]
+            self._num_live = counters["num_live"]
+            self._beta_progress = None if progress is None else float(progress)
+            self._rng = rng
+        except BaseException:
+            self.clear()
+            raise
+
+    def _restore_plan(
+        self, state: Mapping[str, Any], arrays: Mapping[str, Any], filled: int
+    ) -> tuple[list[tuple[np.ndarray, Any]], Callable[[], None]]:
+        """Hook: a subclass's own arrays to fill and its counters to set (see :meth:`restore`)."""
+        return [], lambda: None
+
+    def clear(self) -> None:
+        """Empty the buffer, as constructed (the RNG goes on where it was)."""
+        self._ids.fill(-1)
+        self._num_live = self._inserts = self._samples = self._sample_calls = 0
+        self._invalidated = self._stale_updates = 0
+        self._beta_progress = None
+        self.storage.clear()
+
 
 class UniformReplay(ReplayBuffer):
     """Every live transition equally likely; ``weights`` are all ones."""
+
+    KIND = "uniform"
 
     def _choose(self, batch_size: int, weights_out: np.ndarray) -> np.ndarray:
         filled = min(self._inserts, self.capacity)  # the ring fills slots 0.. in order
@@ -328,6 +466,8 @@ class UniformReplay(ReplayBuffer):
 
 class PrioritizedReplay(ReplayBuffer):
     """Proportional prioritized replay over a :class:`SumTree` (see the module docstring)."""
+
+    KIND = "prioritized"
 
     def __init__(
         self,
@@ -415,6 +555,37 @@ class PrioritizedReplay(ReplayBuffer):
         st = super().state()
         st.update(beta=self.beta, max_priority=self._max_priority, priority_total=self.tree.total)
         return st
+
+    def layout(self) -> dict[str, Any]:
+        return {**super().layout(), "alpha": self.alpha, "eps": self.eps}
+
+    def snapshot(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """Adds the sum tree's leaves (``(|p| + eps) ** alpha`` of the filled slots; the inner sums
+        are rebuilt on restore) and the max priority; ``beta0`` / ``beta_steps`` are recorded."""
+        state, arrays = super().snapshot()
+        arrays["priorities"] = self.tree.leaves()[: arrays["ids"].shape[0]]
+        state.update(max_priority=self._max_priority, beta0=self.beta0, beta_steps=self.beta_steps)
+        return state, arrays
+
+    def _restore_plan(
+        self, state: Mapping[str, Any], arrays: Mapping[str, Any], filled: int
+    ) -> tuple[list[tuple[np.ndarray, Any]], Callable[[], None]]:
+        top = state.get("max_priority")
+        if isinstance(top, bool) or not isinstance(top, (int, float)) or not (np.isfinite(top) and top > 0):
+            raise ValueError(f"the snapshot's max_priority={top!r} is invalid; allowed: a finite number > 0")
+        leaves = np.empty(filled, dtype=np.float64)
+        plan = [(leaves, check_source(arrays, "priorities", (filled,), np.float64))]
+
+        def commit() -> None:
+            self.tree.set_leaves(leaves)
+            self._max_priority = float(top)
+
+        return plan, commit
+
+    def clear(self) -> None:
+        super().clear()
+        self.tree.set_leaves(np.empty(0))
+        self._max_priority = 1.0
 
 
 def make_replay(

@@ -21,16 +21,66 @@ transition ring before its frames leave the frame ring. With shorter episodes (o
 frame ids) frames can run out first; :meth:`PixelStorage.expired_slots` then names the stored
 transitions whose oldest frame was overwritten and the buffer invalidates them, so a sample never
 shows a frame of another transition.
+
+Snapshots (``snapshot.py`` writes them to a file): :meth:`TransitionStorage.layout` names the
+settings a snapshot must match, :meth:`~TransitionStorage.snapshot` hands out the filled part of
+each array (views, no copy) plus the counters, :meth:`~TransitionStorage.restore` copies them back
+and :meth:`~TransitionStorage.clear` forgets everything.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["PixelStorage", "StateStorage", "TransitionStorage"]
+__all__ = ["ArraySource", "PixelStorage", "StateStorage", "TransitionStorage", "fill_array"]
+
+
+class ArraySource(Protocol):
+    """An array to restore from that is read straight into its destination (``snapshot.py``'s
+    file members): no full-size temporary while a snapshot loads. A numpy array is one too."""
+
+    @property
+    def shape(self) -> tuple[int, ...]: ...
+
+    @property
+    def dtype(self) -> np.dtype: ...
+
+    def read_into(self, out: np.ndarray) -> None: ...
+
+
+def fill_array(out: np.ndarray, src: ArraySource | np.ndarray) -> None:
+    """Copy ``src`` (checked by :func:`check_source` before) into ``out``."""
+    if isinstance(src, np.ndarray):
+        out[...] = src
+    else:
+        src.read_into(out)
+
+
+def check_source(arrays: Mapping[str, Any], name: str, shape: tuple[int, ...], dtype: Any) -> Any:
+    """``arrays[name]`` if it has ``shape`` and ``dtype`` exactly, else ``ValueError``."""
+    if name not in arrays:
+        raise ValueError(f"the snapshot lacks array {name!r}; allowed: every array snapshot() wrote")
+    src = arrays[name]
+    got_shape, got_dtype = tuple(int(d) for d in src.shape), np.dtype(src.dtype)
+    if got_shape != tuple(shape) or got_dtype != np.dtype(dtype):
+        raise ValueError(
+            f"the snapshot's array {name!r} is {got_dtype} {got_shape}"
+            f"; allowed: {np.dtype(dtype)} {tuple(shape)} (what its counters imply)"
+        )
+    return src
+
+
+def state_int(state: Mapping[str, Any], key: str, low: int = 0) -> int:
+    """``state[key]`` as an int >= ``low`` (a snapshot's counters), else ``ValueError``."""
+    value = state.get(key) if isinstance(state, Mapping) else None
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"the snapshot's {key}={value!r} is invalid; allowed: an integer >= {low}")
+    return value
+
 
 _SCALARS = {"action": np.int64, "reward": np.float32, "discount": np.float32}
 
@@ -113,6 +163,34 @@ class TransitionStorage:
         arrays += [a for table in getattr(self, "_streams", {}).values() for a in table]
         return sum(int(a.nbytes) for a in arrays)
 
+    # ------------------------------------------------------------------------------ snapshots
+    def layout(self) -> dict[str, Any]:
+        """The settings the arrays' meaning depends on (JSON): a snapshot restores only into equal ones."""
+        return {
+            "capacity": self.capacity,
+            "obs_shape": list(self.obs_shape),
+            "obs_dtype": np.dtype(self.obs_dtype).name,
+        }
+
+    def snapshot(self, filled: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """Counters (JSON) and the arrays' first ``filled`` slots (views: nothing is copied)."""
+        return {}, {key: getattr(self, key)[:filled] for key in _SCALARS}
+
+    def restore_plan(
+        self, state: Mapping[str, Any], arrays: Mapping[str, Any], filled: int
+    ) -> tuple[list[tuple[np.ndarray, Any]], Callable[[], None]]:
+        """Check a snapshot (``state`` and ``arrays`` from :meth:`snapshot`) against this storage,
+        touching nothing. Returns the ``(destination, source)`` pairs to fill and a function that
+        sets the counters once they are filled."""
+        plan = [
+            (getattr(self, key)[:filled], check_source(arrays, key, (filled,), dtype))
+            for key, dtype in _SCALARS.items()
+        ]
+        return plan, lambda: None
+
+    def clear(self) -> None:
+        """Forget every transition (the arrays keep their contents; nothing refers to them)."""
+
 
 class StateStorage(TransitionStorage):
     """State observations: float32 ``obs`` and ``next_obs`` of shape ``(capacity, *obs_shape)``."""
@@ -148,6 +226,23 @@ class StateStorage(TransitionStorage):
         np.take(self.obs, slots, axis=0, out=out["obs"], mode="clip")
         np.take(self.next_obs, slots, axis=0, out=out["next_obs"], mode="clip")
         super().gather(slots, out)
+
+    def layout(self) -> dict[str, Any]:
+        return {"storage": "state", **super().layout()}
+
+    def snapshot(self, filled: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        state, arrays = super().snapshot(filled)
+        arrays.update(obs=self.obs[:filled], next_obs=self.next_obs[:filled])
+        return state, arrays
+
+    def restore_plan(
+        self, state: Mapping[str, Any], arrays: Mapping[str, Any], filled: int
+    ) -> tuple[list[tuple[np.ndarray, Any]], Callable[[], None]]:
+        plan, commit = super().restore_plan(state, arrays, filled)
+        for key in ("obs", "next_obs"):
+            src = check_source(arrays, key, (filled, *self.obs_shape), np.float32)
+            plan.append((getattr(self, key)[:filled], src))
+        return plan, commit
 
 
 class PixelStorage(TransitionStorage):
@@ -403,3 +498,114 @@ class PixelStorage(TransitionStorage):
             np.remainder(buf, self.frame_capacity, out=buf)
             np.take(self.frames, buf, axis=0, out=out[key], mode="clip")
         super().gather(slots, out)
+
+    # ------------------------------------------------------------------------------ snapshots
+    def layout(self) -> dict[str, Any]:
+        return {
+            "storage": "pixels",
+            **super().layout(),
+            "frame_stack": self.frame_stack,
+            "frame_shape": list(self.frame_shape),
+            "frame_capacity": self.frame_capacity,
+            "stream_window": self.stream_window,
+            "max_streams": self.max_streams,
+        }
+
+    def snapshot(self, filled: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """Each stored frame once (the ring's written part), the transitions' frame numbers, and
+        the producers' frame tables (so batches naming frames sent before the snapshot resolve)."""
+        state, arrays = super().snapshot(filled)
+        frames = min(self.frames_written, self.frame_capacity)
+        lowest = self._lowest_live_seq
+        state.update(
+            frames_written=self.frames_written,
+            frames_reused=self.frames_reused,
+            transitions_dropped=self.transitions_dropped,
+            lowest_live_seq=None if lowest == np.inf else int(lowest),
+            streams=[int(k) for k in self._streams],  # least recently seen first
+        )
+        arrays.update(
+            frames=self.frames[:frames],
+            row_nz=self.row_nz[:frames],
+            obs_seq=self.obs_seq[:filled],
+            next_seq=self.next_seq[:filled],
+            min_seq=self.min_seq[:filled],
+        )
+        # The producers' frame tables, only their entries for frames still held (the others can
+        # never match again): entry e says stream streams[stream_index[e]] sent frame
+        # stream_frame_id[e], stored as seq stream_seq[e].
+        index, frame_id, seq = [], [], []
+        oldest = self.oldest_live_seq
+        for i, (known_id, known_seq) in enumerate(self._streams.values()):
+            keep = np.flatnonzero((known_id >= 0) & (known_seq >= oldest))
+            index.append(np.full(keep.size, i, dtype=np.int64))
+            frame_id.append(known_id[keep])
+            seq.append(known_seq[keep])
+        empty = np.empty(0, dtype=np.int64)
+        arrays["stream_index"] = np.concatenate(index) if index else empty
+        arrays["stream_frame_id"] = np.concatenate(frame_id) if frame_id else empty
+        arrays["stream_seq"] = np.concatenate(seq) if seq else empty
+        state["stream_entries"] = int(arrays["stream_index"].size)
+        return state, arrays
+
+    def restore_plan(
+        self, state: Mapping[str, Any], arrays: Mapping[str, Any], filled: int
+    ) -> tuple[list[tuple[np.ndarray, Any]], Callable[[], None]]:
+        plan, _ = super().restore_plan(state, arrays, filled)
+        written = state_int(state, "frames_written")
+        reused = state_int(state, "frames_reused")
+        dropped = state_int(state, "transitions_dropped")
+        lowest = state.get("lowest_live_seq")
+        if lowest is not None and (isinstance(lowest, bool) or not isinstance(lowest, int) or lowest < 0):
+            raise ValueError(f"the snapshot's lowest_live_seq={lowest!r} is invalid; allowed: null or >= 0")
+        streams = state.get("streams")
+        if (
+            not isinstance(streams, list)
+            or len(streams) > self.max_streams
+            or any(isinstance(k, bool) or not isinstance(k, int) for k in streams)
+            or len(set(streams)) != len(streams)
+        ):
+            raise ValueError(
+                f"the snapshot's streams={streams!r} is invalid"
+                f"; allowed: at most {self.max_streams} distinct integers"
+            )
+        frames = min(written, self.frame_capacity)
+        s, (h, w), window = self.frame_stack, self.frame_shape, self.stream_window
+        plan += [
+            (self.frames[:frames], check_source(arrays, "frames", (frames, h, w), np.uint8)),
+            (self.row_nz[:frames], check_source(arrays, "row_nz", (frames, h), np.bool_)),
+            (self.obs_seq[:filled], check_source(arrays, "obs_seq", (filled, s), np.int64)),
+            (self.next_seq[:filled], check_source(arrays, "next_seq", (filled, s), np.int64)),
+            (self.min_seq[:filled], check_source(arrays, "min_seq", (filled,), np.int64)),
+        ]
+        entries = state_int(state, "stream_entries")
+        index, frame_id, seq = (np.empty(entries, dtype=np.int64) for _ in range(3))
+        plan += [
+            (index, check_source(arrays, "stream_index", (entries,), np.int64)),
+            (frame_id, check_source(arrays, "stream_frame_id", (entries,), np.int64)),
+            (seq, check_source(arrays, "stream_seq", (entries,), np.int64)),
+        ]
+
+        def commit() -> None:
+            if entries and (index.min() < 0 or index.max() >= len(streams) or frame_id.min() < 0):
+                raise ValueError("the snapshot's stream tables name unknown streams or negative frame ids")
+            tables: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+            for i, stream in enumerate(streams):
+                known_id = np.full(window, -1, dtype=np.int64)
+                known_seq = np.zeros(window, dtype=np.int64)
+                mine = index == i
+                pos = frame_id[mine] % window
+                known_id[pos] = frame_id[mine]
+                known_seq[pos] = seq[mine]
+                tables[int(stream)] = (known_id, known_seq)
+            self.frames_written, self.frames_reused, self.transitions_dropped = written, reused, dropped
+            self._lowest_live_seq = np.inf if lowest is None else lowest
+            self._streams = tables
+
+        return plan, commit
+
+    def clear(self) -> None:
+        super().clear()
+        self.frames_written = self.frames_reused = self.transitions_dropped = 0
+        self._streams.clear()
+        self._lowest_live_seq = np.inf

@@ -91,6 +91,23 @@ class SumTree:
             # Repeated parents get the same value twice: harmless.
             nodes[node] = nodes[2 * node] + nodes[2 * node + 1]
 
+    def set_leaves(self, values: npt.ArrayLike) -> None:
+        """Replace every leaf: the first ``len(values)`` get ``values``, the others 0 (a snapshot's
+        restore). Inner nodes are rebuilt level by level from their children, exactly as
+        :meth:`update` computes them, so the tree equals the one the leaves were read from."""
+        vals = np.asarray(values, dtype=np.float64).reshape(-1)
+        if vals.size > self.capacity:
+            raise ValueError(f"values has {vals.size} entries; allowed: at most {self.capacity}")
+        if not np.all(np.isfinite(vals)) or np.any(vals < 0.0):
+            raise ValueError("values hold a negative or non-finite value; allowed: finite and >= 0")
+        nodes = self._nodes
+        first = self._first_leaf
+        nodes[first : first + vals.size] = vals
+        nodes[first + vals.size :] = 0.0
+        for level in range(self.depth - 1, -1, -1):
+            lo, hi = 1 << level, 2 << level
+            np.add(nodes[2 * lo : 2 * hi : 2], nodes[2 * lo + 1 : 2 * hi : 2], out=nodes[lo:hi])
+
     def find(self, prefix_sums: npt.ArrayLike) -> np.ndarray:
         """For each prefix sum ``s``, the leaf ``j`` with ``sum(leaves[:j]) <= s < sum(leaves[:j + 1])``.
 
