@@ -23,6 +23,9 @@ Calls (all return at once; nothing here blocks):
 - ``update_priorities(indices, priorities) -> int``: new |TD| of sampled transitions; updates
   for transitions evicted since they were sampled are dropped by the buffer (insert ids).
 - ``stats() -> dict``: the buffer's counters plus the limiter's refusals.
+- ``save_snapshot(path) -> dict`` / ``load_snapshot(path) -> dict``: the buffer to one file and
+  back (:mod:`apex_pong.replay.snapshot`); a shard constructed with ``snapshot=path`` starts
+  from that file when it exists, so a shard Ray restarts comes back from its last snapshot.
 
 A state sample's arrays are the buffer's preallocated ones (overwritten by the next sample); Ray
 serialises a method's return value before it runs the next call of this (single-threaded)
@@ -43,6 +46,7 @@ from apex_pong.apex.rate_limiter import SampleToInsertRatio, error_buffer_for
 from apex_pong.config import TrainConfig
 from apex_pong.replay import batch_size as transitions_in
 from apex_pong.replay import make_replay
+from apex_pong.replay.snapshot import load_replay, save_replay
 from apex_pong.replay.wire import unpack_batch, unpack_priorities
 
 __all__ = [
@@ -79,10 +83,16 @@ class ReplayShard:
         cfg: the run's settings (replay group, ``batch_size``, ``learning_starts``, limiter).
         obs_shape: the env's single observation shape.
         shard_id: this shard's number (seeds its sampling).
+        snapshot: a file of :meth:`save_snapshot` to start from, if it exists (best effort: see
+            :meth:`_start_from`).
     """
 
     def __init__(
-        self, cfg: TrainConfig | Mapping[str, Any], obs_shape: tuple[int, ...], shard_id: int = 0
+        self,
+        cfg: TrainConfig | Mapping[str, Any],
+        obs_shape: tuple[int, ...],
+        shard_id: int = 0,
+        snapshot: str | os.PathLike[str] | None = None,
     ) -> None:
         if not isinstance(cfg, TrainConfig):
             from apex_pong.config import config_from_dict
@@ -111,6 +121,10 @@ class ReplayShard:
         self.add_error_transitions = 0
         self.add_error: str | None = None
         self._progress: dict[int, dict[str, Any]] = {}  # actor id -> its last progress
+        self.snapshot_loaded: dict[str, Any] | None = None  # what load_snapshot last returned
+        self.snapshot_error: str | None = None  # why the constructor's snapshot was not loaded
+        if snapshot is not None:
+            self._start_from(snapshot)
 
     def _store_parked(self) -> None:
         replay = self.replay
@@ -246,12 +260,66 @@ class ReplayShard:
             samples_per_insert_target=self.limiter.samples_per_insert,
             min_size=self.limiter.min_size,
             error_buffer=self.limiter.error_buffer,
+            snapshot_loaded=self.snapshot_loaded,
+            snapshot_error=self.snapshot_error,
         )
         return st
 
     def ping(self) -> int:
         """This process's pid (truthy): the shard answers."""
         return os.getpid()
+
+    # ---------------------------------------------------------------- snapshots
+    def _snapshot_meta(self) -> dict[str, Any]:
+        # The buffer's own layout (kind, capacity, shapes, alpha, eps) is checked by the buffer;
+        # the shard adds which shard it is, so shard 1 never starts from shard 0's file.
+        return {"kind": "replay_shard", "shard_id": self.shard_id}
+
+    def save_snapshot(self, path: str | os.PathLike[str]) -> dict[str, Any]:
+        """Write the buffer (contents, priorities, counters, RNG) to ``path`` atomically.
+
+        Returns ``{"path", "bytes", "seconds", "size", "inserts", "samples", "parked_not_saved"}``.
+        Parked batches are not saved (they never reached the buffer): ``parked_not_saved`` counts
+        their transitions, lost like anything else in flight if the shard restarts from the file.
+        """
+        info = save_replay(path, self.replay, meta=self._snapshot_meta())
+        info.update(samples=self.replay.samples, parked_not_saved=self._parked_n)
+        return info
+
+    def load_snapshot(self, path: str | os.PathLike[str]) -> dict[str, Any]:
+        """Replace the buffer by the snapshot at ``path``; returns ``{"path", "bytes", "seconds",
+        "size", "inserts", "meta"}``.
+
+        Raises ``FileNotFoundError``, or ``ValueError`` naming the path for another shard's or
+        another layout's snapshot (the buffer is then unchanged) or a damaged file (the buffer is
+        then empty).
+
+        The rate limiter keeps no state of its own: it reads the buffer's ``inserts`` and
+        ``samples``, which come back with the snapshot, so the ratio resumes exactly where it
+        stood when the snapshot was written (not reset: a reset would let the actors fill
+        ``min_size`` again before the learner may sample, or let the learner run a whole error
+        buffer ahead of what it already took). That state was one the live shard was in, and the
+        limiter never refuses both sides at once (its error buffer is at least one learner
+        batch), so after a restore either the learner may sample or the actors may insert and
+        their inserts unblock it. Batches that were parked at the snapshot are not in it; that
+        leaves the actors fewer transitions ahead, so the learner is, if anything, freer.
+        """
+        info = load_replay(path, self.replay, expect_meta=self._snapshot_meta())
+        self.snapshot_loaded = {k: info[k] for k in ("path", "bytes", "seconds", "size", "inserts")}
+        return info
+
+    def _start_from(self, path: str | os.PathLike[str]) -> None:
+        """The constructor's snapshot: loaded when the file exists; a missing file means a fresh
+        start (the run's first), and a damaged or foreign one leaves the shard empty with the
+        reason in ``stats()["snapshot_error"]`` instead of raising, because a shard that Ray
+        restarts must come up (a raising constructor would be restarted forever). Call
+        :meth:`load_snapshot` to fail loudly."""
+        try:
+            self.load_snapshot(path)
+        except FileNotFoundError:
+            return
+        except (ValueError, OSError) as exc:
+            self.snapshot_error = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
 
 
 class ReplayShardActor(ReplayShard):
@@ -263,11 +331,12 @@ class ReplayShardActor(ReplayShard):
         obs_shape: tuple[int, ...],
         shard_id: int = 0,
         cpus: list[int] | None = None,
+        snapshot: str | os.PathLike[str] | None = None,
     ) -> None:
         from apex_pong.apex.placement import pin_this_process
 
         pin_this_process(cpus)
-        super().__init__(cfg, obs_shape, shard_id)
+        super().__init__(cfg, obs_shape, shard_id, snapshot=snapshot)
 
     def placement(self) -> dict[str, Any]:
         """This process's pid and the CPUs it may run on (what pinning did)."""
@@ -280,7 +349,8 @@ def replay_shard_actor(node_id: str | None = None) -> Any:
     """The Ray actor class of a shard: no CPU reserved, pinned to ``node_id`` (the learner's node)."""
     import ray
 
-    # Ray restarts a shard that dies (it comes back empty); the learner pauses on it meanwhile.
+    # Ray restarts a shard that dies with the same arguments: it comes back empty, or from its
+    # ``snapshot`` file when it was created with one; the learner pauses on it meanwhile.
     options: dict[str, Any] = {"num_cpus": 0, "max_restarts": -1, "max_task_retries": 0}
     if node_id is not None:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
