@@ -451,15 +451,23 @@ def known_sections() -> frozenset[str]:
     return frozenset(names)
 
 
+def _read_toml_file(path: Path) -> dict[str, Any]:
+    """The TOML of a settings file; ValueError (one line) for a missing one, a folder, a device,
+    a FIFO (refused before it is opened: opening one blocks), more than 1 MiB, text that is not
+    UTF-8, a file the OS will not read, or invalid TOML (apex_pong.run.inputs)."""
+    from apex_pong.run.inputs import read_small_text
+
+    text = read_small_text(path, "config file")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a settings file: flat keys, or keys under any [group] tables (merged)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"config file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+    data = _read_toml_file(path)
     flat: dict[str, Any] = {}
     sections = known_sections()
     for key, value in data.items():
@@ -502,7 +510,7 @@ def load_records(path: str | Path) -> dict[str, dict[str, Any]]:
     path = Path(path)
     if not path.exists():
         return {}
-    data = tomllib.loads(path.read_text())
+    data = _read_toml_file(path)
     return {k: dict(v) for k, v in data.items() if k in RECORD_TABLES and isinstance(v, dict)}
 
 
