@@ -12,21 +12,32 @@ Figures (all per second of wall time, one thread):
 - ``*_adder_transitions_per_s``: the n-step adder itself, K = 64 games per vector step.
 
 ``state`` is a 6-float observation, ``pixels`` 4 stacked 84x84 uint8 frames.
+
+``--snapshot`` (:func:`run_snapshot_benchmark`) measures replay snapshots instead: a full
+prioritized state buffer (``--capacity``, default 100,000) and pixel buffer (``--pixel-capacity``,
+default 50,000) written with :func:`~apex_pong.replay.snapshot.save_replay` and read back into a
+fresh buffer with :func:`~apex_pong.replay.snapshot.load_replay`: ``*_snapshot_bytes`` (and per
+transition) beside ``*_nbytes`` (the buffer in memory, the baseline), ``*_save_s``, ``*_load_s``,
+and the growth of the process's peak memory during each (Linux; ``None`` elsewhere).
 """
 
 from __future__ import annotations
 
 import gc
 import json
+import os
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from apex_pong.argparsing import OneLineParser
 from apex_pong.replay import NStepAdder, ReplayBuffer, make_replay
+from apex_pong.replay.snapshot import load_replay, save_replay
 
 STATE_DIM = 6
 FRAME_STACK = 4
@@ -183,6 +194,111 @@ def run_replay_benchmark(
     return result
 
 
+def _peak_rss_reset() -> bool:
+    """Reset the process's peak resident memory (Linux ``clear_refs`` 5); False where unsupported."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss() -> int | None:
+    """The process's peak resident memory in bytes since the last reset (``VmHWM``), or None."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _rss() -> int | None:
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError):
+        return None
+
+
+def _timed_peak(fn: Callable[[], Any]) -> tuple[Any, float, int | None]:
+    """``fn()``'s result, its seconds, and how far the peak resident memory rose above the
+    resident memory before it (None where that is not measurable)."""
+    gc.collect()
+    reset = _peak_rss_reset()
+    before = _rss()
+    t0 = time.perf_counter()
+    out = fn()
+    seconds = time.perf_counter() - t0
+    peak = _peak_rss() if reset else None
+    return out, seconds, None if peak is None or before is None else max(0, peak - before)
+
+
+def run_snapshot_benchmark(
+    state_capacity: int = 100_000, pixel_capacity: int = 50_000, folder: str | os.PathLike[str] | None = None
+) -> dict[str, Any]:
+    """Snapshot size and write/read seconds of a full prioritized state and pixel buffer, beside
+    the buffer's size in memory (see the module docstring). ``folder``: where the files go (a
+    temporary folder by default; they are removed). The read comes from the page cache the write
+    just filled: a cold read from disk is slower."""
+    for name, value in (("state_capacity", state_capacity), ("pixel_capacity", pixel_capacity)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < ADD_BATCH:
+            raise ValueError(f"{name}={value!r} is invalid; allowed: an integer >= {ADD_BATCH}")
+    result: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="replay-snapshot-", dir=folder) as tmp:
+        for obs, capacity in (("state", state_capacity), ("pixels", pixel_capacity)):
+            t0 = time.perf_counter()
+            replay, _ = _filled(obs, capacity, prioritized=True, seed=0)
+            result[f"{obs}_fill_s"] = round(time.perf_counter() - t0, 2)
+            path = Path(tmp) / f"{obs}.npz"
+            info, save_s, save_peak = _timed_peak(lambda r=replay, p=path: save_replay(p, r))
+            shape = (STATE_DIM,) if obs == "state" else (FRAME_STACK, *FRAME)
+            fresh = make_replay(obs, capacity, shape, prioritized=True, seed=1, frame_stack=FRAME_STACK)
+            _, load_s, load_peak = _timed_peak(lambda f=fresh, p=path: load_replay(p, f))
+            a, b = replay.sample(256), fresh.sample(256)
+            size = len(replay)
+            result.update(
+                {
+                    f"{obs}_capacity": capacity,
+                    f"{obs}_size": size,
+                    f"{obs}_nbytes": replay.nbytes,
+                    f"{obs}_snapshot_bytes": info["bytes"],
+                    f"{obs}_snapshot_bytes_per_transition": round(info["bytes"] / size, 1),
+                    f"{obs}_snapshot_share_of_memory": round(info["bytes"] / replay.nbytes, 3),
+                    f"{obs}_save_s": round(save_s, 3),
+                    f"{obs}_load_s": round(load_s, 3),
+                    f"{obs}_save_MB_per_s": round(info["bytes"] / save_s / 1e6, 1),
+                    f"{obs}_load_MB_per_s": round(info["bytes"] / load_s / 1e6, 1),
+                    f"{obs}_save_peak_rss_growth_bytes": save_peak,
+                    f"{obs}_load_peak_rss_growth_bytes": load_peak,
+                    f"{obs}_restored_samples_equal": all(np.array_equal(a[k], b[k]) for k in a),
+                }
+            )
+            if obs == "pixels":
+                result["pixels_frames_stored"] = min(
+                    replay.storage.frames_written, replay.storage.frame_capacity
+                )
+            path.unlink()
+            del replay, fresh, a, b
+            gc.collect()
+    return result
+
+
+def _print_snapshot(result: dict[str, Any]) -> None:
+    print("replay snapshots (save_replay / load_replay, full prioritized buffers):")
+    for obs in ("state", "pixels"):
+        print(
+            f"  {obs:6s} {result[f'{obs}_size']:>7,d} transitions"
+            f"  memory {result[f'{obs}_nbytes'] / 1e6:>7.1f} MB"
+            f"  snapshot {result[f'{obs}_snapshot_bytes'] / 1e6:>7.1f} MB"
+            f" ({result[f'{obs}_snapshot_bytes_per_transition']:,.0f} B/transition)"
+            f"  write {result[f'{obs}_save_s']:.2f} s  read {result[f'{obs}_load_s']:.2f} s"
+        )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``apex-pong bench replay``: print the figures (JSON with --json, else a short table)."""
     parser = OneLineParser(prog="apex-pong bench replay", description=__doc__.splitlines()[0])
@@ -190,14 +306,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=512, help="transitions per sample")
     parser.add_argument("--seconds", type=float, default=3.0, help="measuring time of each figure")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--snapshot",
+        action="store_true",
+        help="measure replay snapshots instead (--capacity: the state buffer's, default 100,000)",
+    )
+    parser.add_argument(
+        "--pixel-capacity", type=int, default=50_000, help="with --snapshot: the pixel buffer's capacity"
+    )
+    parser.add_argument(
+        "--snapshot-dir",
+        default=None,
+        help="with --snapshot: folder for the files (default: a temporary one)",
+    )
     args = parser.parse_args(list(argv) if argv is not None else None)
     try:
-        result = run_replay_benchmark(args.capacity, args.batch_size, args.seconds)
+        if args.snapshot:
+            result = run_snapshot_benchmark(args.capacity, args.pixel_capacity, args.snapshot_dir)
+        else:
+            result = run_replay_benchmark(args.capacity, args.batch_size, args.seconds)
     except ValueError as exc:
         print(f"apex-pong bench replay: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(result))
+        return 0
+    if args.snapshot:
+        _print_snapshot(result)
         return 0
     print(f"replay: capacity {args.capacity}, batch {args.batch_size}, {args.seconds:g} s per figure")
     for obs in ("state", "pixels"):
