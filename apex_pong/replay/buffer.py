@@ -390,8 +390,10 @@ class ReplayBuffer(abc.ABC):
         plan.append((ids, check_source(arrays, "ids", (filled,), np.int64)))
         extra, commit_own = self._restore_plan(state, arrays, filled)
         plan += extra
-        self.clear()
         try:
+            # Storage arrays are filled in place, ids and priorities into temporaries, and the
+            # counters set last: until then the old ids would show the new rows, hence the
+            # clear() if anything fails. (A buffer may also restore its own snapshot.)
             for dst, src in plan:
                 fill_array(dst, src)
             live = ids >= 0
@@ -403,6 +405,7 @@ class ReplayBuffer(abc.ABC):
                     "the snapshot's insert ids do not match its counters; allowed: a snapshot() of one buffer"
                 )
             self._ids[:filled] = ids
+            self._ids[filled:] = -1
             commit_storage()
             commit_own()
             self._inserts = inserts

@@ -166,6 +166,34 @@ def test_restored_buffer_goes_on_like_the_original(tmp_path, kind, prioritized) 
     assert original.state().get("transitions_dropped", 0) == 0  # every reference resolved
 
 
+@pytest.mark.parametrize(("kind", "prioritized"), KINDS)
+def test_restore_in_memory_over_a_fuller_buffer_and_into_itself(kind, prioritized) -> None:
+    """No file: restore() takes snapshot()'s arrays directly; a buffer that held more forgets it."""
+    full, _ = _filled(kind, prioritized, capacity=120, seed=4)
+    assert full.inserts > full.capacity  # its ring has wrapped
+    partial = _fresh_like(full, seed=5)
+    if kind == "state":
+        partial.add(_state_batch(np.random.default_rng(0), 30))
+    else:
+        for batch in _PixelSource(9).batches(6):
+            partial.add(batch)
+    assert 0 < partial.inserts < partial.capacity
+    reference = _fresh_like(full)
+    reference.restore(*partial.snapshot())
+    full.restore(*partial.snapshot())
+    assert _counters(full) == _counters(partial) == _counters(reference)
+    assert np.all(full._ids[partial.inserts :] == -1)
+    for _ in range(3):
+        a = {k: v.copy() for k, v in partial.sample(16).items()}
+        _assert_same_batch(a, full.sample(16))
+    own = full.snapshot()
+    frozen = {k: v.copy() for k, v in own[1].items()}
+    full.restore(*own)  # its own arrays (views): it must come out unchanged
+    for k, v in full.snapshot()[1].items():
+        assert v.tobytes() == frozen[k].tobytes(), k
+    _assert_same_batch(partial.sample(16), full.sample(16))
+
+
 def test_priorities_weights_beta_and_tree_are_restored(tmp_path) -> None:
     original, _ = _filled("state", True, capacity=300)
     original.set_beta_progress(0.3)
