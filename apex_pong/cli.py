@@ -197,13 +197,13 @@ def _train(args: argparse.Namespace) -> int:
     if args.resume and args.config:
         raise CliError("--resume and --config cannot be combined: a resumed run keeps its settings")
     try:
-        cfg, run, payload = prepare_run(config_file=args.config, resume=args.resume, overrides=overrides)
+        run = prepare_run(config_file=args.config, resume=args.resume, overrides=overrides)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     print(f"apex-pong: run directory {run.path}", file=sys.stderr)
     try:
         with stdout_to_stderr():  # Ray and its processes print to stdout: keep it for the result
-            summary = run_training(cfg, run, payload)
+            summary = run_training(run)
     except NotStarted as exc:  # what the run had written was undone
         raise CliError(str(exc)) from None
     except OSError as exc:  # the run directory could not be written (a full disk, ...)
@@ -222,7 +222,7 @@ def _train(args: argparse.Namespace) -> int:
     else:
         from apex_pong.run.report import summary_text
 
-        print(summary_text(summary, run.path, cfg))
+        print(summary_text(summary, run.path, run.cfg))
     return 1 if summary.get("error") else 0
 
 
@@ -251,7 +251,8 @@ def _eval(args: argparse.Namespace) -> int:
     from apex_pong.config import config_from_dict
     from apex_pong.run.evaluate import evaluate, record_video
     from apex_pong.run.rundir import load_checkpoint
-    from apex_pong.training.sequential import make_learner, resolve_device
+    from apex_pong.agents import resolve_device
+    from apex_pong.agents.build import make_learner
 
     if args.episodes < 1:
         raise CliError(f"--episodes={args.episodes} is out of range; allowed: an integer >= 1")

@@ -33,7 +33,7 @@ MEDIUM_SYNC = ("none", "shared")  # apex_pong.apex.shared_medium
 LEGACY_GROUPS = {"environment": "env"}
 #: Tables of a run's config.toml that record facts, not settings (never read back as settings):
 #: ``init_from_source`` says where fine-tuned weights came from (apex_pong.run.init_from).
-RECORD_TABLES = ("init_from_source",)
+RECORD_TABLES = ("init_from_source", "identity")
 
 # The env knobs below start from the env's own defaults (one source of the values).
 _ENV_DEFAULTS = ENV_DEFAULTS

@@ -432,7 +432,7 @@ class ApexLearner:
         import ray
         import torch
 
-        from apex_pong.training.sequential import make_learner
+        from apex_pong.agents.build import make_learner
 
         torch.set_num_threads(max(1, int(torch_threads)))
         self.cfg: TrainConfig = config_from_dict(dict(cfg))

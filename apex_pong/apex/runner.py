@@ -39,16 +39,14 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import math
-import sys
 import time
 from typing import Any
 
 import numpy as np
 
 from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line, start_failure
-from apex_pong.config import TrainConfig
-from apex_pong.run.records import checkpoint_payload, run_summary
-from apex_pong.run.rundir import RunDir, save_checkpoint
+from apex_pong.run.lifecycle import RunLifecycle
+from apex_pong.run.records import StopFlag
 
 __all__ = ["actor_name", "check_ray_address", "ray_temp_dir", "start_ray", "train_distributed"]
 
@@ -129,35 +127,33 @@ def actor_name(run_name: str, actor_id: int) -> str:
 
 
 class _Runner:
-    def __init__(
-        self, cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None, trace_medium: bool = False
-    ) -> None:
-        self.cfg = cfg
+    """How Ape-X plays and learns a run: actors, replay shards and the learner on Ray. The run's
+    files, checks, evaluations' seed and summary belong to its :class:`RunLifecycle`."""
+
+    def __init__(self, life: RunLifecycle, trace_medium: bool = False) -> None:
+        cfg = self.cfg = life.cfg
+        self.life = life
         self.trace_medium = trace_medium  # tests: actors record every step's medium (medium_traces)
         self.medium_traces: dict[int, list[Any]] = {}
-        self.run_dir = run
-        self.resume = resume
+        self.run_dir = life.dir
+        self.metrics = life.metrics
+        self.store = life.store
+        self.progress = life.progress
+        self.run_log = life.run_log
+        self.episode_log = life.episodes
         self.cfg_dict = cfg.to_dict()
         self.error: str | None = None
-        self.env_steps = 0
-        self.wall_offset = 0.0
-        self.resumes = 0
-        self.actor_restarts = 0
-        self.medium_next: list[int] | None = None
+        counters = life.start_counters
+        self.env_steps = life.start_env_steps
+        self.actor_restarts = int(counters.get("actor_restarts", 0))
+        self.medium_next: list[int] | None = counters.get("medium_next")
         self.medium_clock: Any = None
-        if resume is not None:
-            counters = resume["counters"]
-            self.env_steps = int(counters["env_steps"])
-            self.wall_offset = float(counters["wall_time_s"])
-            self.resumes = int(counters.get("resumes", 0)) + 1
-            self.actor_restarts = int(counters.get("actor_restarts", 0))
-            self.medium_next = counters.get("medium_next")
-        self.start_env_steps = self.env_steps
-        self.learner_updates = int(resume["learner"]["num_updates"]) if resume else 0
+        self.learner_updates = int(life.resume["learner"]["num_updates"]) if life.resume else 0
         self.weights_version = self.learner_updates
         self.last_loss: float | None = None
+        self.last_eval: dict[str, Any] | None = None
         self.replay_totals = {"size": 0, "inserts": 0, "samples": 0}
-        self.learner_state: dict[str, Any] | None = resume["learner"] if resume else None
+        self.learner_state: dict[str, Any] | None = None
         self.dropped_transitions = 0  # counted env steps whose transitions never reached replay
         self._chunks_issued = 0
         self.shard_down: dict[int, float] = {}  # shard -> when its outage was noticed
@@ -165,23 +161,24 @@ class _Runner:
         self._add_errors_seen: dict[int, int] = {}
         self._add_errors_reported = False
         self._shard_base: dict[int, dict[str, int]] = {}
-        self.t0 = time.perf_counter()
+        self.shard_stats: list[dict[str, Any]] = []
+        self.learner_stats: dict[str, Any] = {}
+        self.slots: list[ActorSlot] = []
+        life.summary_fields = self.fields
 
     def _say(self, text: str) -> None:
         """A message for the user: above the progress bar, or on stderr with ``--no-progress``
         (what happened to an actor, a shard or the run must not depend on the bar)."""
-        if self.progress.enabled:
-            self.progress.write(text)
-        else:
-            print(text, file=sys.stderr, flush=True)
+        self.life.say(text)
 
     def wall(self) -> float:
-        return self.wall_offset + time.perf_counter() - self.t0
+        return self.life.wall()
 
     # ------------------------------------------------------------------ setup
     def _build(self) -> None:
         import ray
 
+        from apex_pong.agents.build import make_learner
         from apex_pong.apex.actor import apex_actor_class
         from apex_pong.apex.learner import apex_learner_class
         from apex_pong.apex.placement import cpu_plan
@@ -193,16 +190,10 @@ class _Runner:
         self.obs_shape = tuple(int(d) for d in probe.observation_space.shape)
         self.num_actions = int(probe.action_space.n)
         probe.close()
-        if self.resume is None and cfg.init_from:  # fine-tuning: the source's online and target weights
-            import dataclasses
-
-            from apex_pong.run.init_from import fine_tune_state
-            from apex_pong.run.rundir import load_checkpoint
-            from apex_pong.training.sequential import make_learner
-
-            core = make_learner(dataclasses.replace(cfg, device="cpu"), self.obs_shape, self.num_actions)
-            fine_tune_state(core, load_checkpoint(cfg.init_from))
-            self.learner_state = core.state_dict()
+        # A resume's learner state, or a fresh one holding a fine-tuning source's weights.
+        self.learner_state = self.life.learner_state(
+            lambda: make_learner(cfg, self.obs_shape, self.num_actions, device="cpu")
+        )
         node_id = ray.get_runtime_context().get_node_id()
         total_cpus = float(ray.cluster_resources().get("CPU", 1.0))
         n = cfg.num_actors
@@ -277,19 +268,10 @@ class _Runner:
     def _checkpoint(self) -> None:
         if self.learner_state is None:
             return
-        counters = {
-            "env_steps": self.env_steps,
-            "learner_updates": int(self.learner_state["num_updates"]),
-            "wall_time_s": self.wall(),
-            "episodes": self.run_dir.num_episodes,
-            "resumes": self.resumes,
-            "actor_restarts": self.restarts(),
-        }
+        counters: dict[str, Any] = {"actor_restarts": self.restarts()}
         if self.medium_clock is not None:
             counters["medium_next"] = list(self.medium_clock.next)
-        save_checkpoint(
-            self.run_dir.checkpoint_path, checkpoint_payload(self.cfg, self.learner_state, counters)
-        )
+        self.life.checkpoint(self.learner_state, self.env_steps, **counters)
 
     def restarts(self) -> int:
         sup = getattr(self, "supervisor", None)
@@ -326,22 +308,12 @@ class _Runner:
         learner and the actors keep every core busy, and with torch's default of one thread per
         core each small forward waited on a busy sibling thread: five greedy games of the state
         MLP took 24.8 s that way beside two busy cores, 0.75 s on one thread."""
-        from apex_pong.agents import Policy
-        from apex_pong.run.evaluate import evaluate
+        from apex_pong.agents.build import make_policy
 
-        policy = Policy(
-            self.obs_shape,
-            self.num_actions,
-            noisy=self.cfg.algo == "noisy",
-            dueling=self.cfg.dueling,
-            hidden=tuple(self.cfg.hidden),
-            sigma_0=self.cfg.noisy_sigma0,
-        )
+        policy = make_policy(self.cfg, self.obs_shape, self.num_actions)
         policy.set_weights(weights, version)
         with _evaluation_placement(self.cpu_plan["others"] if self.cpu_plan else None):
-            result = evaluate(
-                policy.net, self.cfg.env_kwargs(), self.cfg.eval_episodes, seed=self.cfg.seed + 10_000
-            )
+            result = self.life.evaluate(policy.net)
         result["env_steps"] = env_steps
         result["weights_version"] = version
         return result
@@ -371,10 +343,9 @@ class _Runner:
         except Exception as exc:  # a failed evaluation is reported, the run goes on
             self._say(f"apex-pong: warning: evaluation failed: {first_line(exc)}")
             return
-        reward = self.last_eval["mean_reward"]
-        at = self.last_eval["env_steps"]
-        self.run_log.eval(at, self.wall(), self.last_eval, int(self.last_eval["weights_version"]))
-        self.progress.write(f"eval at {at} env steps: mean reward {reward:+.2f}")
+        self.life.log_eval(
+            self.last_eval, self.last_eval["env_steps"], int(self.last_eval["weights_version"])
+        )
 
     # ------------------------------------------------------------------ chunks
     def _issue(self, slot: ActorSlot, steps: int) -> int:
@@ -383,9 +354,7 @@ class _Runner:
             medium_step = self.medium_clock.chunk_start(slot.actor_id, self.env_steps)
         self._chunks_issued += 1
         slot.chunk = self._chunks_issued  # the chunk's progress rides with its adds (_salvage)
-        return self.supervisor.issue(
-            slot, steps, self.env_steps, medium_step=medium_step, chunk=slot.chunk
-        )
+        return self.supervisor.issue(slot, steps, self.env_steps, medium_step=medium_step, chunk=slot.chunk)
 
     def _salvage(self, slot: ActorSlot) -> int:
         """What a dead actor's chunk left in replay: its last add carried the chunk's progress
@@ -575,8 +544,10 @@ class _Runner:
         self.learner_stats = learner_stats
         self.shard_stats = shard_stats
         self.replay_totals = {
-            key: sum(int(st.get(key, 0)) + (self._shard_base[s].get(key, 0) if key != "size" else 0)
-                     for s, st in enumerate(shard_stats))
+            key: sum(
+                int(st.get(key, 0)) + (self._shard_base[s].get(key, 0) if key != "size" else 0)
+                for s, st in enumerate(shard_stats)
+            )
             for key in ("size", "inserts", "samples")
         }
         m.replay(self.replay_totals["size"], self.replay_totals["inserts"], self.replay_totals["samples"])
@@ -638,25 +609,12 @@ class _Runner:
 
     def run(self) -> dict[str, Any]:
         import ray
-
-        from apex_pong.run.records import EpisodeLog, StopFlag, open_metrics
-        from apex_pong.run.runlog import RunLog
-        from apex_pong.store import open_store
-        from apex_pong.telemetry.progress import Progress
+        from ray.exceptions import RayError
 
         cfg = self.cfg
-        self.metrics = open_metrics(cfg, self.run_dir.path.name, actors=list(range(cfg.num_actors)))
-        self.store = open_store(cfg, self.run_dir.path.name, on_error=self.metrics.store_error)
-        self.run_dir.store = self.store
-        self.progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=self.env_steps)
-        self.run_log = RunLog.for_run(self.run_dir.path, cfg, self.resume)  # metrics/evals.csv, TensorBoard
         self._stats_refs: list[Any] | None = None
         self._learner_seen = {"updates_total": 0, "step_seconds_total": 0.0, "sample_waits_total": 0}
         self._next_poll = 0.0
-        self.learner_stats: dict[str, Any] = {}
-        self.shard_stats: list[dict[str, Any]] = []
-        self.slots: list[ActorSlot] = []
-        self.episode_log = EpisodeLog(self.run_dir, self.metrics, self.progress)
         if cfg.medium_sync == "shared":
             from apex_pong.apex.shared_medium import MediumClock, medium_walk
 
@@ -668,39 +626,42 @@ class _Runner:
                 store=self.store,
                 next_steps=self.medium_next,
             )
-        self.last_eval: dict[str, Any] | None = None
         self._eval_future: concurrent.futures.Future | None = None
         self._eval_pool = evaluation_pool()
-        interrupted = False
+        stopped = False
         keep_checkpoint = False
         # Ctrl-C stops the drive loop through the flag; the flag stays in place until the summary
         # is written, so a Ctrl-C during the run's end (flush, final evaluation, checkpoint) is only
         # recorded and a finished run is not lost in its last seconds (a second one aborts).
         with contextlib.ExitStack() as stack:
             try:
-                self._build()
-                if self.resume is None:
-                    self._fetch_learner_state()
-                    self._checkpoint()  # a usable checkpoint exists from the start
-                ray.get(self.learner.start.remote())
-                flag = stack.enter_context(StopFlag())
-                interrupted = self._drive(flag)
-                self._flush_actors()
-                self._poll(force=True)
-                self._finish_eval(wait=True)
-                ray.get(self.learner.stop.remote(), timeout=120)
-                self._poll(force=True)
-                if not self._fetch_learner_state():
-                    raise RunFailed("the learner did not hand over its final state")
-                self._publish_weights()
-                last = self.last_eval
-                if cfg.eval_episodes and (last is None or last.get("env_steps") != self.env_steps):
-                    self.last_eval = self._evaluate()
-                    if self.last_eval is not None:
-                        self.run_log.eval(self.env_steps, self.wall(), self.last_eval, self.learner_updates)
+                try:
+                    self._build()
+                    if self.life.resume is None:
+                        self._fetch_learner_state()
+                        self._checkpoint()  # a usable checkpoint exists from the start
+                    ray.get(self.learner.start.remote(), timeout=120)
+                    flag = stack.enter_context(StopFlag())
+                    stopped = self._drive(flag)
+                    self._flush_actors()
+                    self._poll(force=True)
+                    self._finish_eval(wait=True)
+                    ray.get(self.learner.stop.remote(), timeout=120)
+                    self._poll(force=True)
+                    if not self._fetch_learner_state():
+                        raise RunFailed("the learner did not hand over its final state")
+                    self._publish_weights()
+                    if self.life.final_eval_due(self.last_eval, self.env_steps):
+                        self.last_eval = self._evaluate()
+                        if self.last_eval is not None:
+                            self.life.log_eval(
+                                self.last_eval, self.env_steps, self.learner_updates, final=True
+                            )
+                except RayError as exc:  # any Ray call of the run's: one line, the run ends
+                    raise RunFailed(f"Ray: {first_line(exc)}") from None
             except RunFailed as exc:
                 self.error = str(exc)
-                interrupted = True
+                stopped = True
                 self._say(f"apex-pong: error: {self.error}")
                 if not self._fetch_learner_state(timeout_s=20):
                     # Keep the last periodic checkpoint as it is: its counters match its weights.
@@ -710,22 +671,12 @@ class _Runner:
                 if self._eval_future is not None:  # an error ended the run: drop it if not started
                     self._eval_future.cancel()
                 self._eval_pool.shutdown(wait=True)
-                self.progress.close()
-                self.run_log.close()
                 self._teardown()
-            self.run_dir.flush()
             if self.medium_clock is not None:
                 self.medium_clock.close()
             if not keep_checkpoint:
                 self._checkpoint()
-            summary = self._summary(self.last_eval, interrupted)
-            self.run_dir.write_summary(summary)
-        self.run_dir.close()
-        if self.store is not None:
-            self.store.finish(summary)
-        self.metrics.await_final_scrape()  # a short run's last figures reach Prometheus
-        self.metrics.close()
-        return summary
+            return self.life.finish(self.fields(), stopped=stopped, error=self.error)
 
     def _flush_actors(self) -> None:
         """The end of the run: every live actor sends what it holds and waits for its adds; the
@@ -755,19 +706,15 @@ class _Runner:
                 with contextlib.suppress(Exception):  # already dead
                     ray.kill(handle, no_restart=True)
 
-    def _summary(self, last_eval: dict[str, Any] | None, interrupted: bool) -> dict[str, Any]:
+    def fields(self) -> dict[str, Any]:
+        """What this trainer puts in the summary (also of a run that failed part way)."""
         cfg = self.cfg
-        return run_summary(
-            cfg,
+        base = self._shard_base
+        return dict(
             env_steps=self.env_steps,
-            start_env_steps=self.start_env_steps,
-            started=self.t0,
             learner_updates=self.learner_updates,
             weights_version=self.weights_version,
-            run=self.run_dir,
-            wall_time_s=self.wall(),
-            last_eval=last_eval,
-            interrupted=interrupted,
+            last_eval=self.last_eval,
             replay_inserts=self.replay_totals["inserts"],
             last_loss=self.last_loss,
             replay_shards=cfg.replay_shards,
@@ -780,9 +727,16 @@ class _Runner:
             learner={
                 k: self.learner_stats.get(k)
                 for k in (
-                    "busy_fraction", "busy_fraction_after_fill", "fill_seconds", "refused_samples",
-                    "noisy_sigma", "updates_total", "step_seconds_total", "wait_seconds_total",
-                    "device", "gpu_ids",
+                    "busy_fraction",
+                    "busy_fraction_after_fill",
+                    "fill_seconds",
+                    "refused_samples",
+                    "noisy_sigma",
+                    "updates_total",
+                    "step_seconds_total",
+                    "wait_seconds_total",
+                    "device",
+                    "gpu_ids",
                 )
             },
             replay_refused_inserts=sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
@@ -790,25 +744,25 @@ class _Runner:
             replay_shard_restarts=self.shard_restarts,
             shards={
                 str(s): {
-                    key: int(st.get(key, 0)) + self._shard_base[s].get(key, 0)
+                    key: int(st.get(key, 0)) + base.get(s, {}).get(key, 0)
                     for key in ("inserts", "samples", "add_errors")
                 }
                 | {"size": int(st.get("size", 0)), "parked": int(st.get("parked", 0))}
                 for s, st in enumerate(self.shard_stats)
             },
             replay_add_errors=sum(
-                int(st.get("add_errors", 0)) + self._shard_base[s]["add_errors"]
+                int(st.get("add_errors", 0)) + base.get(s, {}).get("add_errors", 0)
                 for s, st in enumerate(self.shard_stats)
             ),
             # Counted env steps whose transitions never reached replay: open n-step windows of
             # an actor that died or of the run's end, and the transitions of failed adds.
-            dropped_transitions=self.dropped_transitions + sum(
-                int(st.get("add_error_transitions", 0)) + self._shard_base[s]["add_error_transitions"]
+            dropped_transitions=self.dropped_transitions
+            + sum(
+                int(st.get("add_error_transitions", 0)) + base.get(s, {}).get("add_error_transitions", 0)
                 for s, st in enumerate(self.shard_stats)
             ),
             replay_frames_written=sum(int(st.get("frames_written", 0)) for st in self.shard_stats),
             replay_transitions_dropped=sum(int(st.get("transitions_dropped", 0)) for st in self.shard_stats),
-            error=self.error,
         )
 
 
@@ -823,14 +777,14 @@ def _actor_state(handle: Any) -> str | None:
         return None
 
 
+def train_distributed(life: RunLifecycle, trace_medium: bool = False) -> dict[str, Any]:
+    """Train the opened run ``life`` with ``num_actors`` Ray actors; returns the summary.
 
-
-def train_distributed(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Train with ``cfg.num_actors`` Ray actors until ``cfg.env_steps``; returns the summary.
-
-    The summary is also written to ``summary.json``; ``error`` is None unless a replay shard or
-    the learner failed (the run then ends early with its last usable checkpoint on disk).
+    The summary is also written to ``summary.json``; its ``status`` is ``failed`` (and ``error``
+    says why) when a replay shard, the learner or a Ray call failed: the run then ends early
+    with its last usable checkpoint on disk.
     """
+    cfg = life.cfg
     if cfg.num_actors < 1:
         raise ValueError(f"num_actors={cfg.num_actors!r} is out of range; allowed: an integer >= 1 on Ray")
     started = start_ray(address=cfg.ray_address)  # a joined cluster is checked first
@@ -839,7 +793,7 @@ def train_distributed(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | No
 
         # --device cuda where Ray counts no GPU on the learner's node: a ValueError before any work.
         learner_gpus(cfg.device, learner_node(ray.get_runtime_context().get_node_id())["gpus"])
-        return _Runner(cfg, run, resume).run()
+        return _Runner(life, trace_medium=trace_medium).run()
     finally:
         if started:
             stop_ray()

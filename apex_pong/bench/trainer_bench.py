@@ -44,9 +44,8 @@ def run_apex_pong(
 ) -> dict[str, Any]:
     import torch
 
+    from apex_pong.api import prepare_run, run_training
     from apex_pong.config import TrainConfig
-    from apex_pong.run.rundir import RunDir
-    from apex_pong.training.sequential import train_sequential
 
     threads = torch.get_num_threads()
     algorithm = dict(SB3_ALGORITHM) if same_algorithm_as_sb3 else {}
@@ -75,14 +74,9 @@ def run_apex_pong(
             checkpoint_interval=10**9,
             progress=False,
         ).validate()
-        run = RunDir.create(cfg)
+        run = prepare_run(cfg)
         t0 = time.perf_counter()
-        if num_actors:
-            from apex_pong.apex.runner import train_distributed
-
-            summary = train_distributed(cfg, run)
-        else:
-            summary = train_sequential(cfg, run)
+        summary = run_training(run)
         seconds = time.perf_counter() - t0
     torch.set_num_threads(threads)
     return {

@@ -380,14 +380,14 @@ def execute(spec: RunSpec, log: Callable[[str], None]) -> dict[str, Any]:
     while True:
         if state in ("new", "stale"):
             log(f"{what}: training {spec.env_steps} env steps ({spec.path})")
-            cfg, run, payload = prepare_run(overrides=spec.overrides)
+            run = prepare_run(overrides=spec.overrides)
         else:
             target = max(spec.env_steps, _extended_env_steps(spec))
             log(f"{what}: resuming to {target} env steps ({spec.path})")
-            cfg, run, payload = prepare_run(resume=spec.path, overrides={"env_steps": target})
+            run = prepare_run(resume=spec.path, overrides={"env_steps": target})
         t0 = time.perf_counter()
         try:
-            summary = run_training(cfg, run, payload)
+            summary = run_training(run)
         except NotStarted as exc:  # what the run wrote was undone
             raise ExperimentFailed(f"{what}: {exc}") from None
         if summary.get("error"):
@@ -548,7 +548,7 @@ def evaluate_run(path: Path, preset: str, games: int, seed: int = EVAL_SEED) -> 
     from apex_pong.envs import RefractivePongEnv
     from apex_pong.run.evaluate import evaluate
     from apex_pong.run.rundir import load_checkpoint
-    from apex_pong.training.sequential import make_learner
+    from apex_pong.agents.build import make_learner
 
     payload = load_checkpoint(path)
     cfg = config_from_dict({"device": "cpu"}, config_from_dict(dict(payload["config"])))

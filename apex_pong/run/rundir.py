@@ -44,6 +44,25 @@ def default_run_dir(cfg: TrainConfig) -> Path:
     return Path("runs") / f"{cfg.env_preset}__{algo}__{cfg.seed}__{stamp}"
 
 
+def check_path_names(path: Path, what: str) -> None:
+    """ValueError when a component of ``path`` (or the whole) is longer than its file system
+    allows: the OS would refuse it only once the run had started writing."""
+    probe = next((p for p in (path, *path.parents) if p.exists()), Path("."))
+    try:
+        name_max = os.pathconf(probe if probe.is_dir() else probe.parent, "PC_NAME_MAX")
+        path_max = os.pathconf(probe if probe.is_dir() else probe.parent, "PC_PATH_MAX")
+    except (OSError, ValueError):
+        name_max, path_max = 255, 4096
+    for part in path.parts:
+        if len(os.fsencode(part)) > name_max:
+            raise ValueError(
+                f"{what} {str(path)!r} has a name of {len(os.fsencode(part))} bytes; allowed: at most "
+                f"{name_max} bytes a name on this file system"
+            )
+    if len(os.fsencode(str(path.absolute()))) >= path_max:
+        raise ValueError(f"{what} {str(path)!r} is too long; allowed: under {path_max} bytes in all")
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write `data` to `path` through a temporary file and a rename.
 
@@ -138,18 +157,24 @@ class RunDir:
         self.store: Any = None  # a RedisStore that also gets every episode (``--redis-url``)
         self._made_dirs: list[Path] = []
         self._saved_config: bytes | None = None
+        self._names_at_open: set[str] = set()
         self._checkpoint_mtime: int | None = None
         self._episodes_at_open = 0
         self.records: dict[str, dict[str, Any]] = {}  # config.toml's record tables
 
     @classmethod
     def check_new(cls, cfg: TrainConfig) -> Path:
-        """The folder a new run would use; ValueError if it exists and is not empty (writes nothing)."""
+        """The folder a new run would use; ValueError if it exists and is not empty, or if the
+        file system cannot hold its name (writes nothing). A folder holding only a lock file (a
+        run that died before it wrote anything) counts as empty."""
+        from apex_pong.run.lock import LOCK_NAME
+
         path = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
+        check_path_names(path, "run directory")
         if path.exists() and not path.is_dir():
             raise ValueError(f"run directory {str(path)!r} is a file; allowed: a new or empty folder")
-        if path.is_dir() and any(path.iterdir()):
-            held = sorted(p.name for p in path.iterdir())
+        held = sorted(p.name for p in path.iterdir() if p.name != LOCK_NAME) if path.is_dir() else []
+        if held:
             shown = ", ".join(held[:3]) + (", ..." if len(held) > 3 else "")
             run_files = {"checkpoint.pt", "episodes.csv", "summary.json"}
             what = "already holds a run" if run_files & set(held) else "is not empty"
@@ -160,13 +185,22 @@ class RunDir:
         return path
 
     @classmethod
-    def create(cls, cfg: TrainConfig, records: dict[str, dict[str, Any]] | None = None) -> RunDir:
+    def create(
+        cls,
+        cfg: TrainConfig,
+        records: dict[str, dict[str, Any]] | None = None,
+        made_dirs: list[Path] | None = None,
+    ) -> RunDir:
+        """A new run's folder with its ``config.toml`` and an empty ``episodes.csv``.
+
+        ``made_dirs``: the folders the caller made for it (what :meth:`discard` may remove)."""
         path = cls.check_new(cfg)
         run = cls(path)
         run.records = dict(records or {})
-        missing = [p for p in (path, *path.parents) if not p.exists()]
-        path.mkdir(parents=True, exist_ok=True)
-        run._made_dirs = missing  # what discard() may remove again (innermost first)
+        if made_dirs is None:
+            made_dirs = [p for p in (path, *path.parents) if not p.exists()]
+            path.mkdir(parents=True, exist_ok=True)
+        run._made_dirs = list(made_dirs)  # innermost first
         atomic_write_text(run.config_path, dump_toml(cfg, run.records))
         run._open_episodes(append=False)
         return run
@@ -194,6 +228,7 @@ class RunDir:
         written after the checkpoint ``payload`` are dropped first."""
         if self.config_path.exists():
             self._saved_config = self.config_path.read_bytes()
+        self._names_at_open = {p.name for p in self.path.iterdir()}
         self._checkpoint_mtime = self.checkpoint_path.stat().st_mtime_ns
         counters = payload.get("counters") or {}
         if "episodes" in counters and self.episodes_path.exists():
@@ -217,12 +252,17 @@ class RunDir:
         self.close()
         if not self.holds_no_work():
             return
-        if self._checkpoint_mtime is not None:  # a resume: only config.toml was rewritten
+        if self._checkpoint_mtime is not None:  # a resume: config.toml back, files it made gone
             if self._saved_config is not None:
                 atomic_write_bytes(self.config_path, self._saved_config)
+            for p in self.path.iterdir():
+                if p.name not in self._names_at_open and p.is_file():
+                    p.unlink(missing_ok=True)
             return
-        for p in (self.config_path, self.episodes_path):
-            p.unlink(missing_ok=True)
+        # A new run's folder was empty when its lock was taken: all it holds is this run's.
+        for p in self.path.iterdir() if self.path.is_dir() else ():
+            if p.is_file() or p.is_symlink():
+                p.unlink(missing_ok=True)
         for d in self._made_dirs:
             with contextlib.suppress(OSError):  # not empty: something else lives there
                 d.rmdir()

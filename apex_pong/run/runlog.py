@@ -151,13 +151,22 @@ class RunLog:
         if not resumed:
             self._next = 0  # the first report (env step 0 or a little past it) gets a row
         self._tb: Any = None
-        if tensorboard:
+        # The event file is opened with the first scalar: importing tensorboardX imports torch
+        # (1-2 s), which a distributed run's driver must not pay before Ray starts, and a run
+        # that fails before its first row leaves no event file behind.
+        self._tb_wanted = bool(tensorboard)
+        self._purge_step = int(start_env_steps) + 1 if resumed else None
+
+    def _board(self) -> Any:
+        """The TensorBoard writer, opened on first use (None when off or unavailable)."""
+        if self._tb is None and self._tb_wanted:
+            self._tb_wanted = False
             try:
                 from tensorboardX import SummaryWriter
 
                 self._tb = SummaryWriter(
                     logdir=str(self.path),
-                    purge_step=int(start_env_steps) + 1 if resumed else None,
+                    purge_step=self._purge_step,
                     flush_secs=10,
                     # The writer names its file by the second and the host: a resume within the
                     # same second would otherwise write into (and replace) the first file.
@@ -165,6 +174,7 @@ class RunLog:
                 )
             except Exception as exc:  # the CSVs still hold everything
                 print(f"apex-pong: warning: no TensorBoard events ({exc})", file=sys.stderr)
+        return self._tb
 
     @classmethod
     def for_run(cls, run_dir: str | Path, cfg: Any, resume: dict[str, Any] | None) -> RunLog:
@@ -205,11 +215,12 @@ class RunLog:
         self._last = (int(env_steps), float(wall_time_s), int(learner_updates))
         self._next = (int(env_steps) // self.interval + 1) * self.interval
         self._metrics.write(row)
-        if self._tb is not None:
+        board = self._board()
+        if board is not None:
             for key, tag in TB_TAGS.items():
                 value = row.get(key)
                 if value is not None and math.isfinite(float(value)):
-                    self._tb.add_scalar(tag, float(value), int(env_steps), walltime=None)
+                    board.add_scalar(tag, float(value), int(env_steps), walltime=None)
 
     def eval(self, env_steps: int, wall_time_s: float, result: dict[str, Any], learner_updates: int) -> None:
         """One evaluations row from an ``evaluate`` result (its ``rewards`` give the spread)."""
@@ -227,11 +238,13 @@ class RunLog:
             "max_reward": max(rewards),
         }
         self._evals.write(row)
-        if self._tb is not None:
-            self._tb.add_scalar("eval/mean_reward", row["mean_reward"], int(env_steps))
-            self._tb.add_scalar("eval/std_reward", std, int(env_steps))
+        board = self._board()
+        if board is not None:
+            board.add_scalar("eval/mean_reward", row["mean_reward"], int(env_steps))
+            board.add_scalar("eval/std_reward", std, int(env_steps))
 
     def close(self) -> None:
+        self._tb_wanted = False
         self._metrics.close()
         self._evals.close()
         if self._tb is not None:

@@ -17,24 +17,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from apex_pong.agents import (
-    DQNLearnerCore,
-    Policy,
-    exp_epsilon,
-    flush_denormals,
-    linear_epsilon,
-    resolve_device,
-)
+from apex_pong.agents import DQNLearnerCore, Policy, exp_epsilon, flush_denormals, linear_epsilon
+from apex_pong.agents.build import make_learner
 from apex_pong.config import TrainConfig
 from apex_pong.envs.vector import RefractivePongVectorEnv
 from apex_pong.replay import NStepAdder, make_replay
-from apex_pong.run import records as _records
-from apex_pong.run.evaluate import evaluate
-from apex_pong.run.records import EpisodeLog, StopFlag, checkpoint_payload, run_summary
-from apex_pong.run.rundir import RunDir, save_checkpoint
-from apex_pong.run.runlog import RunLog
-from apex_pong.store import open_store
-from apex_pong.telemetry.progress import Progress
+from apex_pong.run.lifecycle import RunLifecycle
+from apex_pong.run.records import StopFlag
 from apex_pong.training.acting import ActingLoop
 
 
@@ -44,26 +33,6 @@ def learner_threads(cfg: TrainConfig) -> int:
     if cfg.torch_threads:
         return cfg.torch_threads
     return 1 if cfg.obs == "state" else max(1, torch.get_num_threads())
-
-
-def make_learner(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int) -> DQNLearnerCore:
-    return DQNLearnerCore(
-        obs_shape=obs_shape,
-        num_actions=num_actions,
-        noisy=cfg.algo == "noisy",
-        dueling=cfg.dueling,
-        hidden=tuple(cfg.hidden),
-        sigma_0=cfg.noisy_sigma0,
-        lr=cfg.lr,
-        adam_eps=cfg.adam_eps,
-        grad_clip=cfg.grad_clip,
-        target_update_interval=cfg.target_update_interval,
-        double_q=cfg.double_q,
-        device=str(resolve_device(cfg.device)),
-        precision=cfg.precision,
-        compile=cfg.compile_learner,
-        seed=cfg.seed,
-    )
 
 
 def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Policy:
@@ -79,11 +48,6 @@ def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Policy:
 def acting_seed(seed: int) -> int:
     """The sequential trainer's acting seed: an independent stream of the run's ``seed``."""
     return int(np.random.SeedSequence([int(seed), 0xAC7]).generate_state(1)[0])
-
-
-# Re-exported: the exporters bound before a run starts live in run/records.py.
-PREOPENED_METRICS = _records.PREOPENED_METRICS
-open_metrics = _records.open_metrics
 
 
 def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int | None = None, seed: int = 0):
@@ -108,176 +72,133 @@ def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
     return linear_epsilon(env_steps, cfg.epsilon0, cfg.epsilon_floor, cfg.epsilon_decay_steps)
 
 
-def train_sequential(cfg: TrainConfig, run: RunDir, resume: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Train until `cfg.env_steps`; returns the summary also written to summary.json.
+def train_sequential(life: RunLifecycle) -> dict[str, Any]:
+    """Train the opened run ``life`` until ``env_steps``; returns the summary (also in summary.json).
 
     The calling thread keeps torch's thread count and flush-denormal mode set here.
     """
+    cfg = life.cfg
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(learner_threads(cfg))
     flush_denormals()  # this thread trains (Adam's subnormal second moments are slow on x86)
-    env_kwargs = cfg.env_kwargs()
-    venv = RefractivePongVectorEnv(cfg.envs, **env_kwargs)
-    obs_shape = tuple(venv.single_observation_space.shape)
-    num_actions = int(venv.single_action_space.n)
-    learner = make_learner(cfg, obs_shape, num_actions)
-    if resume is None and cfg.init_from:  # fine-tuning: the source's online and target weights
-        from apex_pong.run.init_from import fine_tune_state
-        from apex_pong.run.rundir import load_checkpoint
+    venv = RefractivePongVectorEnv(cfg.envs, **cfg.env_kwargs())
+    try:
+        return _Sequential(life, venv).train()
+    finally:
+        venv.close()
 
-        fine_tune_state(learner, load_checkpoint(cfg.init_from))
-    policy = make_acting_policy(cfg, learner)
-    replay = make_run_replay(cfg, obs_shape, seed=cfg.seed)
-    beta_horizon = max(1, cfg.env_steps)
-    adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
 
-    env_steps = 0
-    wall_offset = 0.0
-    seed_offset = 0
-    if resume is not None:
-        learner.load_state_dict(resume["learner"])
-        env_steps = int(resume["counters"]["env_steps"])
-        wall_offset = float(resume["counters"]["wall_time_s"])
-        seed_offset = int(resume["counters"].get("resumes", 0)) + 1
-    start_env_steps = env_steps
-    counters = {"resumes": seed_offset}
+class _Sequential:
+    """One process plays ``envs`` games and learns from them (the run's files are ``life``'s)."""
 
-    metrics = open_metrics(cfg, run.path.name, actors=[0])
-    store = open_store(cfg, run.path.name, on_error=metrics.store_error)  # None without --redis-url
-    run.store = store
-    progress = Progress(total=cfg.env_steps, enabled=cfg.progress, initial=env_steps)
-    episodes = EpisodeLog(run, metrics, progress)
-    loop = ActingLoop(
-        venv, policy, adder, seed=cfg.seed + 1000 * seed_offset, vector_steps=env_steps // cfg.envs
-    )
-    run_log = RunLog.for_run(run.path, cfg, resume)  # metrics.csv, evals.csv, TensorBoard
-    update_credit = 0.0
-    updates_per_insert = cfg.samples_per_insert / cfg.batch_size
-    last_eval: dict[str, Any] | None = None
-    next_eval = env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
-    next_ckpt = env_steps + cfg.checkpoint_interval
-    stats: dict[str, Any] = {}
-    t0 = time.perf_counter()
-    inserted_total = 0
-    learning = False
+    def __init__(self, life: RunLifecycle, venv: RefractivePongVectorEnv) -> None:
+        cfg = self.cfg = life.cfg
+        self.life = life
+        obs_shape = tuple(venv.single_observation_space.shape)
+        self.learner = learner = make_learner(cfg, obs_shape, int(venv.single_action_space.n))
+        life.load_learner(learner)  # a resume's state, or a fine-tuning source's weights
+        self.replay = make_run_replay(cfg, obs_shape, seed=cfg.seed)
+        adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
+        self.env_steps = life.start_env_steps
+        self.loop = ActingLoop(
+            venv, make_acting_policy(cfg, learner), adder, seed=cfg.seed + 1000 * life.resumes,
+            vector_steps=self.env_steps // cfg.envs,
+        )  # fmt: skip
+        self.stats: dict[str, Any] = {}
+        self.last_eval: dict[str, Any] | None = None
+        self.inserted_total = 0
+        life.summary_fields = self.fields
 
-    def wall() -> float:
-        return wall_offset + time.perf_counter() - t0
+    def fields(self) -> dict[str, Any]:
+        """What this trainer puts in the summary (also of a run that failed part way)."""
+        return {
+            "env_steps": self.env_steps,
+            "learner_updates": self.learner.num_updates,
+            "weights_version": self.learner.num_updates,
+            "last_eval": self.last_eval,
+            "replay_inserts": self.inserted_total,
+            "last_loss": self.stats.get("loss"),
+        }
 
-    def checkpoint() -> None:
-        if store is not None:
-            store.offer_weights(learner.num_updates, learner.get_weights)
-        save_checkpoint(
-            run.checkpoint_path,
-            checkpoint_payload(
-                cfg,
-                learner.state_dict(),
-                {
-                    "env_steps": env_steps,
-                    "learner_updates": learner.num_updates,
-                    "wall_time_s": wall(),
-                    "episodes": run.num_episodes,
-                    **counters,
-                },
-            ),
-        )
+    def checkpoint(self) -> None:
+        life, learner = self.life, self.learner
+        if life.store is not None:
+            life.store.offer_weights(learner.num_updates, learner.get_weights)
+        life.checkpoint(learner.state_dict(), self.env_steps)
 
-    with StopFlag() as flag:
-        while env_steps < cfg.env_steps and not flag.stop:
-            epsilon = epsilon_at(cfg, env_steps)
-            batch = loop.step(epsilon)
-            env_steps += cfg.envs
-            inserted = 0
-            if batch is not None:
-                inserted = replay.add(batch)
-                inserted_total += inserted
-            metrics.actor_steps(0, cfg.envs)
-            if loop.finished:
-                ended = loop.take_finished()
-                base = env_steps - loop.env_steps  # the loop counts from this process's start
-                episodes.log(
-                    0,
-                    ended,
-                    [base + ep.env_steps for ep in ended],
-                    learner.num_updates,
-                    [wall_offset + ep.time - t0 for ep in ended],
-                )
-            if not learning:
-                learning = len(replay) >= max(cfg.learning_starts, cfg.batch_size)
-            if learning:
-                update_credit += inserted * updates_per_insert
-                replay.set_beta_progress(env_steps / beta_horizon)
-                while update_credit >= 1.0:
-                    update_credit -= 1.0
-                    t_s = time.perf_counter()
-                    sample = replay.sample(cfg.batch_size)
-                    t_u = time.perf_counter()
-                    stats = learner.update(sample)
-                    replay.update_priorities(sample["indices"], stats["priorities"])
-                    t_e = time.perf_counter()
-                    metrics.learner_update(stats["loss"], stats["q_mean"], t_e - t_u, stats["grad_norm"])
-                    metrics.replay_sample_seconds(t_u - t_s)
-            if env_steps % 1000 < cfg.envs:
-                metrics.actor_epsilon(0, epsilon)
-                metrics.replay(len(replay), replay.inserts, replay.samples)
-                metrics.weights(learner.weights_version)
-                if cfg.algo == "noisy":
-                    metrics.noisy_sigma(learner.noisy_sigma_mean())
-                progress.update(env_steps, learner.num_updates, run.avg_reward_10)
-            if run_log.due(env_steps):
-                run_log.metrics(
-                    env_steps, wall(), learner.num_updates, loss=stats.get("loss"),
-                    q_mean=stats.get("q_mean"), grad_norm=stats.get("grad_norm"),
-                    noisy_sigma=learner.noisy_sigma_mean(), epsilon=epsilon, replay_size=len(replay),
-                )  # fmt: skip
-            if env_steps >= next_eval:
-                next_eval += cfg.eval_interval
-                last_eval = evaluate(
-                    learner.online,
-                    env_kwargs,
-                    cfg.eval_episodes,
-                    seed=cfg.seed + 10_000,
-                    device=learner.device,
-                )
-                last_eval["env_steps"] = env_steps
-                run_log.eval(env_steps, wall(), last_eval, learner.num_updates)
-                progress.write(f"eval at {env_steps} env steps: mean reward {last_eval['mean_reward']:+.2f}")
-            if env_steps >= next_ckpt:
-                next_ckpt += cfg.checkpoint_interval
-                run.flush()
-                checkpoint()
+    def evaluate(self) -> dict[str, Any]:
+        return self.life.evaluate(self.learner.online, device=self.learner.device)
 
-        # The run's end (final evaluation, checkpoint, summary) is inside the flag too: a Ctrl-C
-        # now is only recorded, so a finished run is not lost in its last seconds; a second aborts.
-        progress.close()
-        interrupted = env_steps < cfg.env_steps
-        if cfg.eval_episodes and (last_eval is None or last_eval.get("env_steps") != env_steps):
-            last_eval = evaluate(
-                learner.online, env_kwargs, cfg.eval_episodes, seed=cfg.seed + 10_000, device=learner.device
-            )
-            run_log.eval(env_steps, wall(), last_eval, learner.num_updates)
-        run_log.close()
-        run.flush()
-        checkpoint()
-        summary = run_summary(
-            cfg,
-            env_steps=env_steps,
-            start_env_steps=start_env_steps,
-            started=t0,
-            learner_updates=learner.num_updates,
-            weights_version=learner.num_updates,
-            run=run,
-            wall_time_s=wall(),
-            last_eval=last_eval,
-            interrupted=interrupted,
-            replay_inserts=inserted_total,
-            last_loss=stats.get("loss"),
-        )
-        run.write_summary(summary)
-    run.close()
-    if store is not None:
-        store.finish(summary)
-    metrics.await_final_scrape()
-    metrics.close()
-    venv.close()
-    return summary
+    def train(self) -> dict[str, Any]:
+        cfg, life, learner, replay, loop = self.cfg, self.life, self.learner, self.replay, self.loop
+        metrics = life.metrics
+        beta_horizon = max(1, cfg.env_steps)
+        update_credit = 0.0
+        updates_per_insert = cfg.samples_per_insert / cfg.batch_size
+        next_eval = self.env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
+        next_ckpt = self.env_steps + cfg.checkpoint_interval
+        learning = False
+        epsilon = epsilon_at(cfg, self.env_steps)
+        with StopFlag() as flag:
+            while self.env_steps < cfg.env_steps and not flag.stop:
+                epsilon = epsilon_at(cfg, self.env_steps)
+                batch = loop.step(epsilon)
+                self.env_steps += cfg.envs
+                env_steps = self.env_steps
+                inserted = 0
+                if batch is not None:
+                    inserted = replay.add(batch)
+                    self.inserted_total += inserted
+                metrics.actor_steps(0, cfg.envs)
+                if loop.finished:
+                    ended = loop.take_finished()
+                    base = env_steps - loop.env_steps  # the loop counts from this process's start
+                    life.episodes.log(
+                        0, ended, [base + ep.env_steps for ep in ended], learner.num_updates,
+                        [life.wall_offset + ep.time - life.t0 for ep in ended],
+                    )  # fmt: skip
+                if not learning:
+                    learning = len(replay) >= max(cfg.learning_starts, cfg.batch_size)
+                if learning:
+                    update_credit += inserted * updates_per_insert
+                    replay.set_beta_progress(env_steps / beta_horizon)
+                    while update_credit >= 1.0 and not flag.stop:
+                        update_credit -= 1.0
+                        t_s = time.perf_counter()
+                        sample = replay.sample(cfg.batch_size)
+                        t_u = time.perf_counter()
+                        self.stats = stats = learner.update(sample)
+                        replay.update_priorities(sample["indices"], stats["priorities"])
+                        t_e = time.perf_counter()
+                        metrics.learner_update(stats["loss"], stats["q_mean"], t_e - t_u, stats["grad_norm"])
+                        metrics.replay_sample_seconds(t_u - t_s)
+                if env_steps % 1000 < cfg.envs:
+                    metrics.actor_epsilon(0, epsilon)
+                    metrics.replay(len(replay), replay.inserts, replay.samples)
+                    metrics.weights(learner.weights_version)
+                    if cfg.algo == "noisy":
+                        metrics.noisy_sigma(learner.noisy_sigma_mean())
+                    life.progress.update(env_steps, learner.num_updates, life.dir.avg_reward_10)
+                if life.run_log.due(env_steps):
+                    life.run_log.metrics(
+                        env_steps, life.wall(), learner.num_updates, loss=self.stats.get("loss"),
+                        q_mean=self.stats.get("q_mean"), grad_norm=self.stats.get("grad_norm"),
+                        noisy_sigma=learner.noisy_sigma_mean(), epsilon=epsilon, replay_size=len(replay),
+                    )  # fmt: skip
+                if env_steps >= next_eval:
+                    next_eval += cfg.eval_interval
+                    self.last_eval = self.evaluate()
+                    life.log_eval(self.last_eval, env_steps, learner.num_updates)
+                if env_steps >= next_ckpt:
+                    next_ckpt += cfg.checkpoint_interval
+                    self.checkpoint()
+
+            # The run's end (final evaluation, checkpoint, summary) is inside the flag too: a
+            # Ctrl-C now is only recorded, so a finished run is not lost in its last seconds; a
+            # second one aborts.
+            stopped = flag.stop
+            if life.final_eval_due(self.last_eval, self.env_steps):
+                self.last_eval = self.evaluate()
+                life.log_eval(self.last_eval, self.env_steps, learner.num_updates, final=True)
+            self.checkpoint()
+            return life.finish(self.fields(), stopped=stopped)

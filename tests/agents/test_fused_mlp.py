@@ -286,8 +286,7 @@ import numpy as np
 import torch
 from apex_pong.agents import DQNLearnerCore
 from apex_pong.config import TrainConfig
-from apex_pong.run.rundir import RunDir
-from apex_pong.training.sequential import train_sequential
+from apex_pong.api import prepare_run, run_training
 
 rng = np.random.default_rng(0)
 def batch(n=32):
@@ -305,7 +304,7 @@ for noisy in (False, True):
 with tempfile.TemporaryDirectory() as tmp:
     cfg = TrainConfig(obs="state", env_steps=800, learning_starts=400, metrics_port=0, eval_episodes=1,
                       checkpoint_interval=400, progress=False, run_dir=tmp + "/run").validate()
-    assert train_sequential(cfg, RunDir.create(cfg))["learner_updates"] > 0
+    assert run_training(prepare_run(cfg))["learner_updates"] > 0
 print("torch._dynamo" in sys.modules)
 """
 

@@ -13,9 +13,9 @@ import types
 import numpy as np
 import pytest
 
+from apex_pong.agents.build import make_learner
 from apex_pong.apex.learner import LearnerLoop
 from apex_pong.apex.replay_actor import ReplayShard
-from apex_pong.training.sequential import make_learner
 from tests.apex.conftest import LocalLearnerTransport, WeightServer
 
 

@@ -230,7 +230,11 @@ def _eval_runner(cpu_plan):
     from apex_pong.apex.runner import _Runner
 
     runner = object.__new__(_Runner)  # no Ray: only what _play_eval reads
+    from apex_pong.run.lifecycle import RunLifecycle
+    from apex_pong.run.plan import RunPlan
+
     runner.cfg = TrainConfig(eval_episodes=1, max_episode_steps=50)
+    runner.life = RunLifecycle(RunPlan(runner.cfg, path="unused"))
     runner.obs_shape = (6,)
     runner.num_actions = 3
     runner.cpu_plan = cpu_plan

@@ -415,17 +415,16 @@ def test_the_metrics_port_is_held_from_the_checks_to_the_run(tmp_path, monkeypat
     """The exporter is bound while the run is prepared (before anything is written) and the
     trainer takes that very exporter over: nothing can take the port in between."""
     from apex_pong.api import prepare_run
-    from apex_pong.training import sequential
 
     with socket.socket() as s:  # a port that was free a moment ago
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg, run, _ = prepare_run(overrides={"run_dir": str(tmp_path / "r"), "metrics_port": port})
+    run = prepare_run(overrides={"run_dir": str(tmp_path / "r"), "metrics_port": port})
     try:
         with socket.socket() as other, pytest.raises(OSError):
             other.bind(("127.0.0.1", port))  # already held by this run
-        taken = sequential.open_metrics(cfg, run.path.name, actors=[0])
-        assert taken.port == port
-        taken.close()
+        assert run.metrics.port == port  # the trainer exports through this very exporter
     finally:
         run.close()
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", port))  # released with the run

@@ -12,12 +12,12 @@ import json
 
 import pytest
 
+from apex_pong.agents.build import make_learner
 from apex_pong.cli import main
 from apex_pong.config import TrainConfig
 from apex_pong.envs import RefractivePongEnv
 from apex_pong.run.records import checkpoint_payload
 from apex_pong.run.rundir import save_checkpoint
-from apex_pong.training.sequential import make_learner
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from apex_pong.cli import main
 
 
 def test_train_keeps_stdout_for_its_json(tmp_path, capfd, monkeypatch):
-    def noisy_run(cfg, run, payload=None):
+    def noisy_run(run):
         print("a Ray-style warning on sys.stdout")
         subprocess.run([sys.executable, "-c", "print('a child process on fd 1')"], check=True)
         return {"env_steps": 1, "error": None, "run_dir": str(run.path)}

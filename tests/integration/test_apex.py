@@ -25,7 +25,8 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from apex_pong.apex.runner import actor_name, start_ray, train_distributed  # noqa: E402
+from apex_pong.apex.runner import actor_name, start_ray  # noqa: E402
+from apex_pong.api import prepare_run, run_training  # noqa: E402
 from apex_pong.config import TrainConfig  # noqa: E402
 from apex_pong.run.rundir import RunDir, load_checkpoint, read_episodes  # noqa: E402
 
@@ -78,8 +79,8 @@ def two_actor_run(ray_runtime, tmp_path_factory):
     """One short distributed run shared by the checks below: (cfg, run dir, summary)."""
     tmp = tmp_path_factory.mktemp("apex2")
     cfg = _cfg(tmp)
-    run = RunDir.create(cfg)
-    summary = train_distributed(cfg, run)
+    run = prepare_run(cfg)
+    summary = run_training(run)
     return cfg, Path(cfg.run_dir), summary
 
 
@@ -111,9 +112,9 @@ def test_cuda_where_ray_counts_no_gpu_fails_before_any_work(ray_runtime, tmp_pat
     """The driver may see a GPU that the learner's Ray node does not offer (a Ray started with
     no GPUs): --device cuda is then a ValueError naming the value, before any actor starts."""
     cfg = _cfg(tmp_path, device="cuda")
-    run = RunDir.create(cfg)
+    run = prepare_run(cfg)
     with pytest.raises(ValueError, match=r"device='cuda' is invalid.*no GPU.*allowed: auto, cpu"):
-        train_distributed(cfg, run)
+        run_training(run)
     mine = f"apex-pong/{run.path.name}/"
     assert not [name for name in ray.util.list_named_actors() if name.startswith(mine)]  # none started
 
@@ -270,9 +271,10 @@ def test_shared_medium_every_game_of_every_actor_plays_medium_csv(ray_runtime, t
         tmp_path, env_preset="changing", medium_sync="shared", medium_sigma=0.05, env_steps=12_000,
         algo="noisy",
     )  # fmt: skip
-    run = RunDir.create(cfg)
-    runner = _Runner(cfg, run, None, trace_medium=True)
-    summary = runner.run()
+    run = prepare_run(cfg)
+    with run:
+        runner = _Runner(run, trace_medium=True)
+        summary = runner.run()
     assert summary["error"] is None and summary["env_steps"] == cfg.env_steps
     medium = read_medium(Path(cfg.run_dir))
     assert sorted(medium) == list(range(len(medium)))  # every step, in order, from 0
@@ -305,10 +307,9 @@ def test_distributed_init_from_starts_from_the_sources_weights(two_actor_run, tm
         tmp_path, init_from=str(source_dir), env_preset="half-speed", env_steps=4000,
         learning_starts=20_000,
     )  # fmt: skip
-    from apex_pong.api import prepare_run
-
-    tuned_cfg, run, _ = prepare_run(tuned_cfg)
-    summary = train_distributed(tuned_cfg, run)
+    run = prepare_run(tuned_cfg)
+    tuned_cfg = run.cfg
+    summary = run_training(run)
     assert summary["error"] is None and summary["learner_updates"] == 0
     mine = load_checkpoint(Path(tuned_cfg.run_dir))["learner"]
     theirs = load_checkpoint(source_dir)["learner"]
@@ -433,7 +434,7 @@ def test_priorities_change_sampling(ray_runtime):
 def test_periodic_evaluations_run_beside_the_actors(ray_runtime, tmp_path, capfd):
     """Evaluations due during the run are played in a background thread and reported."""
     cfg = _cfg(tmp_path, env_steps=12_000, eval_interval=3_000, eval_episodes=1, progress=True)
-    summary = train_distributed(cfg, RunDir.create(cfg))
+    summary = run_training(prepare_run(cfg))
     err = capfd.readouterr().err
     assert summary["error"] is None and summary["env_steps"] == cfg.env_steps
     periodic = re.findall(r"eval at (\d+) env steps: mean reward ([+-][\d.]+)", err)
@@ -445,9 +446,9 @@ def test_periodic_evaluations_run_beside_the_actors(ray_runtime, tmp_path, capfd
 
 def test_killed_actor_is_restarted_and_the_run_finishes(ray_runtime, tmp_path):
     cfg = _cfg(tmp_path, env_steps=40_000, samples_per_insert=0.0)
-    run = RunDir.create(cfg)
+    run = prepare_run(cfg)
     result: dict = {}
-    thread = threading.Thread(target=lambda: result.update(train_distributed(cfg, run)), daemon=True)
+    thread = threading.Thread(target=lambda: result.update(run_training(run)), daemon=True)
     thread.start()
     name = actor_name(run.path.name, 1)
     deadline = time.time() + 120
@@ -475,9 +476,7 @@ def test_resume_continues_the_run(two_actor_run, tmp_path):
     cfg, path, summary = two_actor_run
     copy = tmp_path / "resumed"
     shutil.copytree(path, copy)
-    run, _, payload = RunDir.open_for_resume(copy)
-    longer = dataclasses.replace(cfg, run_dir=str(copy), env_steps=cfg.env_steps + 8000).validate()
-    resumed = train_distributed(longer, run, resume=payload)
+    resumed = run_training(prepare_run(resume=copy, overrides={"env_steps": cfg.env_steps + 8000}))
     assert resumed["error"] is None and resumed["env_steps"] == cfg.env_steps + 8000
     assert resumed["learner_updates"] > summary["learner_updates"]
     rows = read_episodes(copy)
@@ -504,8 +503,8 @@ def test_ctrl_c_during_the_final_evaluation_still_writes_checkpoint_and_summary(
 
     monkeypatch.setattr(runner_module._Runner, "_evaluate", evaluate_then_ctrl_c)
     cfg = _cfg(tmp_path, env_steps=6000, eval_episodes=1)
-    run = RunDir.create(cfg)
-    summary = train_distributed(cfg, run)
+    run = prepare_run(cfg)
+    summary = run_training(run)
     assert calls == [1]
     on_disk = json.loads((run.path / "summary.json").read_text())
     assert on_disk["env_steps"] == cfg.env_steps and not on_disk["interrupted"] and on_disk["error"] is None
@@ -516,9 +515,9 @@ def test_ctrl_c_during_the_final_evaluation_still_writes_checkpoint_and_summary(
 
 def _run_and_kill(cfg: TrainConfig, victim: str) -> tuple[dict, RunDir]:
     """Run in a thread; once episodes arrive, kill the run's learner or replay shard 0."""
-    run = RunDir.create(cfg)
+    run = prepare_run(cfg)
     result: dict = {}
-    thread = threading.Thread(target=lambda: result.update(train_distributed(cfg, run)), daemon=True)
+    thread = threading.Thread(target=lambda: result.update(run_training(run)), daemon=True)
     thread.start()
     deadline = time.time() + 120
     while time.time() < deadline and len(_episodes(run.path)) < 2:
@@ -560,9 +559,9 @@ def test_runner_exports_actor_learner_and_replay_metrics(ray_runtime, tmp_path):
 
     port = _closed_port()
     cfg = _cfg(tmp_path, env_steps=400_000, metrics_port=port)
-    run = RunDir.create(cfg)
+    run = prepare_run(cfg)
     result: dict = {}
-    thread = threading.Thread(target=lambda: result.update(train_distributed(cfg, run)), daemon=True)
+    thread = threading.Thread(target=lambda: result.update(run_training(run)), daemon=True)
     thread.start()
     wanted = [
         ("apex_actor_env_steps_total", "0"),
@@ -744,8 +743,8 @@ def test_distributed_noisy_net_beats_the_scripted_opponent(ray_runtime, tmp_path
         _cfg(tmp_path),
         **LEARNING_SETTINGS,
     ).validate()
-    run = RunDir.create(cfg)
-    summary = train_distributed(cfg, run)
+    run = prepare_run(cfg)
+    summary = run_training(run)
     assert summary["error"] is None and summary["env_steps"] == cfg.env_steps
     assert summary["eval"]["mean_reward"] > 0, summary
 
@@ -843,8 +842,8 @@ def test_distributed_run_keeps_weights_and_episodes_in_redis(ray_runtime, tmp_pa
     from apex_pong.store import RedisStore
 
     cfg = _cfg(tmp_path, env_steps=12_000, redis_url=redis_url)
-    run = RunDir.create(cfg)
-    summary = train_distributed(cfg, run)
+    run = prepare_run(cfg)
+    summary = run_training(run)
     assert summary["error"] is None
     store = RedisStore(redis_url, run.path.name)
     streamed = [row for _, row in store.episodes()]
@@ -891,8 +890,8 @@ def test_shared_medium_is_published_to_redis(ray_runtime, tmp_path, redis_url):
         tmp_path, env_steps=8_000, redis_url=redis_url, env_preset="changing", medium_sync="shared",
         medium_sigma=0.05,
     )  # fmt: skip
-    run = RunDir.create(cfg)
-    summary = train_distributed(cfg, run)
+    run = prepare_run(cfg)
+    summary = run_training(run)
     assert summary["error"] is None
     store = RedisStore(redis_url, run.path.name)
     medium = store.medium()

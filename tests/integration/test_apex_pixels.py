@@ -12,9 +12,9 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from apex_pong.apex.runner import start_ray, train_distributed  # noqa: E402
+from apex_pong.apex.runner import start_ray  # noqa: E402
+from apex_pong.api import prepare_run, run_training  # noqa: E402
 from apex_pong.config import TrainConfig  # noqa: E402
-from apex_pong.run.rundir import RunDir  # noqa: E402
 
 pytestmark = pytest.mark.integration
 
@@ -51,7 +51,7 @@ def test_two_actor_pixel_run_learns_from_frame_batches(ray_runtime, tmp_path: Pa
         run_dir=str(tmp_path / "run"),
         seed=3,
     ).validate()
-    summary = train_distributed(cfg, RunDir.create(cfg))
+    summary = run_training(prepare_run(cfg))
     assert summary["error"] is None and not summary["interrupted"]
     assert summary["env_steps"] >= 2000
     assert summary["learner_updates"] > 10

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from apex_pong.api import prepare_run, run_training
 from apex_pong.config import TrainConfig
-from apex_pong.run.rundir import RunDir, read_episodes
+from apex_pong.run.rundir import read_episodes
 from apex_pong.store import RedisStore
-from apex_pong.training.sequential import train_sequential
 
 pytestmark = pytest.mark.integration
 
@@ -91,8 +91,8 @@ def test_sequential_run_keeps_weights_and_episodes_in_redis(redis_url: str, tmp_
         checkpoint_interval=4_000,
         metrics_port=0, progress=False, run_dir=str(tmp_path / "run"), redis_url=redis_url,
     ).validate()
-    run = RunDir.create(cfg)
-    summary = train_sequential(cfg, run)
+    run = prepare_run(cfg)
+    summary = run_training(run)
     store = RedisStore(redis_url, run.path.name)
     version, weights = store.latest_weights()
     assert version == summary["learner_updates"] > 0  # the final checkpoint's weights

@@ -15,12 +15,13 @@ import math
 import numpy as np
 import pytest
 
+from apex_pong.agents.build import make_learner
 from apex_pong.agents.exploration import exp_epsilon, linear_epsilon
 from apex_pong.apex.actor import actor_epsilons
 from apex_pong.apex.replay_actor import ReplayShard, make_shard_limiter
 from apex_pong.config import TrainConfig
 from apex_pong.replay.nstep import NStepAdder
-from apex_pong.training.sequential import epsilon_at, make_learner, make_run_replay
+from apex_pong.training.sequential import epsilon_at, make_run_replay
 
 BASE = dict(obs="state", hidden=[8], envs=2, batch_size=4, learning_starts=4, replay_capacity=64)
 

@@ -36,8 +36,7 @@ def tiny(tmp_path, name="run", **kw) -> TrainConfig:
 
 
 def train(cfg: TrainConfig) -> dict:
-    cfg, run, payload = prepare_run(cfg)
-    return run_training(cfg, run, payload)
+    return run_training(prepare_run(cfg))
 
 
 # ---------------------------------------------------------------- 0b: one replay ratio
@@ -70,7 +69,8 @@ def test_old_sequential_config_with_train_freq_keeps_its_ratio():
 def test_sequential_acting_noise_is_not_the_learners_noise():
     import torch
 
-    from apex_pong.training.sequential import make_acting_policy, make_learner
+    from apex_pong.agents.build import make_learner
+    from apex_pong.training.sequential import make_acting_policy
 
     cfg = TrainConfig(algo="noisy", obs="state", hidden=[16], seed=3)
     learner = make_learner(cfg, (6,), 3)
@@ -136,8 +136,7 @@ def test_init_from_starts_from_the_sources_online_and_target_weights(tmp_path):
     }  # fmt: skip
     assert tuned["init_from"] == checkpoint
     # Resuming the fine-tuned run continues from its own checkpoint and keeps the record.
-    cfg2, run, payload = prepare_run(resume=tmp_path / "tuned", overrides={"env_steps": 800})
-    run_training(cfg2, run, payload)
+    run_training(prepare_run(resume=tmp_path / "tuned", overrides={"env_steps": 800}))
     again = tomllib.loads((tmp_path / "tuned" / "config.toml").read_text())
     assert again["init_from_source"] == recorded["init_from_source"]
 
@@ -177,9 +176,9 @@ def test_ctrl_c_during_the_final_evaluation_still_writes_checkpoint_and_summary(
     import os
     import signal
 
-    from apex_pong.training import sequential
+    from apex_pong.run import evaluate as evaluate_mod
 
-    real = sequential.evaluate
+    real = evaluate_mod.evaluate
     calls = []
 
     def evaluate_then_ctrl_c(*args, **kwargs):
@@ -188,7 +187,7 @@ def test_ctrl_c_during_the_final_evaluation_still_writes_checkpoint_and_summary(
         os.kill(os.getpid(), signal.SIGINT)
         return result
 
-    monkeypatch.setattr(sequential, "evaluate", evaluate_then_ctrl_c)
+    monkeypatch.setattr(evaluate_mod, "evaluate", evaluate_then_ctrl_c)
     cfg = tiny(tmp_path, env_steps=800, eval_episodes=1, eval_interval=0)
     summary = train(cfg)
     assert calls == [1]
