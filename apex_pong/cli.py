@@ -165,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--video-max-frames", type=int, default=0, metavar="N",
         help="stop the video after N frames (default: 0, the whole game)",
     )  # fmt: skip
+    ev.add_argument("--force", action="store_true", help="replace the --video FILE if it exists")
 
     from apex_pong import export_cli
 
@@ -248,11 +249,12 @@ def stdout_to_stderr():
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from apex_pong.config import config_from_dict
-    from apex_pong.run.evaluate import evaluate, record_video
-    from apex_pong.run.rundir import load_checkpoint
     from apex_pong.agents import resolve_device
     from apex_pong.agents.build import make_learner
+    from apex_pong.config import config_from_dict
+    from apex_pong.run.evaluate import evaluate, record_video
+    from apex_pong.run.outputs import atomic_output, check_writable_output
+    from apex_pong.run.rundir import load_checkpoint
 
     if args.episodes < 1:
         raise CliError(f"--episodes={args.episodes} is out of range; allowed: an integer >= 1")
@@ -266,6 +268,8 @@ def _eval(args: argparse.Namespace) -> int:
     if args.refraction_speed is not None:
         overrides["refraction_speed"] = args.refraction_speed
     try:
+        if args.video:  # before any game is played: an existing video is kept without --force
+            check_writable_output(args.video, args.force, "--video")
         payload = load_checkpoint(args.checkpoint)
         saved = config_from_dict(dict(payload["config"]))
         # Evaluation is one process playing on one env: how the run was distributed (its shared
@@ -301,11 +305,16 @@ def _eval(args: argparse.Namespace) -> int:
         ) from None
     result = evaluate(learner.online, cfg.env_kwargs(), args.episodes, seed=args.seed, device=device)
     result.update({"checkpoint": str(args.checkpoint), "env_preset": cfg.env_preset, "algo": cfg.algo})
-    if args.video:
-        result["video"] = record_video(
-            learner.online, cfg.env_kwargs(), args.video, seed=args.seed, device=device,
-            max_frames=args.video_max_frames,
-        )  # fmt: skip
+    if args.video:  # written to a temporary file beside it, renamed once whole
+        try:
+            with atomic_output(args.video, args.force, "--video") as partial:
+                video = record_video(
+                    learner.online, cfg.env_kwargs(), partial, seed=args.seed, device=device,
+                    max_frames=args.video_max_frames,
+                )  # fmt: skip
+        except ValueError as exc:  # the file appeared while the game was recorded
+            raise CliError(str(exc)) from None
+        result["video"] = {**video, "video": str(args.video)}
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:

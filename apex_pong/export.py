@@ -5,7 +5,7 @@ layers on their mean weights) followed by the argmax: input ``obs`` (a batch, an
 ``action`` (int64, ``[batch]``) and ``q_values`` (float32, ``[batch, 3]``). Beside ``FILE`` goes
 ``FILE.json``: the observation contract (obs type, shape, dtype, scaling, frame stack, action
 meanings, the agent's paddle) and the export's provenance. Both files are written to temporary
-files and renamed; an existing ``FILE`` needs ``--force``.
+files and renamed; an existing ``FILE`` or ``FILE.json`` needs ``--force``.
 
 ONNX goes through ``torch.onnx.export(..., dynamo=True)`` (needs the ``onnx`` and ``onnxscript``
 packages: ``pip install "apex-pong[export]"``); run it with onnxruntime. TorchScript is a
@@ -17,8 +17,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -26,6 +24,7 @@ from typing import Any
 import torch
 
 from apex_pong.export_cli import EXAMPLES, FORMATS
+from apex_pong.run.outputs import atomic_output, check_writable_output
 
 __all__ = ["EXAMPLES", "FORMATS", "GreedyModule", "export_policy", "export_policy_module"]
 
@@ -94,20 +93,15 @@ def _write_torchscript(module: GreedyModule, example: torch.Tensor, path: Path) 
     traced.save(str(path))
 
 
-def export_policy_module(module: GreedyModule, policy: Any, out: Path, fmt: str) -> None:
+def export_policy_module(module: GreedyModule, policy: Any, out: Path, fmt: str, force: bool = True) -> None:
     """Write ``module`` (a :class:`GreedyModule` of ``policy``'s network) as ``fmt`` to ``out``
-    through a temporary file and a rename."""
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with torch.no_grad():
-            if fmt == "onnx":
-                _write_onnx(module, _example(policy), Path(tmp))
-            else:
-                _write_torchscript(module, _example(policy), Path(tmp))
-        os.replace(tmp, out)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    through a temporary file and a rename (``force=False``: a file that appeared at ``out``
+    meanwhile is kept, ValueError)."""
+    with atomic_output(out, force, "--out") as tmp, torch.no_grad():
+        if fmt == "onnx":
+            _write_onnx(module, _example(policy), tmp)
+        else:
+            _write_torchscript(module, _example(policy), tmp)
 
 
 def export_policy(
@@ -120,7 +114,6 @@ def export_policy(
     """
     from apex_pong import __version__
     from apex_pong.inference import load_policy
-    from apex_pong.run.rundir import atomic_write_text
 
     if fmt not in FORMATS:
         raise ValueError(f"format={fmt!r} is not allowed; allowed: {', '.join(FORMATS)}")
@@ -128,10 +121,9 @@ def export_policy(
     contract_path = out.with_name(out.name + ".json")
     if not out.parent.is_dir():
         raise ValueError(f"--out={str(out)!r}: folder {str(out.parent)!r} does not exist")
-    if out.is_dir():
-        raise ValueError(f"--out={str(out)!r} is a folder; allowed: a file name")
-    if out.exists() and not force:
-        raise ValueError(f"--out={str(out)!r} already exists; pass --force to replace it")
+    # Both files, before the checkpoint is read: an existing one is kept without --force.
+    check_writable_output(out, force, "--out")
+    check_writable_output(contract_path, force, "--out", what="its contract")
     policy = load_policy(checkpoint, device="cpu")
     module = GreedyModule(policy.network).eval()
     module.requires_grad_(False)  # an inference graph: outputs need no autograd history
@@ -143,6 +135,7 @@ def export_policy(
         "apex_pong_version": __version__,
         "torch_version": torch.__version__,
     }
-    export_policy_module(module, policy, out, fmt)
-    atomic_write_text(contract_path, json.dumps(contract, indent=2, sort_keys=True) + "\n")
+    export_policy_module(module, policy, out, fmt, force=force)
+    with atomic_output(contract_path, force, "--out") as tmp:
+        tmp.write_text(json.dumps(contract, indent=2, sort_keys=True) + "\n")
     return contract

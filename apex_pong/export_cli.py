@@ -37,7 +37,7 @@ def add_parser(subparsers: Any, formatter_class: Any = None) -> argparse.Argumen
     parser.add_argument(
         "--out", required=True, metavar="FILE", help="the file to write (FILE.json beside it)"
     )
-    parser.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    parser.add_argument("--force", action="store_true", help="replace FILE and FILE.json if they exist")
     parser.add_argument("--json", action="store_true", help="print the contract as JSON")
     return parser
 

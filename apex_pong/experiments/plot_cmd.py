@@ -22,6 +22,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE.png", help="the PNG to write")
     p.add_argument("--window", type=int, default=10, metavar="N", help="moving-average episodes (default 10)")
     p.add_argument("--title", default=None, help="figure title (default: the runs' media)")
+    p.add_argument("--force", action="store_true", help="replace FILE.png if it exists")
     p.set_defaults(run_command=run)
     return p
 
@@ -35,19 +36,21 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--window={args.window} is out of range; allowed: an integer >= 1")
         if not str(args.out).lower().endswith(".png"):
             raise ValueError(f"--out={args.out!r} has an unsupported suffix; allowed: .png")
-        from pathlib import Path
+        from apex_pong.run.outputs import check_writable_output
 
-        out = Path(args.out)
-        if out.is_dir():
-            raise ValueError(f"--out={args.out!r} is a folder; allowed: a file name")
-        above = next((p for p in out.parents if p.exists()), None)  # missing folders are made
-        if above is not None and not above.is_dir():
-            raise ValueError(f"--out={args.out!r}: {str(above)!r} is a file, not a folder")
+        # Before the runs are read: an existing figure is kept without --force (missing folders
+        # above it are made).
+        out = check_writable_output(args.out, args.force, "--out")
         groups = plots.groups_from_run_dirs(args.run_dirs)
     except (ValueError, OSError, KeyError) as exc:
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     title = args.title or f"{len(args.run_dirs)} run{'s' if len(args.run_dirs) > 1 else ''}"
-    plots.draw_episodes(groups, args.window, title, args.out)
+    fig = plots.draw_episodes(groups, args.window, title)
+    try:
+        plots.save(fig, out, force=args.force)
+    except ValueError as exc:  # the file appeared while the figure was drawn
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
     print(args.out)
     return 0

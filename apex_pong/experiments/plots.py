@@ -196,22 +196,15 @@ def lines_of(fig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def save(fig, path: str | Path) -> None:
-    """Write the PNG through a temporary file and a rename, then close the figure."""
-    import os
-    import tempfile
+def save(fig, path: str | Path, force: bool = True) -> None:
+    """Write the PNG through a temporary file and a rename (:func:`apex_pong.run.outputs.atomic_output`;
+    ``force=False`` keeps a file that appeared meanwhile: ValueError), then close the figure."""
+    from apex_pong.run.outputs import atomic_output
 
     plt = _pyplot()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=110, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with atomic_output(path, force, "--out") as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
     finally:
         plt.close(fig)
 

@@ -85,6 +85,8 @@ def atomic_output(path: str | Path, force: bool = True, flag_name: str | None = 
     tmp = Path(name)
     try:
         yield tmp
+        with open(tmp, "rb") as fh:  # on the disk before it has the output's name
+            os.fsync(fh.fileno())
         if force:
             os.replace(tmp, path)
         else:

@@ -167,7 +167,9 @@ def test_eval_video_records_the_whole_game_or_says_it_stopped(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "the whole game" in out and "agent (right paddle)" in out
     argv = ["eval", "--checkpoint", str(run_dir), "--episodes", "1", "--video", str(video), "--json"]
-    assert main(argv) == 0
+    assert main(argv) == 2  # an existing video is kept
+    assert "already exists; pass --force" in capsys.readouterr().err
+    assert main([*argv, "--force"]) == 0
     whole = json.loads(capsys.readouterr().out)["video"]
     assert whole["complete"] and not whole["capped"] and max(whole["score"]) == 2  # points_to_win 2
     from PIL import Image
