@@ -147,6 +147,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "values), e.g. --set lr=5e-4 --set target_update_interval=1000 for the earlier learning "
         "defaults; part of the folder's settings",
     )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="write results.csv, summary.csv, figure.png (fig7: forgetting.csv) again over an "
+        "earlier invocation's (claims: claims.md); finished runs are still reused, never trained "
+        "again or removed",
+    )
     p.set_defaults(run_command=run)
     return p
 
@@ -164,9 +171,15 @@ def run(args: argparse.Namespace) -> int:
         from pathlib import Path
 
         from apex_pong.experiments.claims import claims_markdown, write_claims
+        from apex_pong.run.outputs import check_writable_output
 
         if not any((Path(args.out) / f / "summary.csv").is_file() for f in EXPERIMENTS):
             print(f"{prog}: error: {args.out!r} holds no experiment's summary.csv", file=sys.stderr)
+            return 2
+        try:
+            check_writable_output(Path(args.out) / "claims.md", args.force, "--out")
+        except ValueError as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
         write_claims(args.out)
         print(claims_markdown(args.out), end="")
@@ -178,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
         "samples_per_insert": args.samples_per_insert,
         "ray_address": args.ray_address,
         "jobs": args.jobs,
+        "force": args.force,
     }
     if args.experiment == "scaling":
         kw["actor_counts"] = tuple(args.num_actors or (1, 2, 4, 10))
@@ -203,6 +217,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     from apex_pong.cli import stdout_to_stderr
+    from apex_pong.experiments.runner import first_line
 
     try:
         with stdout_to_stderr():  # Ray prints to stdout; stdout is for the result
@@ -214,7 +229,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{prog}: interrupted; run the same command again to resume", file=sys.stderr)
         return 130
     except ExperimentFailed as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {first_line(exc)}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # writing the tables or the figure: one line, not a traceback
+        kind = "" if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: "
+        print(f"{prog}: error: {kind}{first_line(exc)}", file=sys.stderr)
         return 1
     print(result["folder"])
     return 0

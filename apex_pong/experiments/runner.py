@@ -99,6 +99,9 @@ class Experiment:
     # Sequential runs trained at once, each in a process of its own (None: default_jobs()).
     # Not part of the experiment's identity: it changes how long it takes, not what it learns.
     jobs: int | None = None
+    # Write the tables and figure over those an earlier invocation left (OUTPUTS); finished runs
+    # are reused all the same. Not part of the identity either.
+    force: bool = False
 
     @property
     def figure(self) -> Figure:
@@ -142,7 +145,60 @@ class Experiment:
         self._check_existing()
         for spec in specs:
             check_run_settings(spec)
+        self._check_outputs()
+        self._check_machine(specs)
         return self
+
+    def outputs(self) -> list[Path]:
+        """The files :func:`write_outputs` writes for the user (experiment.json, the folder's
+        own record, is rewritten by every invocation and is not one of them)."""
+        names = ["results.csv", "summary.csv", "figure.png"]
+        if self.figure.pretrain_preset:
+            names.append("forgetting.csv")
+        return [self.folder / n for n in names]
+
+    def _check_outputs(self) -> None:
+        """An earlier invocation's tables and figure are kept unless ``force``: refused before
+        any run trains (a folder cut off before them completes without --force)."""
+        from apex_pong.run.outputs import check_writable_output
+
+        for path in self.outputs():
+            check_writable_output(path, self.force, what="from an earlier invocation of this experiment")
+
+    def _check_machine(self, specs: Sequence[RunSpec]) -> None:
+        """The runs that will train, against this machine: their actors against its CPUs, and
+        the memory of the runs that train at once (``jobs`` sequential runs side by side, then
+        each distributed run alone)."""
+        from apex_pong.run.checks import check_actors
+        from apex_pong.run.resources import check_memory, estimate_memory
+
+        todo = [s for s in specs if run_state(s) != "done"]
+        cfgs = {id(s): config_from_dict(s.overrides) for s in todo}
+        seen: set[tuple[int, Any]] = set()
+        for s in todo:
+            cfg = cfgs[id(s)]
+            if (cfg.num_actors, cfg.ray_address) not in seen:
+                seen.add((cfg.num_actors, cfg.ray_address))
+                check_actors(cfg)
+        sequential = [cfgs[id(s)] for s in todo if s.num_actors == 0]
+        if sequential:
+            jobs = self.jobs or default_jobs()
+            started = [c for c in chains(specs) if all(s.num_actors == 0 for s in c)]
+            started = [c for c in started if any(id(s) in cfgs for s in c)]
+            at_once = min(jobs, len(started)) if jobs > 1 and len(started) > 1 else 1
+            biggest = max(sequential, key=lambda c: estimate_memory(c)["total"])
+            try:
+                check_memory(biggest, runs=at_once)
+            except ValueError as exc:
+                hint = f" or fewer at once (--jobs {at_once} now)" if at_once > 1 else ""
+                raise ValueError(f"{exc}{hint}") from None
+        done: set[tuple[Any, ...]] = set()
+        for s in todo:
+            cfg = cfgs[id(s)]
+            key = (cfg.num_actors, cfg.replay_capacity, cfg.replay_shards, cfg.obs, cfg.envs)
+            if s.num_actors >= 1 and key not in done:
+                done.add(key)
+                check_memory(cfg)
 
     # ----------------------------------------------------------------- the runs
     def common_overrides(self) -> dict[str, Any]:
@@ -270,11 +326,14 @@ class Experiment:
         return ident
 
     def _read_identity(self, folder: Path) -> dict[str, Any] | None:
+        from apex_pong.run.inputs import read_small_text
+
         path = folder / "experiment.json"
-        if not path.is_file():
+        if not os.path.exists(path):
             return None
+        text = read_small_text(path, "experiment file")  # a FIFO, a device, ...: one line
         try:
-            return dict(json.loads(path.read_text())["identity"])
+            return dict(json.loads(text)["identity"])
         except (ValueError, KeyError, TypeError):
             raise ValueError(f"{str(path)!r} is not an apex-pong experiment file") from None
 
@@ -315,7 +374,8 @@ def check_run_settings(spec: RunSpec) -> None:
     two learning rules in one figure (or fine-tune in fig7 with another one)."""
     from apex_pong.config import load_toml
 
-    if run_state(spec) not in ("done", "resume"):
+    state = run_state(spec)
+    if state not in ("done", "resume"):
         return  # new, or cut off before its first checkpoint: trained from the start
     path = spec.path / "config.toml"
     try:
@@ -334,6 +394,18 @@ def check_run_settings(spec: RunSpec) -> None:
             f"{str(spec.path)!r} was trained with other settings: {what}; "
             "use another --out, or remove that run to train it again"
         )
+    # A cut-off run resumes from its checkpoint; fig7 fine-tunes from the pretraining run's and
+    # scores both runs' weights (forgetting.csv): a corrupt one is refused now, not mid-way.
+    if state == "resume" or spec.phase in ("pretrain", "finetune"):
+        from apex_pong.run.rundir import load_checkpoint
+
+        try:
+            load_checkpoint(spec.path / "checkpoint.pt")
+        except ValueError as exc:
+            raise ValueError(
+                f"{str(spec.path)!r} cannot be reused: {exc}; "
+                "use another --out, or remove that run to train it again"
+            ) from None
 
 
 def run_state(spec: RunSpec) -> str:
@@ -349,10 +421,19 @@ def run_state(spec: RunSpec) -> str:
 
 
 def load_summary(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads((Path(path) / "summary.json").read_text())
-    except (FileNotFoundError, ValueError):
+    """A run's summary.json; None when it has none or it holds no JSON object. One the OS will
+    not read as a small text file (a folder, a FIFO, a device) is a ValueError naming it."""
+    from apex_pong.run.inputs import read_small_text
+
+    file = Path(path) / "summary.json"
+    if not os.path.exists(file):
         return None
+    text = read_small_text(file, "run summary")
+    try:
+        summary = json.loads(text)
+    except ValueError:
+        return None
+    return summary if isinstance(summary, dict) else None
 
 
 def _finished(spec: RunSpec, summary: dict[str, Any]) -> bool:
@@ -401,6 +482,27 @@ def execute(spec: RunSpec, log: Callable[[str], None]) -> dict[str, Any]:
         if _finished(spec, summary):
             return summary
         state = "resume"  # the paper budget: more episodes needed
+
+
+def execute_reported(spec: RunSpec, log: Callable[[str], None]) -> dict[str, Any]:
+    """:func:`execute`, with any error of the run (a checkpoint that does not load, a full disk,
+    a library's exception) as ExperimentFailed naming the run, in one line."""
+    try:
+        return execute(spec, log)
+    except (ExperimentFailed, ExperimentInterrupted):
+        raise
+    except Exception as exc:
+        kind = "" if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: "
+        raise ExperimentFailed(f"{spec.path}: {kind}{first_line(exc)}") from None
+
+
+def first_line(exc: BaseException) -> str:
+    """The first line of an error's text (its type's name when it has none); an OSError with its
+    file name, which ``str`` gives only for some."""
+    text = str(exc).strip()
+    if isinstance(exc, OSError) and exc.strerror and exc.filename:
+        text = f"{exc.strerror}: {exc.filename}"
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def _extended_env_steps(spec: RunSpec) -> int:
@@ -545,10 +647,10 @@ def evaluate_run(path: Path, preset: str, games: int, seed: int = EVAL_SEED) -> 
     """Mean greedy reward of a run's final weights over ``games`` games on ``preset``."""
     import torch
 
+    from apex_pong.agents.build import make_learner
     from apex_pong.envs import RefractivePongEnv
     from apex_pong.run.evaluate import evaluate
     from apex_pong.run.rundir import load_checkpoint
-    from apex_pong.agents.build import make_learner
 
     payload = load_checkpoint(path)
     cfg = config_from_dict({"device": "cpu"}, config_from_dict(dict(payload["config"])))
@@ -716,7 +818,7 @@ def _child_init(queue: Any) -> None:
 def _execute_chain(chain: list[RunSpec]) -> None:
     """A pool's job: run ``chain`` in this (child) process; its log lines go to the parent."""
     for spec in chain:
-        execute(spec, lambda msg: _CHILD_LOG.put(("log", msg)))
+        execute_reported(spec, lambda msg: _CHILD_LOG.put(("log", msg)))
 
 
 def _run_sequential_in_parallel(
@@ -824,11 +926,14 @@ def run_experiment(exp: Experiment, log: Callable[[str], None] | None = None) ->
                 from apex_pong.apex.session import start_ray
 
                 started_ray, asked_ray = start_ray(address=exp.ray_address), True
-            execute(spec, log)
+            execute_reported(spec, log)
     except ExperimentInterrupted:
         write_experiment_json(
             exp, specs, {"status": "interrupted", "invocation_wall_s": time.perf_counter() - t0}
         )
+        raise
+    except ExperimentFailed:
+        write_experiment_json(exp, specs, {"status": "failed", "invocation_wall_s": time.perf_counter() - t0})
         raise
     finally:
         if started_ray:
