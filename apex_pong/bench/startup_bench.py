@@ -223,6 +223,17 @@ def _check(args: Any) -> str | None:
         return f"target={args.target} is out of range; allowed: -20 to 20 (a game's reward)"
     if args.timeout <= 0:
         return f"timeout={args.timeout} is out of range; allowed: > 0 seconds"
+    if args.keep:  # each round trains into a run directory of its own, which must be new
+        base = Path(args.keep)
+        if base.exists() and not base.is_dir():
+            return f"--keep={args.keep!r} is a file; allowed: a folder"
+        for i in range(args.rounds):
+            run_dir = base / f"round-{i}-seed-{args.seed + i}"
+            if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+                return (
+                    f"--keep={args.keep!r}: {str(run_dir)!r} already holds files; allowed: a --keep "
+                    "folder without this bench's run directories (remove them or pick another)"
+                )
     return None
 
 

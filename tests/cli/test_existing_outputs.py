@@ -133,3 +133,20 @@ def test_every_command_that_writes_a_file_takes_force():
         flags = {opt for action in sub.choices[name]._actions for opt in action.option_strings}
         assert "--force" in flags, name
     assert {r.args[0] for r in ROWS} == {"eval", "plot", "export", "experiment"}
+
+
+def test_bench_startup_refuses_kept_run_directories_that_hold_files_before_it_measures(
+    tmp_path, monkeypatch, capsys
+):
+    """`bench startup --keep DIR` writes DIR/round-<i>-seed-<s>/ (a training run each): one that
+    holds files is refused before the floor is measured or a run starts, not after."""
+    from apex_pong.bench import startup_bench
+
+    monkeypatch.setattr(startup_bench, "measure_floor", lambda: pytest.fail("measured before the check"))
+    (tmp_path / "round-1-seed-4").mkdir(parents=True)
+    (tmp_path / "round-1-seed-4" / "episodes.csv").write_text(OLD.decode())
+    before = _tree(tmp_path)
+    assert main(["bench", "startup", "--keep", str(tmp_path), "--rounds", "2", "--seed", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "round-1-seed-4" in err[0] and "--keep" in err[0], err
+    assert _tree(tmp_path) == before
