@@ -109,6 +109,10 @@ def run_training(run: RunLifecycle) -> dict[str, Any]:
                 run.discard()
                 raise NotStarted(str(exc)) from None
             raise
+        except KeyboardInterrupt:  # before the run's stop flag listened (Ray starting, ...)
+            if run.holds_no_work():
+                run.discard()
+            raise
     return {**summary, "run_dir": str(run.path)}
 
 

@@ -202,6 +202,12 @@ class TrainConfig:
     eval_interval: int = _f(50_000, "env steps between greedy evaluations (0: only at the end)", "run")
     eval_episodes: int = _f(5, "games per greedy evaluation", "run")
     checkpoint_interval: int = _f(50_000, "env steps between checkpoints", "run")
+    checkpoint_replay: bool = _f(
+        False,
+        "write the replay buffer beside every checkpoint (replay.npz; replay-S.npz per Ape-X shard, which "
+        "a restarted shard also starts from) and start a resumed run from it",
+        "run",
+    )
     log_interval: int = _f(
         5_000, "env steps between rows of metrics.csv and TensorBoard scalars in the run directory", "run"
     )

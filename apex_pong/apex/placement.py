@@ -18,6 +18,7 @@ ours to partition), with fewer than two usable CPUs, off Linux, or with ``pin_cp
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import threading
@@ -26,7 +27,9 @@ from collections.abc import Iterable
 from apex_pong.config import PIN_MODES
 
 __all__ = [
+    "MIN_ACTOR_CPUS",
     "PIN_MODES",
+    "actor_share",
     "cpu_plan",
     "lower_this_thread_priority",
     "pin_this_process",
@@ -107,3 +110,45 @@ def lower_this_thread_priority(nice: int) -> None:
 def process_placement() -> dict[str, object]:
     """This process's pid and the CPUs it may run on (what a ``placement()`` actor call returns)."""
     return {"pid": os.getpid(), "cpus": usable_cpus()}
+
+
+# The smallest CPU share an actor is given (below it, Ray's bookkeeping places ~100 per core).
+MIN_ACTOR_CPUS = 0.01
+
+
+def actor_share(free_cpus: list[float], num_actors: int, fixed: float | None = None) -> float:
+    """The CPU share of each actor such that every actor fits on one node.
+
+    ``free_cpus``: the CPUs each alive node can give actors (the learner's already taken off its
+    node). A share computed from the cluster's total (3 free CPUs / 4 actors = 0.75) may fit no
+    node for the last actor (two nodes of 1.5 free hold two each at 0.75, but one of 2 and one
+    of 1 hold only three); here it is the largest share s <= 1 with
+    ``sum(floor(free_i / s)) >= num_actors``. ``fixed`` (``actor_cpus``) is checked instead.
+    ValueError when no share can place every actor."""
+    if num_actors < 1:
+        raise ValueError(f"num_actors={num_actors!r} is out of range; allowed: an integer >= 1")
+    free = [max(0.0, float(c)) for c in free_cpus]
+
+    def fits(share: float) -> int:
+        return sum(math.floor(c / share + 1e-9) for c in free)
+
+    if fixed:
+        if fits(fixed) < num_actors:
+            raise ValueError(
+                f"actor_cpus={fixed:g} places only {fits(fixed)} of num_actors={num_actors} actors on the "
+                f"cluster's nodes (free CPUs per node: {', '.join(f'{c:g}' for c in free)}); allowed: a "
+                "share every actor fits in, fewer actors, or more nodes"
+            )
+        return float(fixed)
+    # The best share is free_i / k for some node i and count k: try those, largest first.
+    shares = {min(1.0, c / k) for c in free if c > 0 for k in range(1, num_actors + 1)}
+    candidates = sorted(shares, reverse=True)
+    for share in candidates:
+        share = math.floor(share * 1e4) / 1e4
+        if share >= MIN_ACTOR_CPUS and fits(share) >= num_actors:
+            return share
+    raise ValueError(
+        f"num_actors={num_actors} cannot be placed: the cluster's nodes have "
+        f"{', '.join(f'{c:g}' for c in free) or 'no'} free CPUs (after the learner's); allowed: at most "
+        f"{fits(MIN_ACTOR_CPUS)} actors at the smallest share of {MIN_ACTOR_CPUS} CPU, or more nodes"
+    )

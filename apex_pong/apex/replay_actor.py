@@ -275,14 +275,17 @@ class ReplayShard:
         # the shard adds which shard it is, so shard 1 never starts from shard 0's file.
         return {"kind": "replay_shard", "shard_id": self.shard_id}
 
-    def save_snapshot(self, path: str | os.PathLike[str]) -> dict[str, Any]:
+    def save_snapshot(
+        self, path: str | os.PathLike[str], tag: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
         """Write the buffer (contents, priorities, counters, RNG) to ``path`` atomically.
 
         Returns ``{"path", "bytes", "seconds", "size", "inserts", "samples", "parked_not_saved"}``.
         Parked batches are not saved (they never reached the buffer): ``parked_not_saved`` counts
         their transitions, lost like anything else in flight if the shard restarts from the file.
+        ``tag``: more of the file's meta (the run's checkpoint writes its run id and env steps).
         """
-        info = save_replay(path, self.replay, meta=self._snapshot_meta())
+        info = save_replay(path, self.replay, meta={**(tag or {}), **self._snapshot_meta()})
         info.update(samples=self.replay.samples, parked_not_saved=self._parked_n)
         return info
 

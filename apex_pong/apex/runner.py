@@ -56,6 +56,7 @@ POLL_S = 0.5
 MAX_ADD_ERRORS_IN_A_ROW = 20
 MAX_ADD_ERRORS = 1000
 SHARD_RESTART_TIMEOUT_S = 300.0  # a dead shard that Ray has not brought back by then ends the run
+SNAPSHOT_TIMEOUT_S = 300.0  # every shard's replay written beside a checkpoint (pixels: ~1 s a GB)
 
 
 # ---------------------------------------------------------------------- Ray setup
@@ -181,7 +182,7 @@ class _Runner:
         from apex_pong.agents.build import make_learner
         from apex_pong.apex.actor import apex_actor_class
         from apex_pong.apex.learner import apex_learner_class
-        from apex_pong.apex.placement import cpu_plan
+        from apex_pong.apex.placement import actor_share, cpu_plan
         from apex_pong.apex.replay_actor import replay_shard_actor
         from apex_pong.envs import RefractivePongEnv
 
@@ -201,8 +202,14 @@ class _Runner:
         self.shard_names = [f"apex-pong/{run_name}/replay-{s}" for s in range(cfg.replay_shards)]
         self.learner_name = f"apex-pong/{run_name}/learner"
         learner_cpus = min(1.0, total_cpus)
-        free = max(0.0, total_cpus - learner_cpus)
-        actor_cpus = cfg.actor_cpus or max(0.01, math.floor(min(1.0, free / n) * 1e4) / 1e4)
+        # Each actor's share such that every one fits a node (a ValueError before any work else).
+        free = [
+            float(node.get("Resources", {}).get("CPU", 0.0))
+            - (learner_cpus if node["NodeID"] == node_id else 0.0)
+            for node in ray.nodes()
+            if node.get("Alive")
+        ]
+        actor_cpus = actor_share(free, n, cfg.actor_cpus or None)
         self.learner_node = learner_node(node_id)
         gpus = learner_gpus(cfg.device, self.learner_node["gpus"], ray.available_resources().get("GPU", 0.0))
         threads = learner_threads(cfg.torch_threads, self.learner_node["cpus"], n, actor_cpus, cfg.obs)
@@ -216,7 +223,9 @@ class _Runner:
             for s in range(cfg.replay_shards)
         }
         self.shards = [
-            replay_shard_actor(node_id).options(name=name).remote(self.cfg_dict, self.obs_shape, s, others)
+            replay_shard_actor(node_id)
+            .options(name=name)
+            .remote(self.cfg_dict, self.obs_shape, s, others, snapshot=self._shard_snapshot(s))
             for s, name in enumerate(self.shard_names)
         ]
         self.learner = (
@@ -265,9 +274,32 @@ class _Runner:
         except Exception:
             return False
 
-    def _checkpoint(self) -> None:
+    def _shard_snapshot(self, s: int) -> str | None:
+        """The file shard ``s`` starts from, and that Ray's restart of it reads again: with
+        ``checkpoint_replay`` its snapshot (a resume's must be the checkpoint's; a new run's does
+        not exist until the first checkpoint), else none: it starts empty."""
+        if not self.cfg.checkpoint_replay:
+            return None
+        if self.life.resume is not None:
+            self.life.replay_to_restore(s)  # a snapshot that is not the checkpoint's is set aside
+        return str(self.life.replay_path(s))
+
+    def _save_replay(self) -> None:
+        """Every shard's buffer beside the checkpoint about to be written (``checkpoint_replay``)."""
+        import ray
+
+        tag = self.life.replay_tag(self.env_steps)
+        refs = [h.save_snapshot.remote(str(self.life.replay_path(s)), tag) for s, h in enumerate(self.shards)]
+        try:
+            ray.get(refs, timeout=SNAPSHOT_TIMEOUT_S)
+        except Exception as exc:
+            raise RunFailed(f"replay snapshot failed: {first_line(exc)}") from None
+
+    def _checkpoint(self, replay: bool = True) -> None:
         if self.learner_state is None:
             return
+        if replay and self.cfg.checkpoint_replay and getattr(self, "shards", None):
+            self._save_replay()
         counters: dict[str, Any] = {"actor_restarts": self.restarts()}
         if self.medium_clock is not None:
             counters["medium_next"] = list(self.medium_clock.next)
@@ -416,7 +448,7 @@ class _Runner:
         issued = slot.issued_env_steps
         span = (self.env_steps - issued) / max(1, steps)
         stamps = [issued + round(span * int(ep[4])) for ep in episodes]
-        walls = [self.wall_offset + began + float(ep[5]) - self.t0 for ep in episodes]
+        walls = [self.life.wall_offset + began + float(ep[5]) - self.life.t0 for ep in episodes]
         self.episode_log.log(i, episodes, stamps, self.learner_updates, walls)
 
     # ------------------------------------------------------------------ polling
@@ -601,6 +633,11 @@ class _Runner:
                 self.run_dir.flush()
                 if self._fetch_learner_state():
                     self._checkpoint()
+                else:
+                    self._say(
+                        f"apex-pong: warning: checkpoint at {self.env_steps} env steps skipped: the learner "
+                        "did not hand over its state in time (the previous checkpoint stays)"
+                    )
             self._finish_eval()
             if self.env_steps >= next_eval:
                 next_eval += cfg.eval_interval
@@ -657,6 +694,8 @@ class _Runner:
                             self.life.log_eval(
                                 self.last_eval, self.env_steps, self.learner_updates, final=True
                             )
+                    if cfg.checkpoint_replay:  # before the shards go: the final checkpoint's replay
+                        self._save_replay()
                 except RayError as exc:  # any Ray call of the run's: one line, the run ends
                     raise RunFailed(f"Ray: {first_line(exc)}") from None
             except RunFailed as exc:
@@ -667,15 +706,20 @@ class _Runner:
                     # Keep the last periodic checkpoint as it is: its counters match its weights.
                     keep_checkpoint = True
                     self._say("apex-pong: the checkpoint on disk is the last periodic one")
+                elif cfg.checkpoint_replay:
+                    try:
+                        self._save_replay()
+                    except RunFailed as again:  # the resume then starts with an empty replay
+                        self._say(f"apex-pong: {again}; the last replay snapshot is an older one")
             finally:
                 if self._eval_future is not None:  # an error ended the run: drop it if not started
                     self._eval_future.cancel()
                 self._eval_pool.shutdown(wait=True)
                 self._teardown()
-            if self.medium_clock is not None:
-                self.medium_clock.close()
+                if self.medium_clock is not None:
+                    self.medium_clock.close()
             if not keep_checkpoint:
-                self._checkpoint()
+                self._checkpoint(replay=False)  # the shards are gone: their replay was saved above
             return self.life.finish(self.fields(), stopped=stopped, error=self.error)
 
     def _flush_actors(self) -> None:

@@ -226,6 +226,45 @@ class RunLifecycle:
         self.dir.flush()
         save_checkpoint(self.dir.checkpoint_path, payload)
 
+    # ------------------------------------------------------------------ replay snapshots
+    def replay_path(self, shard: int | None = None) -> Path:
+        """Where ``checkpoint_replay`` writes the replay: ``replay.npz`` (one process) or
+        ``replay-S.npz`` (Ape-X shard S), beside ``checkpoint.pt``."""
+        return self.path / ("replay.npz" if shard is None else f"replay-{shard}.npz")
+
+    def replay_tag(self, env_steps: int) -> dict[str, Any]:
+        """What a replay snapshot written with a checkpoint at ``env_steps`` says of itself."""
+        return {"run_id": self.plan.run_id, "env_steps": int(env_steps)}
+
+    def replay_to_restore(self, shard: int | None = None) -> Path | None:
+        """The snapshot a resumed run's replay starts from: the one written with the checkpoint
+        it resumes (same run, same env steps). One written after it (the run died between the
+        two files) is set aside as ``.stale`` and the replay starts empty, which is said."""
+        if self.resume is None or not self.cfg.checkpoint_replay:
+            return None
+        from apex_pong.replay.snapshot import read_replay_header
+
+        path = self.replay_path(shard)
+        if not path.exists():
+            self.say(f"apex-pong: resume: no {path.name} (the checkpoint was written without "
+                     "--checkpoint-replay): the replay starts empty")  # fmt: skip
+            return None
+        try:
+            meta = read_replay_header(path).get("meta", {})
+        except ValueError as exc:
+            meta = {"error": str(exc)}
+        want = self.replay_tag(self.start_env_steps)
+        if {k: meta.get(k) for k in want} == want:
+            return path
+        stale = path.with_name(path.name + ".stale")
+        path.replace(stale)
+        self.say(
+            f"apex-pong: resume: {path.name} is not the checkpoint's (its env steps "
+            f"{meta.get('env_steps')}, the checkpoint's {self.start_env_steps}); kept as {stale.name}, "
+            "the replay starts empty"
+        )
+        return None
+
     def say(self, text: str) -> None:
         """A line for the user: above the progress bar, or on stderr without one."""
         if self.progress is not None and self.progress.enabled:
@@ -291,15 +330,16 @@ class RunLifecycle:
         return summary
 
     def _write_failed(self, exc: BaseException) -> None:
-        """A run that raised: ``summary.json`` says ``failed`` and why (best effort: on a full
-        disk even that may not fit); the last good checkpoint stays as it is."""
+        """A run that raised: ``summary.json`` says ``failed`` and why, or ``stopped`` for a
+        Ctrl-C that came where no stop flag was listening (best effort: on a full disk even that
+        may not fit); the last good checkpoint stays as it is."""
         from apex_pong.run.errors import one_line
 
         fields: dict[str, Any] = {}
         if self.summary_fields is not None:
             with contextlib.suppress(Exception):
                 fields = self.summary_fields()
-        why = "stopped by a second Ctrl-C" if isinstance(exc, KeyboardInterrupt) else one_line(exc)
+        why = None if isinstance(exc, KeyboardInterrupt) else one_line(exc)  # Ctrl-C: stopped
         with contextlib.suppress(Exception):
             self.summary = self._summary(fields, stopped=True, error=why)
             self.dir.write_summary(self.summary)

@@ -98,6 +98,12 @@ class _Sequential:
         self.learner = learner = make_learner(cfg, obs_shape, int(venv.single_action_space.n))
         life.load_learner(learner)  # a resume's state, or a fine-tuning source's weights
         self.replay = make_run_replay(cfg, obs_shape, seed=cfg.seed)
+        snapshot = life.replay_to_restore()
+        if snapshot is not None:  # the buffer as it was at the checkpoint, priorities included
+            from apex_pong.replay.snapshot import load_replay
+
+            info = load_replay(snapshot, self.replay)
+            life.say(f"apex-pong: resume: replay restored from {snapshot.name} ({info['size']} transitions)")
         adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
         self.env_steps = life.start_env_steps
         self.loop = ActingLoop(
@@ -124,6 +130,10 @@ class _Sequential:
         life, learner = self.life, self.learner
         if life.store is not None:
             life.store.offer_weights(learner.num_updates, learner.get_weights)
+        if self.cfg.checkpoint_replay:  # first the replay: a checkpoint never names a missing one
+            from apex_pong.replay.snapshot import save_replay
+
+            save_replay(life.replay_path(), self.replay, meta=life.replay_tag(self.env_steps))
         life.checkpoint(learner.state_dict(), self.env_steps)
 
     def evaluate(self) -> dict[str, Any]:

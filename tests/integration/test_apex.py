@@ -108,15 +108,21 @@ def test_the_summary_names_the_learners_device_and_node(two_actor_run):
     assert summary["learner_node"]["gpus"] == 0.0
 
 
-def test_cuda_where_ray_counts_no_gpu_fails_before_any_work(ray_runtime, tmp_path):
+def test_cuda_where_ray_counts_no_gpu_fails_before_any_work(ray_runtime, tmp_path, monkeypatch):
     """The driver may see a GPU that the learner's Ray node does not offer (a Ray started with
-    no GPUs): --device cuda is then a ValueError naming the value, before any actor starts."""
+    no GPUs): --device cuda is then a ValueError naming the value, before any actor starts, and
+    what the run had written is undone."""
+    from apex_pong.api import NotStarted
+    from apex_pong.run import checks
+
+    monkeypatch.setattr(checks, "check_device", lambda cfg: None)  # the driver sees a GPU
     cfg = _cfg(tmp_path, device="cuda")
     run = prepare_run(cfg)
-    with pytest.raises(ValueError, match=r"device='cuda' is invalid.*no GPU.*allowed: auto, cpu"):
+    with pytest.raises(NotStarted, match=r"device='cuda' is invalid.*no GPU.*allowed: auto, cpu"):
         run_training(run)
     mine = f"apex-pong/{run.path.name}/"
     assert not [name for name in ray.util.list_named_actors() if name.startswith(mine)]  # none started
+    assert not run.path.exists()
 
 
 def test_learner_updates_and_replay_ratio(two_actor_run):
@@ -854,7 +860,7 @@ def test_distributed_run_keeps_weights_and_episodes_in_redis(ray_runtime, tmp_pa
     version, weights = store.latest_weights()
     assert 0 < version <= summary["weights_version"]
     assert summary["weights_version"] - version <= cfg.weights_publish_interval  # the last published
-    held = load_checkpoint(run.checkpoint_path)["learner"]["online"]
+    held = load_checkpoint(run.dir.checkpoint_path)["learner"]["online"]
     assert set(weights) == set(held)
     assert store.read_run()["status"] == "finished"
 
@@ -902,3 +908,20 @@ def test_shared_medium_is_published_to_redis(ray_runtime, tmp_path, redis_url):
     assert medium["speed"] == pytest.approx(played[medium["step"]], rel=1e-8)
     raw = store.client.hgetall(f"apex-pong:{run.path.name}:medium")
     assert all(not v.startswith(b"\x80") for v in raw.values())  # msgpack, not a pickle
+
+
+def test_checkpoint_replay_resumes_every_shard_from_its_buffer(ray_runtime, tmp_path):
+    """Ape-X with --checkpoint-replay: each shard's buffer is written beside the checkpoint and a
+    resumed run's shards start from it. The resumed budget (1,500 env steps) is far below the
+    resumed learning_starts (6,000): only the restored transitions let the learner go on."""
+    cfg = _cfg(tmp_path, env_steps=8000, checkpoint_replay=True, replay_shards=2)
+    first = run_training(prepare_run(cfg))
+    assert first["status"] == "finished", first
+    for s in (0, 1):
+        assert (Path(cfg.run_dir) / f"replay-{s}.npz").is_file()
+    resumed = run_training(
+        prepare_run(resume=cfg.run_dir, overrides={"env_steps": 9500, "learning_starts": 6000})
+    )
+    assert resumed["status"] == "finished", resumed
+    assert resumed["learner_updates"] > first["learner_updates"]
+    assert sum(sh["size"] for sh in resumed["shards"].values()) > first["env_steps"] * 0.5
