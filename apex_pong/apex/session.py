@@ -35,7 +35,7 @@ import socket
 import sys
 import tempfile
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 __all__ = [
@@ -264,12 +264,57 @@ def joined_here() -> bool:
     return _joined is not None and ray.is_initialized()
 
 
-def _loopback_environment() -> None:
-    """Make this process and every Ray process it starts resolve the node to 127.0.0.1."""
-    os.environ.update(LOOPBACK_ENV)
+# What start_ray put into os.environ for the local Ray it starts: name -> (the value before, or
+# None when unset; the value put there). stop_ray takes it out again (_restore_environment).
+_env_set_here: dict[str, tuple[str | None, str]] = {}
+
+
+def _set_env(name: str, value: str) -> bool:
+    """``os.environ[name] = value``, remembered for :func:`_restore_environment`; False (and
+    nothing remembered) when it already was ``value``."""
+    before = os.environ.get(name)
+    if before == value:
+        return False
+    if name in _env_set_here:  # changed again: the value to restore is still the first one
+        before = _env_set_here[name][0]
+    _env_set_here[name] = (before, value)
+    os.environ[name] = value
+    return True
+
+
+def _restore_environment(names: Iterable[str] | None = None) -> None:
+    """Undo what :func:`_set_env` did (for ``names``, default all): each variable back to its
+    value before, unless someone changed it since (then theirs stays). Ray's loopback constant
+    is read again from the environment and its cached token dropped, so that a later
+    ``ray.init`` of this process sees the environment as it is now."""
+    names = list(_env_set_here) if names is None else [n for n in names if n in _env_set_here]
+    if not names:
+        return
+    for name in names:
+        before, ours = _env_set_here.pop(name)
+        if os.environ.get(name) != ours:
+            continue
+        if before is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = before
+    constants = sys.modules.get("ray._private.ray_constants")
+    if constants is not None and any(n in LOOPBACK_ENV for n in names):
+        with contextlib.suppress(Exception):  # Ray's own reading of it (ray_constants.py)
+            constants.ENABLE_RAY_CLUSTER = constants.env_bool(
+                constants.ENABLE_RAY_CLUSTERS_ENV_VAR, not constants.IS_WINDOWS_OR_OSX
+            )
+    refresh_ray_token()
+
+
+def _loopback_environment() -> list[str]:
+    """Make this process and every Ray process it starts resolve the node to 127.0.0.1;
+    returns the variables this call changed."""
+    changed = [name for name, value in LOOPBACK_ENV.items() if _set_env(name, value)]
     constants = sys.modules.get("ray._private.ray_constants")
     if constants is not None:  # ray already imported: its import-time reading of the variable
         constants.ENABLE_RAY_CLUSTER = False
+    return changed
 
 
 def _run_token() -> None:
@@ -278,7 +323,8 @@ def _run_token() -> None:
     Ray 2.60 turns token auth on for a new local cluster and, with no token in the environment,
     writes one to ``~/.ray/auth_token``. A token in ``RAY_AUTH_TOKEN`` (inherited by every Ray
     process this one starts) keeps the protection and writes nothing outside the temp dir. A
-    token or mode the user set is left alone.
+    token or mode the user set is left alone. What it sets is taken out again by :func:`stop_ray`
+    (a later ``ray.init(address=...)`` of this process must not present a dead Ray's token).
     """
     if "RAY_AUTH_TOKEN" in os.environ or "RAY_AUTH_MODE" in os.environ:
         return
@@ -286,6 +332,8 @@ def _run_token() -> None:
 
     os.environ["RAY_AUTH_MODE"] = "token"
     os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+    for name in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN"):
+        _env_set_here[name] = (None, os.environ[name])
 
 
 def refresh_ray_token() -> None:
@@ -340,24 +388,30 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
 
         check_ray_address(SimpleNamespace(ray_address=address))
         return joined_here()
-    _loopback_environment()
-    _run_token()
+    changed = _loopback_environment()
     import ray
 
-    if ray.is_initialized():
+    if ray.is_initialized():  # someone else's Ray: its environment is theirs
+        _restore_environment(changed)
         return False
-    refresh_ray_token()  # the head started below inherits os.environ's token: present that one
-    warm = _import_torch_beside()
-    ray.init(
-        num_cpus=num_cpus or os.cpu_count() or 1,
-        include_dashboard=False,
-        dashboard_host=LOOPBACK,
-        _node_ip_address=LOOPBACK,
-        _temp_dir=ray_temp_dir(),
-        object_store_memory=1 << 30,
-        log_to_driver=False,
-        logging_level=logging.WARNING,
-    )
+    try:
+        temp_dir = ray_temp_dir()
+        _run_token()
+        refresh_ray_token()  # the head started below inherits os.environ's token: present that one
+        warm = _import_torch_beside()
+        ray.init(
+            num_cpus=num_cpus or os.cpu_count() or 1,
+            include_dashboard=False,
+            dashboard_host=LOOPBACK,
+            _node_ip_address=LOOPBACK,
+            _temp_dir=temp_dir,
+            object_store_memory=1 << 30,
+            log_to_driver=False,
+            logging_level=logging.WARNING,
+        )
+    except BaseException:  # no local Ray: nothing of its environment stays
+        _restore_environment()
+        raise
     if warm is not None:
         warm.join()
     from apex_pong.apex.ray_watchdog import guard_local_ray
@@ -388,11 +442,15 @@ def _import_torch_beside() -> threading.Thread | None:
 
 def stop_ray() -> None:
     """Disconnect what :func:`start_ray` connected (a joined cluster keeps running); a local Ray's
-    leftover processes are killed by its watchdog."""
+    leftover processes are killed by its watchdog, and what :func:`start_ray` put into
+    ``os.environ`` for it (its token, the loopback setting) is taken out again."""
     from apex_pong.apex.ray_watchdog import release_guard
 
-    _disconnect()
-    release_guard()
+    try:
+        _disconnect()
+        release_guard()
+    finally:
+        _restore_environment()
 
 
 def learner_node(node_id: str) -> dict[str, Any]:
