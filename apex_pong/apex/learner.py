@@ -65,6 +65,10 @@ class LearnerTransport(Protocol):
         """Make ``weights`` the newest ones actors can pull."""
 
 
+# Doublings of the refusal pause counted at most (2.0 ** 1024 is an OverflowError).
+_MAX_DOUBLINGS = 1000
+
+
 class LearnerLoop:
     """The learner thread's body (see the module docstring).
 
@@ -253,10 +257,8 @@ class LearnerLoop:
             if batch is None:
                 self.refused_samples += 1
                 self._refusals_in_a_row += 1
-                if self._refusals_in_a_row >= self.prefetch:
-                    pause = min(
-                        self.idle_s[1], self.idle_s[0] * 2 ** (self._refusals_in_a_row - self.prefetch)
-                    )
+                pause = self._refusal_pause(self._refusals_in_a_row)
+                if pause > 0:
                     self.stop_event.wait(pause)
                 continue
             self._refusals_in_a_row = 0
@@ -269,6 +271,16 @@ class LearnerLoop:
                 self._learn(shard, one, wait_s)
                 wait_s = 0.0  # the later batches of one request were already here
         self._flush_priorities()
+
+    def _refusal_pause(self, in_a_row: int) -> float:
+        """The pause after ``in_a_row`` refused samples in a row: none while requests are still in
+        flight (fewer than ``prefetch``), then ``idle_s[0]`` doubling up to ``idle_s[1]``. The
+        doublings are bounded (a float holds 2.0 ** 1023 at most): a learner starved for
+        thousands of refusals keeps pausing ``idle_s[1]``, never overflows."""
+        doublings = in_a_row - self.prefetch
+        if doublings < 0:
+            return 0.0
+        return min(self.idle_s[1], self.idle_s[0] * 2.0 ** min(doublings, _MAX_DOUBLINGS))
 
     def _done(self, max_updates: int | None, start_updates: int) -> bool:
         return max_updates is not None and self.core.num_updates - start_updates >= max_updates
