@@ -59,6 +59,12 @@ _SEED_TAG = 0x3ED1  # the walk's stream, spawned from the run's seed
 class MediumWalk:
     """The shared medium's speed at every medium step (see the module docstring).
 
+    A random walk is computed forward in blocks and kept only from the oldest step its reader
+    can still ask for (:meth:`forget_before`: an actor's view never goes back, the runner's
+    clock only a little behind its newest row), so that its memory stays bounded however long
+    the run; a step before that is a ValueError. Dropping changes no value: the walk goes on
+    from its newest speed with the same draws.
+
     Args:
         medium: ``"random_walk"`` or a schedule ``((start_step, speed), ...)``.
         refraction_speed, sigma: the walk's start and step std (``medium_sigma``).
@@ -72,7 +78,9 @@ class MediumWalk:
             self.high = RANDOM_WALK_HIGH * refraction_speed
             self.sigma = float(sigma)
             self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), _SEED_TAG]))
-            self._speeds = [float(refraction_speed)]
+            self._speeds = [float(refraction_speed)]  # the speeds of steps _first, _first + 1, ...
+            self._first = 0
+            self._oldest = 0  # the oldest step the reader may still ask for (forget_before)
             self.max_speed = self.high
         elif isinstance(medium, tuple):
             self.kind = "schedule"
@@ -88,13 +96,34 @@ class MediumWalk:
             raise ValueError(f"medium step {m!r} is out of range; allowed: an integer >= 0")
         if self.kind == "schedule":
             return schedule_speed(self._starts, self._values, m)
+        if m < self._oldest:
+            raise ValueError(
+                f"medium step {m!r} was dropped; allowed: an integer >= {self._oldest} (the walk "
+                "keeps only the steps its reader can still ask for)"
+            )
         speeds = self._speeds
-        while m >= len(speeds):
+        while m - self._first >= len(speeds):
             s = speeds[-1]
             for z in self._rng.standard_normal(_BLOCK).tolist():
                 s = random_walk_step(s, z, self.sigma, self.low, self.high)
                 speeds.append(s)
-        return speeds[m]
+        return speeds[m - self._first]
+
+    def forget_before(self, m: int) -> None:
+        """The reader will not ask for steps before ``m`` again: their speeds may go (a block at
+        a time; the newest computed one always stays, the walk goes on from it)."""
+        if self.kind == "schedule" or m <= self._oldest:
+            return
+        self._oldest = int(m)
+        drop = min(self._oldest - self._first, len(self._speeds) - 1)
+        if drop >= _BLOCK:
+            del self._speeds[:drop]
+            self._first += drop
+
+    @property
+    def kept(self) -> int:
+        """How many speeds the walk holds now (bounded over a run; 0 for a schedule)."""
+        return len(self._speeds) if self.kind == "random_walk" else 0
 
 
 def medium_walk(cfg: Any, env_kwargs: dict[str, Any] | None = None) -> MediumWalk:
@@ -123,10 +152,12 @@ class SharedMediumView(Medium):
             raise ValueError(f"medium step {m!r} is behind this actor's ({self.t + 1}); it never goes back")
         self.t = int(m) - 1
         self.speed = self.walk.speed(max(0, self.t))
+        self.walk.forget_before(self.t)  # never asked for again: a view only goes forward
 
     def step(self, rng: np.random.Generator | None = None) -> float:
         self.t += 1
         self.speed = self.walk.speed(self.t)
+        self.walk.forget_before(self.t)
         return self.speed
 
 
@@ -214,9 +245,12 @@ class MediumClock:
             self._fh.write("".join(f"{m},{speed(m):.9g}\n" for m in range(self.written, upto)))
             self._fh.flush()
             self.written = upto
+        oldest = self.written  # medium.csv's next row: what this clock asks for from now on
         if self.store is not None:
             # The clock's step, but never one no game has played yet (medium.csv's last row at most).
+            # Neither the run's env steps nor the rows go back: a later call asks for no older step.
             m = min(self.step_at(env_steps), self.written - 1)
+            oldest = min(oldest, max(m, 0))
             try:
                 self.store.set_medium(m, self.walk.speed(m))
             except Exception as exc:  # Redis went away: the run goes on with its run directory
@@ -228,6 +262,7 @@ class MediumClock:
                     file=sys.stderr,
                 )
                 self.store = None
+        self.walk.forget_before(oldest)
 
     def close(self) -> None:
         if self._fh is not None:
