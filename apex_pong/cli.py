@@ -202,6 +202,13 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     print(f"apex-pong: run directory {run.path}", file=sys.stderr)
+    if run.cfg.metrics_port:
+        from apex_pong.cluster import exposure_warning
+
+        reachable = [f"the trainer's /metrics on port {run.cfg.metrics_port} (no authentication)"]
+        warning = exposure_warning("apex-pong train", "--metrics-host", run.cfg.metrics_host, reachable)
+        if warning:
+            print(warning, file=sys.stderr)
     try:
         with stdout_to_stderr():  # Ray and its processes print to stdout: keep it for the result
             summary = run_training(run)

@@ -34,6 +34,8 @@ __all__ = [
     "add_parser",
     "compose_command",
     "ensure_env",
+    "exposure_warning",
+    "is_loopback",
     "read_env",
     "run",
     "train_args_text",
@@ -178,6 +180,37 @@ def compose_command() -> list[str]:
         if answer is not None and answer.returncode == 0:
             return [legacy]
     raise ClusterError("no compose tool: install the Docker compose plugin (or docker-compose)")
+
+
+def is_loopback(host: str) -> bool:
+    """True if ``host`` (an address or a name) is only ever this machine's loopback (127.0.0.0/8,
+    ``::1``, ``localhost``): what is bound there cannot be reached from other machines."""
+    import ipaddress
+
+    text = str(host).strip().strip("[]")
+    if not text:
+        return False
+    try:
+        return ipaddress.ip_address(text).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(text, None)
+    except OSError:
+        return False
+    return bool(infos) and all(ipaddress.ip_address(info[4][0].split("%")[0]).is_loopback for info in infos)
+
+
+def exposure_warning(prefix: str, setting: str, host: str, services: Sequence[str]) -> str | None:
+    """The one-line warning when ``host`` is not loopback: ``services`` ("Prometheus on port
+    9090 (no authentication)", ...) become reachable from other machines; None on loopback."""
+    if is_loopback(host):
+        return None
+    return (
+        f"{prefix}: warning: {setting}={host!r} is not a loopback address: other machines can reach "
+        + ", ".join(services)
+        + "; use 127.0.0.1 unless a firewall or a trusted network limits who can"
+    )
 
 
 def port_taken(host: str, port: int) -> bool:
@@ -367,6 +400,16 @@ def _up(args: argparse.Namespace) -> int:
         "APEX_PUBLISH_HOST": args.publish_host,
         **{k: str(v) for k, v in ports.items()},
     }
+    reachable = [
+        f"Prometheus on port {ports['PROMETHEUS_PORT']} (no authentication)",
+        f"the trainer's /metrics on port {ports['APEX_METRICS_PUBLISH_PORT']} (no authentication)",
+        f"Grafana on port {ports['GRAFANA_PORT']} (its admin password)",
+    ]
+    if args.ray_dashboard:
+        reachable.append(f"the Ray dashboard on port {ports['RAY_DASHBOARD_PORT']}")
+    warning = exposure_warning("apex-pong cluster", "--publish-host", args.publish_host, reachable)
+    if warning:
+        print(warning, file=sys.stderr)
     env, made = ensure_env(project.env_file, settings)
     if made:
         print(f"apex-pong cluster: made {', '.join(made)} in {project.env_file} (mode 600)", file=sys.stderr)
