@@ -1,7 +1,12 @@
 """`apex-pong`: train, eval, export and benchmark Ape-X DQN / noisy-net agents on a refractive Pong.
 
-Bad input (unknown values, negative counts, a missing or corrupt checkpoint, an unreachable Ray
-or Redis address) ends with one line on stderr and exit status 2; nothing on disk is touched.
+Exit status, the same for every command (``train``, ``eval``, ``export``, ``bench``,
+``experiment``, ``plot``, ``cluster``): 0 finished; 1 failed (one line on stderr says why; a run's
+``summary.json`` has ``status = "failed"`` and its ``error``); 2 bad input (unknown values,
+negative counts, a missing or corrupt checkpoint, an unreachable Ray or Redis address: one line
+on stderr, nothing on disk is touched); 130 stopped by Ctrl-C (a run writes its checkpoint and
+``summary.json`` with ``status = "stopped"`` first); docs/reference.md, "Command line".
+
 Every `train` flag is generated from `apex_pong.config.TrainConfig`, so the TOML keys and the
 flags are the same names (dashes for underscores).
 """
@@ -231,7 +236,18 @@ def _train(args: argparse.Namespace) -> int:
         from apex_pong.run.report import summary_text
 
         print(summary_text(summary, run.path, run.cfg))
-    return 1 if summary.get("error") else 0
+    return exit_status(summary)
+
+
+def exit_status(summary: dict[str, Any]) -> int:
+    """A run's exit status from its summary (the module docstring's rule): 1 when it failed
+    (``error`` set; ``interrupted`` is true then as well), 130 when Ctrl-C stopped it, else 0."""
+    status = summary.get("status")
+    if summary.get("error") or status == "failed":
+        return 1
+    if status == "stopped" or (status is None and summary.get("interrupted")):
+        return 130
+    return 0
 
 
 @contextlib.contextmanager
@@ -373,7 +389,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if hasattr(args, "run_command"):  # subcommands in their own modules
-        return int(args.run_command(args))
+        try:
+            return int(args.run_command(args))
+        except KeyboardInterrupt:  # one rule for every command (the module docstring)
+            print(f"apex-pong {args.command}: interrupted", file=sys.stderr)
+            return 130
     try:
         if args.command == "train":
             return _train(args)

@@ -734,7 +734,7 @@ def test_sigint_stops_cleanly_with_checkpoint_and_summary(tmp_path):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 0, stderr[-2000:]
+    assert proc.returncode == 130, stderr[-2000:]  # stopped by Ctrl-C (checkpoint and summary written)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["interrupted"] and summary["error"] is None
     payload = load_checkpoint(run_dir)

@@ -52,7 +52,7 @@ def test_prometheus_holds_the_final_counts_of_a_run_that_ends_between_scrapes(
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, err[-3000:]
+    assert proc.returncode == 130, err[-3000:]  # stopped by Ctrl-C, its summary written
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["learner_updates"] > 0
 

@@ -77,7 +77,7 @@ def test_the_bench_times_a_real_two_actor_run_beside_the_floor(capsys: pytest.Ca
     floor = result["baseline"]
     assert floor["import_torch_s"] > 0 and 0 < floor["ray_up_s"] < floor["floor_s"]
     (run,) = result["rounds"]
-    assert run["exit_status"] == 0 and result["reached"] == "1/1"
+    assert run["exit_status"] == 130 and result["reached"] == "1/1"  # stopped by Ctrl-C
     assert 0 < run["ray_up_s"] < run["first_row_s"] <= run["target_s"] == result["median_target_s"]
     assert run["target_env_steps"] == 2000 and run["evals"][0]["env_steps"] == 2000
     assert run["stopped_at_s"] >= run["target_s"]  # stopped once seen, as after a Ctrl-C

@@ -131,7 +131,7 @@ def _ping(r, handle, exclude: int) -> int | None:
 
 def test_run_ends_cleanly_after_the_faults(faulty_run):
     s = faulty_run["summary"]
-    assert faulty_run["rc"] == 0, faulty_run["stderr"][-3000:]
+    assert faulty_run["rc"] == 130, faulty_run["stderr"][-3000:]  # stopped by Ctrl-C
     assert s["error"] is None and s["interrupted"]  # SIGINT: the clean stop
     assert "Traceback" not in faulty_run["stderr"]
 

@@ -85,7 +85,7 @@ def test_redis_restart_mid_run(start_train, faults, services, tmp_path: Path):
         faults.wait_for(lambda: running() or any(n > outage_last for n in numbers()), 300,
                         "episodes after the restart in the stream")  # fmt: skip
         train.proc.send_signal(signal.SIGINT)
-        assert train.wait() == 0, train.stderr()[-3000:]
+        assert train.wait() == 130, train.stderr()[-3000:]  # stopped by Ctrl-C
         got = numbers()
         # The restarted (empty) server has every episode from the first one it missed on, in order.
         assert got == list(range(got[0], got[-1] + 1)) and got[0] <= at_stop + 1

@@ -105,7 +105,7 @@ def test_killed_trainer_resumes_from_its_checkpoint(num_actors, start_train, fau
     )  # fmt: skip
     if not num_actors:
         resumed.proc.send_signal(signal.SIGINT)
-        assert resumed.wait() == 0, resumed.stderr()[-3000:]
+        assert resumed.wait() == 130, resumed.stderr()[-3000:]  # stopped by Ctrl-C
     else:
         # The distributed run ends another way: fire-and-forget adds that keep failing (here,
         # malformed ones sent to its shard) end it with one line and its checkpoint written.
