@@ -79,8 +79,18 @@ def test_a_run_trained_with_other_learning_settings_is_refused_not_reused(tmp_pa
     dqn, noisy = exp.plan()
     _write_run(dqn)  # this version's settings: fine
     _write_run(noisy, lr=5e-4, target_update_interval=1000)
-    argv = ["experiment", "fig4", "--out", str(tmp_path), "--budget", "smoke", "--seeds", "1",
-            "--algos", "dqn,noisy"]
+    argv = [
+        "experiment",
+        "fig4",
+        "--out",
+        str(tmp_path),
+        "--budget",
+        "smoke",
+        "--seeds",
+        "1",
+        "--algos",
+        "dqn,noisy",
+    ]
     one_line_error(capsys, argv, "lr=0.0005 (now 0.001)")
     assert sorted(p.name for p in noisy.path.iterdir()) == ["config.toml", "summary.json"]
     with pytest.raises(ValueError, match=r"target_update_interval=1000 \(now 100\)"):
@@ -119,13 +129,35 @@ def test_set_passes_training_settings_to_every_run_and_into_the_identity(tmp_pat
 
     seen = []
     monkeypatch.setattr(runner, "run_experiment", lambda exp: seen.append(exp) or {"folder": "x"})
-    argv = ["experiment", "fig6", "--out", str(tmp_path), "--budget", "smoke", "--seeds", "1",
-            "--set", "lr=5e-4", "--set", "target-update-interval=1000", "--set", "hidden=[64, 64]",
-            "--set", "epsilon_schedule=linear", "--set", "dueling=false"]
+    argv = [
+        "experiment",
+        "fig6",
+        "--out",
+        str(tmp_path),
+        "--budget",
+        "smoke",
+        "--seeds",
+        "1",
+        "--set",
+        "lr=5e-4",
+        "--set",
+        "target-update-interval=1000",
+        "--set",
+        "hidden=[64, 64]",
+        "--set",
+        "epsilon_schedule=linear",
+        "--set",
+        "dueling=false",
+    ]
     assert main(argv) == 0
     (exp,) = seen
-    want = {"lr": 5e-4, "target_update_interval": 1000, "hidden": [64, 64],
-            "epsilon_schedule": "linear", "dueling": False}
+    want = {
+        "lr": 5e-4,
+        "target_update_interval": 1000,
+        "hidden": [64, 64],
+        "epsilon_schedule": "linear",
+        "dueling": False,
+    }
     assert exp.extra == want and exp.identity()["extra"] == dict(sorted(want.items()))
     for spec in exp.plan():
         assert {k: spec.overrides[k] for k in want} == want
@@ -233,7 +265,7 @@ def test_claims_read_the_summaries_and_judge_by_the_intervals(tmp_path, capsys):
 
 
 def test_run_state_and_the_paper_budgets_extension(tmp_path):
-    from apex_pong.experiments.runner import _extended_env_steps, run_state
+    from apex_pong.experiments.reuse import extended_env_steps, run_state
 
     exp = make_experiment("fig4", tmp_path, "paper", seeds=1, algos=("dqn",))
     (spec,) = exp.plan()
@@ -247,7 +279,7 @@ def test_run_state_and_the_paper_budgets_extension(tmp_path):
     (spec.path / "summary.json").write_text(json.dumps(summary))
     assert run_state(spec) == "resume"  # at its env steps, short of its episodes
     # 2,000 env steps an episode so far: 900 more episodes, with 10% to spare.
-    assert _extended_env_steps(spec) == 200_000 + int(900 * 2_000 * 1.1)
+    assert extended_env_steps(spec) == 200_000 + int(900 * 2_000 * 1.1)
     (spec.path / "summary.json").write_text(json.dumps({**summary, "episodes": 1_000}))
     assert run_state(spec) == "done"
     (spec.path / "summary.json").write_text(json.dumps({**summary, "episodes": 1_000, "interrupted": True}))
