@@ -13,10 +13,10 @@ driver's node; N actors anywhere, each with a fractional CPU. Actor i pushes to 
 The runner (this process) drives each actor in chunks of env steps (``run_chunk``), so it gets
 the finished episodes with every chunk, notices a dead actor from the chunk's RayActorError (Ray
 restarts it: ``max_restarts=-1``), and keeps the env-step budget exact. It polls the learner and
-the shards about twice a second for the metrics, the progress bar and beta annealing. Periodic
-greedy evaluations (``eval_interval``) play in a background thread of this process with the
-learner's newest weights, so the actors keep getting chunks meanwhile; the final one runs after
-the last chunk.
+the shards about twice a second for the metrics, the progress bar and beta annealing. Greedy
+evaluations (every ``eval_interval`` env steps, and the final one after the last chunk) play in
+the evaluator actor (:mod:`apex_pong.apex.evaluator`) on a snapshot of the learner's weights,
+off the training path: this process only hands it the snapshot and polls for the answer.
 
 Starting or joining Ray (token, loopback, the cluster's versions) is
 :mod:`apex_pong.apex.session`.
@@ -36,7 +36,6 @@ are kept for the learner and the actors and shards are pinned to the others; the
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import math
 import time
@@ -56,6 +55,7 @@ POLL_S = 0.5
 MAX_ADD_ERRORS_IN_A_ROW = 20
 MAX_ADD_ERRORS = 1000
 SHARD_RESTART_TIMEOUT_S = 300.0  # a dead shard that Ray has not brought back by then ends the run
+EVAL_TIMEOUT_S = 600.0  # the evaluator's greedy games (pixels on a busy CPU: minutes)
 SNAPSHOT_TIMEOUT_S = 300.0  # every shard's replay written beside a checkpoint (pixels: ~1 s a GB)
 
 
@@ -77,51 +77,6 @@ from apex_pong.apex.session import (  # noqa: E402, F401  (re-exported)
 
 
 # ---------------------------------------------------------------------- the run
-@contextlib.contextmanager
-def _evaluation_placement(cpus: list[int] | None) -> Any:
-    """Within: torch on one thread and the calling thread (only it) on ``cpus`` (None: anywhere).
-
-    ``os.sched_setaffinity(0, ...)`` moves the calling thread alone on Linux, so the driver's
-    other threads keep their CPUs; both settings come back on exit."""
-    import os
-
-    import torch
-
-    threads = torch.get_num_threads()
-    moved_from = None
-    if cpus and hasattr(os, "sched_setaffinity"):
-        with contextlib.suppress(OSError):
-            moved_from = os.sched_getaffinity(0)
-            os.sched_setaffinity(0, {int(c) for c in cpus})
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
-        if moved_from is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(0, moved_from)
-
-
-# Niceness added to the driver's evaluation thread (Linux: per thread). The periodic greedy games
-# share the actors' CPU with the replay shard; at the same priority they held the shard's
-# answers back and the learner waited: busy 0.91 without intermediate evaluations, 0.85-0.87 with
-# them (benchmarks/README.md).
-EVAL_NICE = 10
-
-
-def evaluation_pool() -> concurrent.futures.ThreadPoolExecutor:
-    """The driver's one evaluation thread, at a lower priority than the run's other work."""
-    from apex_pong.apex.placement import lower_this_thread_priority
-
-    return concurrent.futures.ThreadPoolExecutor(
-        max_workers=1,
-        thread_name_prefix="apex-eval",
-        initializer=lower_this_thread_priority,
-        initargs=(EVAL_NICE,),
-    )
-
-
 def actor_name(run_name: str, actor_id: int) -> str:
     """The Ray name of a run's actor i (``ray.get_actor`` finds it; ``ray list actors`` shows it)."""
     return f"apex-pong/{run_name}/actor-{actor_id}"
@@ -233,6 +188,13 @@ class _Runner:
             .options(name=self.learner_name)
             .remote(self.cfg_dict, self.obs_shape, self.num_actions, self.shards, self.learner_state, threads)
         )
+        from apex_pong.apex.evaluator import evaluator_actor
+
+        self.evaluator = (
+            evaluator_actor(node_id)
+            .options(name=f"apex-pong/{run_name}/evaluator")
+            .remote(self.cfg_dict, self.obs_shape, self.num_actions, self.life.eval_seed, others)
+        )
         self.actor_cpus = actor_cpus
         actor_cls = apex_actor_class(actor_cpus)
         self.slots = [
@@ -259,7 +221,8 @@ class _Runner:
             restarts=self.actor_restarts,
         )
         try:
-            ray.get([s.ping.remote() for s in self.shards] + [self.learner.ping.remote()], timeout=300)
+            pings = [s.ping.remote() for s in self.shards]
+            ray.get([*pings, self.learner.ping.remote(), self.evaluator.ping.remote()], timeout=300)
         except Exception as exc:
             raise RunFailed(start_failure(exc)) from None
 
@@ -324,60 +287,48 @@ class _Runner:
             self.weights_version = max(self.weights_version, int(reply[0]))
             store.offer_weights(int(reply[0]), lambda: ray.get(reply[1], timeout=30))
 
-    def _eval_weights(self) -> tuple[Any, int] | None:
-        """The learner's newest weights and their version (None when evaluation is off)."""
+    def _start_eval(self, final: bool = False) -> bool:
+        """Hand the evaluator the learner's newest weights (an object reference) and the run's
+        counts now; the actors and the learner go on meanwhile. One at a time: a periodic one
+        due while another plays is skipped, and said. Returns whether one was started."""
         import ray
 
         if not self.cfg.eval_episodes:
-            return None
+            return False
+        if self._eval_ref is not None:
+            if not final:
+                self._say(f"apex-pong: evaluation at {self.env_steps} env steps skipped: the previous "
+                          "one is still playing")  # fmt: skip
+                return False
+            self._finish_eval(wait=True)
         reply = ray.get(self.learner.get_weights.remote(-2), timeout=60)
-        return ray.get(reply[1]), int(reply[0])
+        if reply is None:
+            return False
+        version = int(reply[0])
+        self._eval_ref = self.evaluator.evaluate.remote(reply[1], version, self.env_steps, version)
+        return True
 
-    def _play_eval(self, weights: Any, version: int, env_steps: int) -> dict[str, Any]:
-        """Greedy games with ``weights`` (no Ray calls: safe in the evaluation thread).
+    def _finish_eval(self, wait: bool = False, final: bool = False) -> None:
+        """Record a finished evaluation (wait for it when ``wait``)."""
+        import ray
 
-        They play on one torch thread and, on a pinned local run, on the actors' CPUs. The
-        learner and the actors keep every core busy, and with torch's default of one thread per
-        core each small forward waited on a busy sibling thread: five greedy games of the state
-        MLP took 24.8 s that way beside two busy cores, 0.75 s on one thread."""
-        from apex_pong.agents.build import make_policy
-
-        policy = make_policy(self.cfg, self.obs_shape, self.num_actions)
-        policy.set_weights(weights, version)
-        with _evaluation_placement(self.cpu_plan["others"] if self.cpu_plan else None):
-            result = self.life.evaluate(policy.net)
-        result["env_steps"] = env_steps
-        result["weights_version"] = version
-        return result
-
-    def _evaluate(self) -> dict[str, Any] | None:
-        """Greedy games with the learner's newest weights, played now in this thread."""
-        pulled = self._eval_weights()
-        return None if pulled is None else self._play_eval(*pulled, self.env_steps)
-
-    def _start_eval(self) -> None:
-        """A periodic evaluation in a background thread: actors keep getting chunks meanwhile.
-        One at a time: an evaluation still running when the next is due makes that one skip."""
-        if self._eval_future is not None:
+        ref = self._eval_ref
+        if ref is None:
             return
-        pulled = self._eval_weights()
-        if pulled is not None:
-            self._eval_future = self._eval_pool.submit(self._play_eval, *pulled, self.env_steps)
-
-    def _finish_eval(self, wait: bool = False) -> None:
-        """Record a finished background evaluation (all of it when ``wait``)."""
-        fut = self._eval_future
-        if fut is None or not (wait or fut.done()):
+        ready, _ = ray.wait([ref], timeout=EVAL_TIMEOUT_S if wait else 0)
+        if not ready:
+            if wait:
+                self._eval_ref = None
+                self._say(f"apex-pong: warning: evaluation did not finish within {EVAL_TIMEOUT_S:.0f} s")
             return
-        self._eval_future = None
+        self._eval_ref = None
         try:
-            self.last_eval = fut.result()
+            result = ray.get(ref)
         except Exception as exc:  # a failed evaluation is reported, the run goes on
             self._say(f"apex-pong: warning: evaluation failed: {first_line(exc)}")
             return
-        self.life.log_eval(
-            self.last_eval, self.last_eval["env_steps"], int(self.last_eval["weights_version"])
-        )
+        self.last_eval = result
+        self.life.log_eval(result, result["env_steps"], int(result["learner_updates"]), final=final)
 
     # ------------------------------------------------------------------ chunks
     def _issue(self, slot: ActorSlot, steps: int) -> int:
@@ -663,8 +614,7 @@ class _Runner:
                 store=self.store,
                 next_steps=self.medium_next,
             )
-        self._eval_future: concurrent.futures.Future | None = None
-        self._eval_pool = evaluation_pool()
+        self._eval_ref: Any = None
         stopped = False
         keep_checkpoint = False
         # Ctrl-C stops the drive loop through the flag; the flag stays in place until the summary
@@ -688,12 +638,8 @@ class _Runner:
                     if not self._fetch_learner_state():
                         raise RunFailed("the learner did not hand over its final state")
                     self._publish_weights()
-                    if self.life.final_eval_due(self.last_eval, self.env_steps):
-                        self.last_eval = self._evaluate()
-                        if self.last_eval is not None:
-                            self.life.log_eval(
-                                self.last_eval, self.env_steps, self.learner_updates, final=True
-                            )
+                    if self.life.final_eval_due(self.last_eval, self.env_steps) and self._start_eval(True):
+                        self._finish_eval(wait=True, final=True)
                     if cfg.checkpoint_replay:  # before the shards go: the final checkpoint's replay
                         self._save_replay()
                 except RayError as exc:  # any Ray call of the run's: one line, the run ends
@@ -712,9 +658,6 @@ class _Runner:
                     except RunFailed as again:  # the resume then starts with an empty replay
                         self._say(f"apex-pong: {again}; the last replay snapshot is an older one")
             finally:
-                if self._eval_future is not None:  # an error ended the run: drop it if not started
-                    self._eval_future.cancel()
-                self._eval_pool.shutdown(wait=True)
                 self._teardown()
                 if self.medium_clock is not None:
                     self.medium_clock.close()
@@ -743,6 +686,7 @@ class _Runner:
 
         handles = [s.handle for s in self.slots] + [
             getattr(self, "learner", None),
+            getattr(self, "evaluator", None),
             *getattr(self, "shards", []),
         ]
         for handle in handles:

@@ -88,8 +88,6 @@ def check_actors(cfg: TrainConfig) -> None:
 def check_memory(cfg: TrainConfig) -> None:
     """The memory the run's replay, adders and envs need against what the machine has
     (:mod:`apex_pong.run.resources`)."""
-    try:
-        from apex_pong.run.resources import check_memory as check
-    except ImportError:  # pragma: no cover - the estimate is being written
-        return
+    from apex_pong.run.resources import check_memory as check
+
     check(cfg)

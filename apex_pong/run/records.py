@@ -8,7 +8,8 @@ The sequential trainer (:mod:`apex_pong.training.sequential`) and the Ape-X runn
 - :func:`checkpoint_payload`: the ``checkpoint.pt`` dict (settings, learner state, counters).
 - :func:`run_summary`: the fields of ``summary.json`` that every run has; the Ape-X runner adds
   its own (actors, shards, restarts) on top.
-- :class:`StopFlag` (Ctrl-C ends a run cleanly, a second one aborts) and :func:`open_metrics`.
+- :class:`StopFlag` (Ctrl-C ends a run cleanly, a second one aborts) and :func:`open_metrics`
+  (the run's lifecycle binds the exporter before it writes a file).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any
 from apex_pong.config import TrainConfig
 from apex_pong.telemetry.metrics import Metrics
 
-__all__ = ["PREOPENED_METRICS", "EpisodeLog", "StopFlag", "checkpoint_payload", "open_metrics", "run_summary"]
+__all__ = ["EpisodeLog", "StopFlag", "checkpoint_payload", "open_metrics", "run_summary"]
 
 
 class StopFlag:
@@ -47,18 +48,8 @@ class StopFlag:
             signal.signal(signal.SIGINT, self._old)
 
 
-# Exporters bound by ``api.prepare_run`` before the run directory was written (so a busy port is
-# refused before anything is on disk, and nothing can take the port in between), by run name.
-PREOPENED_METRICS: dict[str, Metrics] = {}
-
-
 def open_metrics(cfg: TrainConfig, run_name: str, actors: list[int]) -> Metrics:
-    """The run's exporter (the one bound while the run was prepared, if any); a busy port is a
-    ValueError: the user asked for metrics."""
-    metrics = PREOPENED_METRICS.pop(run_name, None)
-    if metrics is not None:
-        metrics.register_actors(actors)
-        return metrics
+    """The run's exporter, bound now; a busy port is a ValueError: the user asked for metrics."""
     try:
         return Metrics(
             run=run_name, algo=cfg.algo, port=cfg.metrics_port, host=cfg.metrics_host, actors=actors

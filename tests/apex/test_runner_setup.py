@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -226,71 +228,42 @@ def test_a_learner_or_shard_that_did_not_start_says_which_and_why(name, cls, who
     )
 
 
-def _eval_runner(cpu_plan):
-    from apex_pong.apex.runner import _Runner
+_EVALUATOR = """
+import json, os, sys
+import torch
+from apex_pong.agents import Policy
+from apex_pong.apex.evaluator import EvaluatorCore
+from apex_pong.config import TrainConfig
 
-    runner = object.__new__(_Runner)  # no Ray: only what _play_eval reads
-    from apex_pong.run.lifecycle import RunLifecycle
-    from apex_pong.run.plan import RunPlan
-
-    runner.cfg = TrainConfig(eval_episodes=1, max_episode_steps=50)
-    runner.life = RunLifecycle(RunPlan(runner.cfg, path="unused"))
-    runner.obs_shape = (6,)
-    runner.num_actions = 3
-    runner.cpu_plan = cpu_plan
-    return runner
+cpus = json.loads(sys.argv[1])
+torch.set_num_threads(2)
+before = os.getpriority(os.PRIO_PROCESS, 0)
+core = EvaluatorCore(TrainConfig(eval_episodes=2, max_episode_steps=50), (6,), 3, seed=10_000, cpus=cpus)
+weights = Policy((6,), 3, noisy=False, dueling=True, hidden=(256, 256)).get_weights()
+result = core.evaluate(weights, 7, env_steps=1000, learner_updates=7)
+again = core.evaluate(weights, 7, env_steps=2000, learner_updates=7)
+print(json.dumps({"result": result, "again": again, "placement": core.placement(), "before": before}))
+"""
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="Linux CPU affinity")
-def test_driver_evaluation_plays_on_one_thread_off_the_learners_cpus(monkeypatch):
-    """The periodic greedy evaluation plays in a thread of the driver while the learner and the
-    actors keep both cores busy: with torch's default of one thread per core it ran 30x slower
-    there (every small forward waiting on a busy sibling thread) and took the learner's core."""
-    import concurrent.futures
-
-    import torch
-
-    import apex_pong.run.evaluate as evaluate_mod
-    from apex_pong.agents import Policy
+def test_the_evaluator_plays_on_one_thread_off_the_learners_cpus_at_a_lower_priority():
+    """The evaluator's process: one torch thread (a forward on several threads beside busy
+    cores waited on busy siblings, 30x slower), the actors' CPUs on a pinned local run, niced
+    below the replay shard; its result names the snapshot's counts; same seed every time."""
+    from apex_pong.apex.evaluator import EVAL_NICE
 
     cpus = sorted(os.sched_getaffinity(0))
-    plan = {"learner_reserved": cpus[-1:], "others": cpus[:-1]} if len(cpus) > 1 else None
-    seen = {}
-
-    def fake_evaluate(network, env_kwargs, episodes, seed, device="cpu"):
-        seen["threads"] = torch.get_num_threads()
-        seen["cpus"] = sorted(os.sched_getaffinity(0))
-        return {"mean_reward": 0.0, "episodes": episodes, "rewards": [0.0], "lengths": [1]}
-
-    monkeypatch.setattr(evaluate_mod, "evaluate", fake_evaluate)
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    try:
-        runner = _eval_runner(plan)
-        weights = Policy((6,), 3, noisy=False, dueling=True, hidden=(256, 256)).get_weights()
-        with concurrent.futures.ThreadPoolExecutor(1) as pool:  # as the run's evaluation thread
-            result = pool.submit(runner._play_eval, weights, 7, 100).result()
-        assert result["weights_version"] == 7
-        assert seen["threads"] == 1
-        if plan is not None:
-            assert seen["cpus"] == plan["others"]
-        assert torch.get_num_threads() == 2  # the process's setting comes back afterwards
-        assert sorted(os.sched_getaffinity(0)) == cpus  # only the evaluation thread was moved
-    finally:
-        torch.set_num_threads(before)
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="niceness is per thread on Linux only")
-def test_the_evaluation_thread_runs_at_a_lower_priority_than_the_driver():
-    """Periodic greedy games share the actors' CPU with the replay shard: their thread is niced so
-    the shard answers the learner first; the driver's own threads keep their priority."""
-    from apex_pong.apex.runner import EVAL_NICE, evaluation_pool
-
-    def niceness() -> int:
-        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-
-    main = niceness()
-    with evaluation_pool() as pool:
-        in_pool = pool.submit(niceness).result()
-    assert in_pool == min(19, main + EVAL_NICE) > main or main == 19
-    assert niceness() == main
+    others = cpus[:-1] or cpus
+    out = subprocess.run(
+        [sys.executable, "-c", _EVALUATOR, json.dumps(others)], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    result, placement = seen["result"], seen["placement"]
+    assert (result["env_steps"], result["learner_updates"], result["weights_version"]) == (1000, 7, 7)
+    assert result["episodes"] == 2 and len(result["rewards"]) == 2
+    assert seen["again"]["rewards"] == result["rewards"]  # one seed for every evaluation of a run
+    assert placement["torch_threads"] == 1
+    assert placement["cpus"] == others
+    assert placement["nice"] == min(19, seen["before"] + EVAL_NICE)

@@ -498,16 +498,18 @@ def test_ctrl_c_during_the_final_evaluation_still_writes_checkpoint_and_summary(
     after training is only recorded; a second would abort)."""
     from apex_pong.apex import runner as runner_module
 
-    real = runner_module._Runner._evaluate
+    real = runner_module._Runner._start_eval
     calls = []
 
-    def evaluate_then_ctrl_c(self):
-        calls.append(1)
-        result = real(self)
-        os.kill(os.getpid(), signal.SIGINT)
-        return result
+    def evaluate_then_ctrl_c(self, final=False):
+        if final:  # the final evaluation is under way in the evaluator: Ctrl-C now
+            calls.append(1)
+            started = real(self, final)
+            os.kill(os.getpid(), signal.SIGINT)
+            return started
+        return real(self, final)
 
-    monkeypatch.setattr(runner_module._Runner, "_evaluate", evaluate_then_ctrl_c)
+    monkeypatch.setattr(runner_module._Runner, "_start_eval", evaluate_then_ctrl_c)
     cfg = _cfg(tmp_path, env_steps=6000, eval_episodes=1)
     run = prepare_run(cfg)
     summary = run_training(run)
