@@ -159,12 +159,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from apex_pong.experiments.runner import (
-        ExperimentFailed,
-        ExperimentInterrupted,
-        make_experiment,
-        run_experiment,
-    )
+    from apex_pong.experiments.planner import make_experiment
+    from apex_pong.experiments.runner import ExperimentFailed, ExperimentInterrupted, run_experiment
 
     prog = f"apex-pong experiment {args.experiment}"
     if args.experiment == "claims":

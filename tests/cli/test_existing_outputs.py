@@ -24,7 +24,7 @@ from apex_pong.cli import main
 def _experiment_folder(tmp: Path, run: Path) -> None:
     """A finished fig4 (one DQN seed at the smoke budget) as an earlier invocation left it."""
     from apex_pong.config import config_from_dict, dump_toml
-    from apex_pong.experiments.runner import make_experiment
+    from apex_pong.experiments.planner import make_experiment
 
     exp = make_experiment("fig4", tmp / "exp", "smoke", seeds=1, algos=("dqn",))
     (spec,) = exp.plan()

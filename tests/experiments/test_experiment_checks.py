@@ -14,7 +14,7 @@ import pytest
 
 from apex_pong.cli import main
 from apex_pong.experiments import runner
-from apex_pong.experiments.runner import make_experiment
+from apex_pong.experiments.planner import make_experiment
 from apex_pong.run import resources
 
 GiB = 1 << 30

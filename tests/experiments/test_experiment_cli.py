@@ -9,7 +9,7 @@ import pytest
 
 from apex_pong.cli import main
 from apex_pong.experiments.paper import ALGORITHMS, BUDGETS
-from apex_pong.experiments.runner import chains, make_experiment
+from apex_pong.experiments.planner import chains, make_experiment
 
 
 def one_line_error(capsys, argv, match):

@@ -17,7 +17,8 @@ import pytest
 
 from apex_pong.config import load_toml
 from apex_pong.experiments.paper import ALGORITHMS
-from apex_pong.experiments.runner import ExperimentInterrupted, make_experiment, run_experiment
+from apex_pong.experiments.planner import make_experiment
+from apex_pong.experiments.runner import ExperimentInterrupted, run_experiment
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ray = pytest.importorskip("ray")
