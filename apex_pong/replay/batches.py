@@ -99,7 +99,7 @@ class FrameSender:
     ``strip(batch)`` keeps the frames whose ``frame_ids`` were not sent before in ``frames`` (first)
     and lists the others after them in ``frame_ids`` only (references); ``obs_idx`` /
     ``next_obs_idx`` are renumbered to match. The receiving storage looks references up in its
-    table of the stream (:class:`~apex_pong.replay.storage.PixelStorage`) and drops a transition
+    table of the stream (:class:`~apex_pong.replay.pixel_storage.PixelStorage`) and drops a transition
     whose referenced frame it no longer holds (counted in ``transitions_dropped``), so a wrong
     guess here costs data, never correctness. A new ``stream`` forgets what was sent.
 

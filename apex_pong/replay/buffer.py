@@ -1,35 +1,23 @@
-"""Replay buffers: FIFO ring of transitions plus a sampling distribution (uniform or prioritized).
+"""The replay buffer's ring: FIFO insertion, sampling into pooled arrays, counters and snapshots.
 
 This module owns the insertion order (a ring: the oldest transition is overwritten first), the
-counters, the sampling distribution and the importance-sampling weights; ``storage.py`` owns the
-arrays and ``sum_tree.py`` the priority sums. Both buffers satisfy the :class:`Replay` protocol
-and come from :func:`make_replay`.
-
-Prioritized replay follows Schaul et al. (2016) as Ape-X (Horgan et al. 2018) uses it:
-
-- ``P(i) = p_i^alpha / sum_k p_k^alpha`` with ``p_i = |priority_i| + eps``; new transitions without
-  a priority get the largest ``p`` seen so far (1.0 at first); Ape-X actors send their own
-  initial priorities in the batch's ``priority`` column.
-- Sampling is stratified: the total is cut into ``batch_size`` equal segments and one prefix sum
-  is drawn uniformly in each (as in the paper's rank-free proportional variant).
-- ``w_i = (N * P(i))^-beta``, divided by the largest weight *of the batch* (as Dopamine and most
-  Ape-X implementations do; the paper's text divides by the largest weight over the buffer,
-  which needs a min-tree and only rescales the loss by a constant per batch).
-- ``beta`` goes linearly from ``beta0`` to 1, either over ``beta_steps`` calls of :meth:`sample`
-  (learner updates) or as the caller sets it with :meth:`set_beta_progress`; the latter wins once
-  called.
+counters, the output arrays of a sample and the buffer's snapshot; subclasses choose the sampling
+distribution and the importance-sampling weights (``uniform.py``, ``prioritized.py``; both
+satisfy the :class:`Replay` protocol and come from ``factory.py``'s ``make_replay``). The storages
+(``storage.py`` and its subclasses) own the arrays.
 
 Late priority updates: ``sample`` returns ``indices`` that are *insert ids* (int64, the
 transition's number among all inserts of this buffer; slot = id % capacity). Ape-X priorities
 come back several updates later, when the slot may hold a newer transition;
-:meth:`update_priorities` compares the id with the one stored in the slot and drops stale ones.
+:meth:`ReplayBuffer.update_priorities` compares the id with the one stored in the slot and drops
+stale ones.
 
 Snapshots: :meth:`ReplayBuffer.snapshot` returns the buffer's whole state as JSON-able counters
 (the ring position follows from ``inserts``; the RNG's ``bit_generator.state``; beta; max
 priority) and the filled part of every array (views: nothing copied), and
 :meth:`ReplayBuffer.restore` puts them back into a buffer of the same :meth:`~ReplayBuffer.layout`,
-which then samples exactly what the original would have sampled next. ``snapshot.py`` writes them
-to a file.
+which then samples exactly what the original would have sampled next. ``restore.py`` holds the
+checks, ``snapshot.py`` writes snapshots to a file.
 """
 
 from __future__ import annotations
@@ -42,17 +30,11 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
-from apex_pong.replay.storage import (
-    PixelStorage,
-    StateStorage,
-    TransitionStorage,
-    check_source,
-    fill_array,
-    state_int,
-)
-from apex_pong.replay.sum_tree import SumTree
+from apex_pong.replay.pixel_storage import PixelStorage
+from apex_pong.replay.restore import check_source, fill_array, layout_differences, state_int
+from apex_pong.replay.storage import TransitionStorage
 
-__all__ = ["PrioritizedReplay", "Replay", "ReplayBuffer", "UniformReplay", "make_replay"]
+__all__ = ["Replay", "ReplayBuffer"]
 
 
 @runtime_checkable
@@ -80,18 +62,6 @@ class Replay(Protocol):
 
 def _refcounts(arrays: tuple[np.ndarray, ...]) -> list[int]:
     return [sys.getrefcount(a) for a in arrays]
-
-
-def _layout_differences(got: object, want: Mapping[str, Any]) -> str:
-    """``key: snapshot X, this buffer Y`` for every setting that differs ('' when none)."""
-    if not isinstance(got, Mapping):
-        return f"layout: snapshot {got!r}, this buffer {dict(want)}"
-    keys = sorted(set(got) | set(want))
-    return "; ".join(
-        f"{k}: snapshot {got.get(k, '(none)')!r}, this buffer {want.get(k, '(none)')!r}"
-        for k in keys
-        if got.get(k) != want.get(k)
-    )
 
 
 def _check_batch_size(batch_size: object) -> int:
@@ -355,7 +325,7 @@ class ReplayBuffer(abc.ABC):
         and RNG state, so the next samples are the ones the original would have drawn.
 
         ``arrays`` maps names to numpy arrays, or to sources that read themselves into the
-        buffer's arrays (``storage.ArraySource``: how a file loads without a full-size copy).
+        buffer's arrays (``restore.ArraySource``: how a file loads without a full-size copy).
         Everything is checked before anything changes: another layout, or arrays whose shapes do
         not match the counters, raise ``ValueError`` and leave the buffer as it was. If filling
         fails later (a damaged source), the buffer is left empty (:meth:`clear`) and the error
@@ -363,7 +333,7 @@ class ReplayBuffer(abc.ABC):
         """
         if not isinstance(state, Mapping):
             raise ValueError(f"state is a {type(state).__name__}; allowed: the dict snapshot() returned")
-        diff = _layout_differences(state.get("layout"), self.layout())
+        diff = layout_differences(state.get("layout"), self.layout())
         if diff:
             raise ValueError(f"the snapshot is of another replay ({diff}); allowed: the same settings")
         inserts = state_int(state, "inserts")
@@ -433,205 +403,3 @@ class ReplayBuffer(abc.ABC):
         self._invalidated = self._stale_updates = 0
         self._beta_progress = None
         self.storage.clear()
-
-
-class UniformReplay(ReplayBuffer):
-    """Every live transition equally likely; ``weights`` are all ones."""
-
-    KIND = "uniform"
-
-    def _choose(self, batch_size: int, weights_out: np.ndarray) -> np.ndarray:
-        filled = min(self._inserts, self.capacity)  # the ring fills slots 0.. in order
-        weights_out.fill(1.0)
-        if self._num_live * 2 < filled:
-            # Mostly invalidated (tiny pixel buffers): draw among the live slots directly.
-            live = np.flatnonzero(self._ids >= 0)
-            return live[self._rng.integers(0, live.size, batch_size)]
-        slots = self._rng.integers(0, filled, batch_size)
-        if self._num_live < filled:
-            bad = np.flatnonzero(self._ids[slots] < 0)
-            while bad.size:  # rejection: at most half the slots are dead, so this ends quickly
-                slots[bad] = self._rng.integers(0, filled, bad.size)
-                bad = bad[self._ids[slots[bad]] < 0]
-        return slots
-
-    def update_priorities(self, indices: npt.ArrayLike, priorities: npt.ArrayLike) -> int:
-        """Uniform replay has no priorities: nothing is applied (0), at no cost per learner step."""
-        return 0
-
-    def set_beta_progress(self, fraction: float) -> None:
-        super().set_beta_progress(fraction)  # validated, without effect
-
-    @property
-    def beta(self) -> float:
-        return 0.0
-
-
-class PrioritizedReplay(ReplayBuffer):
-    """Proportional prioritized replay over a :class:`SumTree` (see the module docstring)."""
-
-    KIND = "prioritized"
-
-    def __init__(
-        self,
-        storage: TransitionStorage,
-        alpha: float = 0.6,
-        beta0: float = 0.4,
-        beta_steps: int = 0,
-        eps: float = 1e-6,
-        seed: int | None = None,
-    ) -> None:
-        super().__init__(storage, seed)
-        self.alpha = float(alpha)
-        if not np.isfinite(self.alpha) or self.alpha < 0.0:
-            raise ValueError(f"alpha={alpha!r} is invalid; allowed: >= 0 (0 is uniform, Ape-X uses 0.6)")
-        self.beta0 = float(beta0)
-        if not 0.0 <= self.beta0 <= 1.0:
-            raise ValueError(f"beta0={beta0!r} is invalid; allowed: 0 <= beta0 <= 1 (Ape-X uses 0.4)")
-        if isinstance(beta_steps, bool) or not isinstance(beta_steps, (int, np.integer)) or beta_steps < 0:
-            raise ValueError(
-                f"beta_steps={beta_steps!r} is invalid; allowed: an integer >= 0 (0: set_beta_progress only)"
-            )
-        self.beta_steps = int(beta_steps)
-        self.eps = float(eps)
-        if not np.isfinite(self.eps) or self.eps <= 0.0:
-            raise ValueError(f"eps={eps!r} is invalid; allowed: > 0 (e.g. 1e-6)")
-        self.tree = SumTree(self.capacity)
-        self._max_priority = 1.0  # largest |p| + eps seen: what new transitions get
-        self._u = np.empty(0, dtype=np.float64)
-
-    @property
-    def beta(self) -> float:
-        """The importance-sampling exponent the next sample uses."""
-        if self._beta_progress is not None:
-            progress = self._beta_progress
-        elif self.beta_steps > 0:
-            progress = min(1.0, self._sample_calls / self.beta_steps)
-        else:
-            progress = 0.0
-        return self.beta0 + (1.0 - self.beta0) * progress
-
-    @property
-    def max_priority(self) -> float:
-        return self._max_priority
-
-    def _on_insert(self, slots: np.ndarray, priorities: np.ndarray | None) -> None:
-        if priorities is None:
-            self.tree.update(slots, self._max_priority**self.alpha)
-            return
-        p = np.abs(priorities) + self.eps
-        if p.size:
-            self._max_priority = max(self._max_priority, float(p.max()))
-        self.tree.update(slots, p**self.alpha)
-
-    def _apply_priorities(self, slots: np.ndarray, priorities: np.ndarray) -> int:
-        p = np.abs(priorities) + self.eps
-        if p.size:
-            self._max_priority = max(self._max_priority, float(p.max()))
-            self.tree.update(slots, p**self.alpha)
-        return int(p.size)
-
-    def _invalidate(self, slots: np.ndarray) -> None:
-        super()._invalidate(slots)
-        self.tree.update(slots, 0.0)
-
-    def _choose(self, batch_size: int, weights_out: np.ndarray) -> np.ndarray:
-        total = self.tree.total
-        if self._u.shape[0] != batch_size:
-            self._u = np.empty(batch_size, dtype=np.float64)
-            self._strata = np.arange(batch_size, dtype=np.float64)
-        u = self._rng.random(batch_size, out=self._u)
-        u += self._strata
-        u *= total / batch_size
-        slots = self.tree.find(u)
-        prob = self.tree.get(slots) / total
-        w = (self._num_live * prob) ** (-self.beta)
-        w /= w.max()
-        weights_out[:] = w
-        return slots
-
-    @property
-    def nbytes(self) -> int:
-        return super().nbytes + self.tree.nbytes
-
-    def state(self) -> dict[str, Any]:
-        st = super().state()
-        st.update(beta=self.beta, max_priority=self._max_priority, priority_total=self.tree.total)
-        return st
-
-    def layout(self) -> dict[str, Any]:
-        return {**super().layout(), "alpha": self.alpha, "eps": self.eps}
-
-    def snapshot(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        """Adds the sum tree's leaves (``(|p| + eps) ** alpha`` of the filled slots; the inner sums
-        are rebuilt on restore) and the max priority; ``beta0`` / ``beta_steps`` are recorded."""
-        state, arrays = super().snapshot()
-        arrays["priorities"] = self.tree.leaves()[: arrays["ids"].shape[0]]
-        state.update(max_priority=self._max_priority, beta0=self.beta0, beta_steps=self.beta_steps)
-        return state, arrays
-
-    def _restore_plan(
-        self, state: Mapping[str, Any], arrays: Mapping[str, Any], filled: int
-    ) -> tuple[list[tuple[np.ndarray, Any]], Callable[[], None]]:
-        top = state.get("max_priority")
-        if isinstance(top, bool) or not isinstance(top, (int, float)) or not (np.isfinite(top) and top > 0):
-            raise ValueError(f"the snapshot's max_priority={top!r} is invalid; allowed: a finite number > 0")
-        leaves = np.empty(filled, dtype=np.float64)
-        plan = [(leaves, check_source(arrays, "priorities", (filled,), np.float64))]
-
-        def commit() -> None:
-            self.tree.set_leaves(leaves)
-            self._max_priority = float(top)
-
-        return plan, commit
-
-    def clear(self) -> None:
-        super().clear()
-        self.tree.set_leaves(np.empty(0))
-        self._max_priority = 1.0
-
-
-def make_replay(
-    obs_type: str,
-    capacity: int,
-    obs_shape: tuple[int, ...],
-    prioritized: bool = True,
-    alpha: float = 0.6,
-    beta0: float = 0.4,
-    beta_steps: int = 0,
-    eps: float = 1e-6,
-    seed: int | None = None,
-    frame_stack: int = 4,
-    *,
-    frame_capacity: int | None = None,
-) -> ReplayBuffer:
-    """A replay buffer for ``obs_type`` ``"state"`` (``obs_shape`` ``(D,)``) or ``"pixels"``.
-
-    For pixels ``obs_shape`` is the env's ``(frame_stack, H, W)`` (or just ``(H, W)``);
-    ``frame_capacity`` sizes the frame ring (default 1.25 x ``capacity`` + 1024). ``beta_steps`` counts
-    ``sample`` calls; 0 leaves beta at ``beta0`` until :meth:`~ReplayBuffer.set_beta_progress`.
-    """
-    shape = tuple(int(d) for d in np.atleast_1d(np.asarray(obs_shape, dtype=np.int64)))
-    storage: TransitionStorage
-    if obs_type == "state":
-        if len(shape) != 1:
-            raise ValueError(f"obs_shape={obs_shape!r} is invalid for state observations; allowed: (D,)")
-        storage = StateStorage(capacity, shape)
-    elif obs_type == "pixels":
-        if len(shape) == 3:
-            if shape[0] != frame_stack:
-                raise ValueError(
-                    f"obs_shape={obs_shape!r} stacks {shape[0]} frames but frame_stack={frame_stack}"
-                    "; allowed: equal"
-                )
-            shape = shape[1:]
-        if len(shape) != 2:
-            raise ValueError(
-                f"obs_shape={obs_shape!r} is invalid for pixels; allowed: (frame_stack, H, W) or (H, W)"
-            )
-        storage = PixelStorage(capacity, frame_stack, shape, frame_capacity=frame_capacity)
-    else:
-        raise ValueError(f"obs_type={obs_type!r} is invalid; allowed: 'state', 'pixels'")
-    if prioritized:
-        return PrioritizedReplay(storage, alpha=alpha, beta0=beta0, beta_steps=beta_steps, eps=eps, seed=seed)
-    return UniformReplay(storage, seed=seed)

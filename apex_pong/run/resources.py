@@ -3,7 +3,7 @@
 :func:`estimate_memory` counts, from the settings alone (nothing is built or read), what a run
 holds once its replay is full:
 
-- the replay: the arrays :func:`apex_pong.replay.make_replay` allocates (``storage.py``'s layout:
+- the replay: the arrays :func:`apex_pong.replay.make_replay` allocates (the storages' layout:
   state observations as float32 ``obs`` and ``next_obs``; pixels as each 84x84 uint8 frame once
   in a frame ring of ``capacity + capacity // 4 + 1024`` frames, the transitions' frame numbers,
   one frame table per producer), the insert ids and, when prioritized, the sum tree; Ape-X splits

@@ -64,7 +64,7 @@ def test_the_estimate_counts_a_full_buffer_not_the_pages_touched_so_far():
     est = estimate_memory(cfg)
     frames = (100_000 + 100_000 // 4 + 1024) * 84 * 84
     assert est["replay"] >= frames  # every frame of the ring, written or not
-    assert 0.85e9 < est["replay"] < 1.0e9  # storage.py: "about 0.9 GB" for 100,000 with 4 frames
+    assert 0.85e9 < est["replay"] < 1.0e9  # pixel_storage.py: "about 0.9 GB" for 100,000 with 4 frames
 
 
 def test_adders_envs_and_processes_scale_with_the_actors():
