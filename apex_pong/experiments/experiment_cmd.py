@@ -159,8 +159,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from apex_pong.experiments.executor import ExperimentFailed, ExperimentInterrupted
     from apex_pong.experiments.planner import make_experiment
-    from apex_pong.experiments.runner import ExperimentFailed, ExperimentInterrupted, run_experiment
+    from apex_pong.experiments.runner import run_experiment
 
     prog = f"apex-pong experiment {args.experiment}"
     if args.experiment == "claims":
@@ -213,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     from apex_pong.cli import stdout_to_stderr
-    from apex_pong.experiments.runner import first_line
+    from apex_pong.experiments.executor import first_line
 
     try:
         with stdout_to_stderr():  # Ray prints to stdout; stdout is for the result

@@ -13,7 +13,7 @@ import threading
 import pytest
 
 from apex_pong.cli import main
-from apex_pong.experiments import runner
+from apex_pong.experiments import executor, runner
 from apex_pong.experiments.planner import make_experiment
 from apex_pong.run import resources
 
@@ -26,7 +26,7 @@ def no_ray_no_training(monkeypatch):
     from apex_pong.apex import session
 
     monkeypatch.setattr(session, "start_ray", lambda *a, **k: pytest.fail("Ray was started"))
-    monkeypatch.setattr(runner, "_run_sequential_in_parallel", lambda *a, **k: pytest.fail("runs trained"))
+    monkeypatch.setattr(executor, "run_sequential_in_parallel", lambda *a, **k: pytest.fail("runs trained"))
 
 
 def _code(argv) -> int:
@@ -179,7 +179,7 @@ def test_an_error_inside_a_run_is_one_line_and_the_status_says_failed(tmp_path, 
     def fail(spec, log):
         raise error
 
-    monkeypatch.setattr(runner, "execute", fail)
+    monkeypatch.setattr(executor, "execute", fail)
     line = one_line(capsys, ["experiment", "fig4", "--out", str(tmp_path), *ARGV], "error:", code=1)
     assert "dqn__seed0" in line and (getattr(error, "strerror", None) or str(error).splitlines()[0]) in line
     info = json.loads((tmp_path / "fig4" / "experiment.json").read_text())

@@ -306,15 +306,15 @@ def test_every_planned_run_is_trained_whatever_the_jobs(tmp_path, monkeypatch, j
     """One sequential run beside distributed ones (fig5 with one seed, scaling 0,2) must still
     train: with jobs > 1 a lone sequential run trains in this process, not nowhere."""
     from apex_pong.apex import session
-    from apex_pong.experiments import runner
+    from apex_pong.experiments import executor, runner
 
     trained = []
-    monkeypatch.setattr(runner, "execute", lambda spec, log: trained.append(spec.path.name) or {})
+    monkeypatch.setattr(executor, "execute", lambda spec, log: trained.append(spec.path.name) or {})
     monkeypatch.setattr(runner, "write_outputs", lambda exp, specs, log, **kw: {})
     monkeypatch.setattr(session, "start_ray", lambda address=None: False)
     monkeypatch.setattr(
-        runner,
-        "_run_sequential_in_parallel",
+        executor,
+        "run_sequential_in_parallel",
         lambda exp, todo, n, log: trained.extend(s.path.name for c in todo for s in c),
     )
     for exp in (

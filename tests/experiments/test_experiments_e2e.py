@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 from apex_pong.config import load_toml
+from apex_pong.experiments.executor import ExperimentInterrupted
 from apex_pong.experiments.paper import ALGORITHMS
 from apex_pong.experiments.planner import make_experiment
-from apex_pong.experiments.runner import ExperimentInterrupted, run_experiment
+from apex_pong.experiments.runner import run_experiment
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ray = pytest.importorskip("ray")
