@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -30,7 +31,10 @@ def _around(*points: float) -> list[float]:
     """Each point, the floats next to it, and the values no range should let through."""
     out = [-1.0, 1e9, math.inf, -math.inf, math.nan]
     for p in points:
-        out += [p, math.nextafter(p, -math.inf), math.nextafter(p, math.inf)]
+        if p == 0:  # the smallest normal floats: a trainer that ran in this process may flush
+            out += [p, -sys.float_info.min, sys.float_info.min]  # denormals to zero (DAZ)
+        else:
+            out += [p, math.nextafter(p, -math.inf), math.nextafter(p, math.inf)]
     return out
 
 
@@ -112,4 +116,4 @@ def test_apex_epsilon_base_is_the_actors_open_interval():
         with pytest.raises(ValueError, match=rf"apex_epsilon_base={bad!r} is out of range; allowed: \(0"):
             TrainConfig(apex_epsilon_base=bad).validate()
     TrainConfig(apex_epsilon_base=math.nextafter(1.0, 0.0)).validate()
-    TrainConfig(apex_epsilon_base=5e-324).validate()
+    TrainConfig(apex_epsilon_base=sys.float_info.min).validate()
