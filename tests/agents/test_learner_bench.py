@@ -6,12 +6,12 @@ import json
 
 import pytest
 
-from apex_pong.bench import learner_bench
+from apex_pong.bench import learner_bench, learner_measure, learner_sweep
 
 
 @pytest.mark.parametrize(("obs", "precision"), [("state", "fp32"), ("pixels", "bf16")])
 def test_run_learner_benchmark_smoke(obs: str, precision: str) -> None:
-    result = learner_bench.run_learner_benchmark(
+    result = learner_measure.run_learner_benchmark(
         obs=obs, batch_size=4, seconds=0.05, precision=precision, rounds=1, replay_capacity=64, prefetch=True
     )
     for key in ("bare", "bare_double_q", "real", "real_prefetch"):
@@ -23,7 +23,7 @@ def test_run_learner_benchmark_smoke(obs: str, precision: str) -> None:
 
 
 def test_main_json_and_bad_input(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(learner_bench, "_default_capacity", lambda obs: 64)
+    monkeypatch.setattr(learner_measure, "default_capacity", lambda obs: 64)
     assert (
         learner_bench.main(
             ["--obs", "state", "--batch-size", "8", "--seconds", "0.05", "--rounds", "1", "--json"]
@@ -40,7 +40,7 @@ def test_sweep_reports_both_precisions_and_the_cpus_bf16(
 ) -> None:
     from apex_pong.cpu_features import native_bf16
 
-    monkeypatch.setattr(learner_bench, "_default_capacity", lambda obs: 64)
+    monkeypatch.setattr(learner_sweep, "default_capacity", lambda obs: 64)
     argv = ["--obs", "state", "--sweep", "--batch-sizes", "4,8", "--seconds", "0.03", "--rounds", "1"]
     assert learner_bench.main([*argv, "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
