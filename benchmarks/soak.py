@@ -1,20 +1,27 @@
-"""Soak: two Ape-X actors and the learner for a set time, each process's resident memory sampled.
+"""Soak: two Ape-X actors and the learner for a set time, every process of the run sampled.
 
 Usage::
 
     python benchmarks/soak.py                      # 30 minutes, state observations
-    python benchmarks/soak.py --minutes 10 --obs pixels --plot benchmarks/img/soak-pixels.png
+    python benchmarks/soak.py --minutes 10 --obs pixels --replay-capacity 10000
 
-It starts ``apex-pong train --num-actors 2`` (a budget it never reaches), reads every process of
-the run from /proc every ``--interval`` seconds (the driver, the learner, the replay shard, the
-two actors: Ray names its workers ``ray::<Class>``) and records its resident set size
-(``VmRSS``). After ``--minutes`` it stops the run with SIGINT (the clean stop: checkpoint and
-summary written) and writes a JSON report and a plot.
+It starts ``apex-pong train --num-actors 2`` (a budget it never reaches) in a session of its own
+and with a Ray temp dir of its own (``APEX_PONG_RAY_TEMP_DIR``), and every ``--interval``
+seconds reads from /proc every process of the run: the driver and all its descendants (Ray's
+GCS server, raylet, dashboard, dashboard and runtime-env agents, log monitor, autoscaler
+monitor, the workers: ``ray::ApexActor``, ``ray::ApexLearner``, ``ray::ReplayShardActor``, idle
+ones; the run's Ray watchdog), and any process left in the run's session (an agent re-parented
+to init). For each it records the resident set size (``VmRSS``; also ``RssAnon`` and
+``RssShmem``), and from the run's ``metrics.csv`` the env steps and the replay's size then.
+After ``--minutes`` it stops the run with SIGINT (the clean stop: checkpoint and summary
+written) and writes a JSON report and a plot.
 
-Growth after warm-up, per process: the median RSS of the last 10% of the samples over the
-median RSS of the samples just after the warm-up (the first ``--warmup`` fraction of the time,
-by then the replay is full), minus one. The soak passes when every process grew by at most
-``--max-growth`` (5%).
+Growth after warm-up, per process and of the total (the sum of every process's RSS at each
+sample): the median RSS of the last 10% of the samples over the median RSS of the samples just
+after the warm-up (the first ``--warmup`` fraction of the time; the replay should be full by
+then: the report says when it was), minus one. Also the slope after warm-up (least squares, MiB
+per hour) and the growth per million env steps. The soak passes when the total and every
+process grew by at most ``--max-growth`` (5%).
 """
 
 from __future__ import annotations
@@ -30,72 +37,154 @@ import tempfile
 import time
 from pathlib import Path
 
-ROLES = (("ray::ApexActor", "actor"), ("ray::ApexLearner", "learner"), ("ray::ReplayShardActor", "replay"))
+# How a process of the run is named in the report: the first rule its command line matches.
+# Ray names its workers ``ray::<Class>`` (``ray::<Class>.<method>`` while one runs).
+ROLES = (
+    ("ray::ApexActor", "actor"),
+    ("ray::ApexLearner", "learner"),
+    ("ray::ReplayShardActor", "replay"),
+    ("ray::DashboardAgent", "dashboard-agent"),
+    ("ray::RuntimeEnvAgent", "runtime-env-agent"),
+    ("ray::IDLE", "idle-worker"),
+    ("ray::", "worker"),
+)
+GENERIC = ("worker", "idle-worker")  # a worker's role until it hosts one of the run's actors
+SCRIPTS = (  # a part of one of the first arguments -> role
+    ("gcs_server", "gcs"),
+    ("raylet", "raylet"),
+    ("dashboard/dashboard.py", "dashboard"),
+    ("dashboard/agent.py", "dashboard-agent"),
+    ("runtime_env/agent", "runtime-env-agent"),
+    ("log_monitor.py", "log-monitor"),
+    ("autoscaler/_private/monitor.py", "autoscaler-monitor"),
+    ("ray_watchdog.py", "watchdog"),
+)
 
 
-def _children() -> dict[int, list[int]]:
-    out: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                text = Path(f"/proc/{entry}/stat").read_text()
-            except OSError:
-                continue
-            ppid = int(text[text.rindex(")") + 2 :].split()[1])
-            out.setdefault(ppid, []).append(int(entry))
-    return out
+def _stat(pid: int) -> tuple[int, int] | None:
+    """(ppid, session id) of ``pid``, None when it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    rest = text[text.rindex(")") + 2 :].split()
+    return int(rest[1]), int(rest[3])
 
 
-def _rss_mb(pid: int) -> float | None:
+def _memory(pid: int) -> dict[str, float] | None:
+    """VmRSS, RssAnon and RssShmem of ``pid`` in MiB (None when it is gone or a zombie)."""
+    fields = {"VmRSS:": "rss", "RssAnon:": "anon", "RssShmem:": "shmem"}
+    out: dict[str, float] = {}
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
+            key = line.split(":", 1)[0] + ":"
+            if key in fields:
+                out[fields[key]] = int(line.split()[1]) / 1024.0
     except OSError:
         return None
-    return None
+    return out if "rss" in out else None
 
 
-def _role(pid: int, driver: int) -> str | None:
-    if pid == driver:
+def role_of(argv: list[str], is_driver: bool = False) -> str:
+    """The report's name for a process with command line ``argv``."""
+    if is_driver:
         return "driver"
-    try:
-        title = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
-    except OSError:
-        return None
+    title = argv[0] if argv else ""
     for prefix, role in ROLES:
         if title.startswith(prefix):
             return role
-    return None
+    for part, role in SCRIPTS:
+        if any(part in arg for arg in argv[:4]):
+            return role
+    return "other:" + (os.path.basename(title) or "?")
 
 
-def sample(driver: int) -> dict[int, tuple[str, float]]:
-    """pid -> (role, RSS MB) of the run's processes now."""
-    children = _children()
-    out: dict[int, tuple[str, float]] = {}
-    todo = [driver]
-    seen: set[int] = set()
+def _argv(pid: int) -> list[str] | None:
+    try:
+        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return None
+    return [a.decode(errors="replace") for a in raw.split(b"\0") if a]
+
+
+def run_processes(driver: int) -> set[int]:
+    """The driver, its descendants, and every process in the driver's session (the soak starts
+    the driver as a session leader, so its session id is its pid; Ray's processes inherit it and
+    keep it when they are re-parented)."""
+    children: dict[int, list[int]] = {}
+    session: set[int] = set()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            st = _stat(int(entry))
+            if st is not None:
+                children.setdefault(st[0], []).append(int(entry))
+                if st[1] == driver:
+                    session.add(int(entry))
+    found: set[int] = set()
+    todo = [driver, *session]
     while todo:
         pid = todo.pop()
-        if pid in seen:
-            continue
-        seen.add(pid)
-        todo.extend(children.get(pid, ()))
-        role = _role(pid, driver)
-        rss = _rss_mb(pid)
-        if role is not None and rss is not None:
-            out[pid] = (role, rss)
+        if pid not in found:
+            found.add(pid)
+            todo.extend(children.get(pid, ()))
+    found.discard(os.getpid())
+    return found
+
+
+def sample(driver: int) -> dict[int, tuple[str, dict[str, float], list[str]]]:
+    """pid -> (role, memory in MiB, command line) of the run's processes now."""
+    out: dict[int, tuple[str, dict[str, float], list[str]]] = {}
+    for pid in run_processes(driver):
+        argv = _argv(pid)
+        mem = _memory(pid)
+        if argv is not None and mem is not None and (argv or pid == driver):
+            out[pid] = (role_of(argv, pid == driver), mem, argv)
     return out
 
 
+def _generic(role: str) -> bool:
+    return role in GENERIC or role.startswith("other:")
+
+
 def growth(series: list[tuple[float, float]], warmup_s: float, total_s: float) -> dict[str, float] | None:
-    """Median RSS just after warm-up, at the end, and the relative growth between them."""
+    """Median RSS just after warm-up, at the end, the relative growth between them and the slope
+    after warm-up (MiB per hour, least squares)."""
     after = [mb for t, mb in series if warmup_s <= t <= warmup_s + max(60.0, 0.05 * total_s)]
     end = [mb for t, mb in series if t >= 0.9 * total_s]
     if not after or not end:
         return None
     base, last = statistics.median(after), statistics.median(end)
-    return {"after_warmup_mb": base, "end_mb": last, "growth": last / base - 1.0}
+    out = {"after_warmup_mb": base, "end_mb": last, "growth": last / base - 1.0}
+    tail = [(t, mb) for t, mb in series if t >= warmup_s]
+    if len(tail) >= 3 and tail[-1][0] > tail[0][0]:
+        out["mib_per_hour"] = (
+            statistics.linear_regression([t for t, _ in tail], [mb for _, mb in tail])[0] * 3600
+        )
+    return out
+
+
+def _steps_at(steps: list[tuple[float, int]], t: float) -> int | None:
+    """The run's env steps at time ``t`` (the last metrics row read by then)."""
+    before = [s for at, s in steps if at <= t]
+    return before[-1] if before else None
+
+
+def _last_metrics_row(path: Path) -> dict[str, str] | None:
+    """The last complete row of the run's metrics.csv (env_steps, replay_size, ...)."""
+    try:
+        with path.open("rb") as fh:
+            header = fh.readline().decode().strip().split(",")
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 4096))
+            lines = fh.read().decode(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines[:-1] if lines and not lines[-1] else lines):
+        cells = line.split(",")
+        if len(cells) == len(header) and cells[0].isdigit():
+            return dict(zip(header, cells))
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -105,39 +194,71 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--interval", type=float, default=5.0, help="seconds between samples")
     parser.add_argument("--warmup", type=float, default=0.25, help="fraction of the time that is warm-up")
     parser.add_argument("--max-growth", type=float, default=0.05)
-    parser.add_argument("--replay-capacity", type=int, default=50_000)
+    parser.add_argument(
+        "--replay-capacity", type=int, default=None,
+        help="replay capacity in transitions (default 50,000 for state, 10,000 for pixels: full "
+        "within the warm-up on 2 cores)",
+    )  # fmt: skip
+    parser.add_argument("--learning-starts", type=int, default=2000)
     parser.add_argument(
         "--out", default=None, help="JSON report (default benchmarks/results/soak-<obs>.json)"
     )
     parser.add_argument("--plot", default=None, help="PNG plot (default benchmarks/img/soak-<obs>.png)")
+    parser.add_argument(
+        "--train-arg", action="append", default=[], metavar="ARG",
+        help="one more argument for apex-pong train (repeat it; e.g. --train-arg=--envs=4)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    if args.replay_capacity is None:
+        args.replay_capacity = 50_000 if args.obs == "state" else 10_000
     here = Path(__file__).resolve().parent
     out = Path(args.out or here / "results" / f"soak-{args.obs}.json")
     plot = Path(args.plot or here / "img" / f"soak-{args.obs}.png")
     total_s = args.minutes * 60.0
-    run_dir = Path(tempfile.mkdtemp(prefix="apex-soak-")) / "run"
+    work = Path(tempfile.mkdtemp(prefix="apex-soak-"))
+    run_dir = work / "run"
+    ray_dir = tempfile.mkdtemp(prefix="apex-soak-ray-", dir="/tmp")  # short: Ray's socket paths
     cmd = [
         sys.executable, "-m", "apex_pong.cli", "train", "--num-actors", "2", "--obs", args.obs,
         "--algo", "dqn", "--env-steps", str(10**12), "--replay-capacity", str(args.replay_capacity),
-        "--learning-starts", "2000", "--eval-episodes", "0", "--eval-interval", "0",
+        "--learning-starts", str(args.learning_starts), "--eval-episodes", "0", "--eval-interval", "0",
         "--checkpoint-interval", "500000", "--metrics-port", "0", "--no-progress",
-        "--run-dir", str(run_dir),
+        "--run-dir", str(run_dir), *args.train_arg,
     ]  # fmt: skip
-    err_path = run_dir.parent / "train.err"
+    env = {**os.environ, "APEX_PONG_RAY_TEMP_DIR": ray_dir}
+    err_path = work / "train.err"
     with err_path.open("wb") as err:
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env, start_new_session=True)
     series: dict[int, list[tuple[float, float]]] = {}
+    anon: dict[int, list[tuple[float, float]]] = {}
     roles: dict[int, str] = {}
+    titles: dict[int, str] = {}  # pid -> its command line when its role was last set
+    totals: list[tuple[float, float]] = []
+    steps: list[tuple[float, int]] = []
+    replay_full_s: float | None = None
     t0 = time.monotonic()
     try:
         while (now := time.monotonic() - t0) < total_s:
             if proc.poll() is not None:
                 print(err_path.read_text()[-3000:], file=sys.stderr)
                 return 1
-            for pid, (role, mb) in sample(proc.pid).items():
+            seen = sample(proc.pid)
+            for pid, (role, mem, args_) in seen.items():
+                if pid in roles and _generic(role) and not _generic(roles[pid]):
+                    role = roles[pid]  # an actor's worker keeps its role
+                if pid not in roles or roles[pid] != role:
+                    titles[pid] = " ".join(args_)[:160]
                 roles[pid] = role
-                series.setdefault(pid, []).append((now, mb))
-            time.sleep(args.interval)
+                series.setdefault(pid, []).append((now, mem["rss"]))
+                anon.setdefault(pid, []).append((now, mem.get("anon", 0.0)))
+            totals.append((now, sum(mem["rss"] for _, mem, _ in seen.values())))
+            row = _last_metrics_row(run_dir / "metrics.csv")
+            if row is not None:
+                steps.append((now, int(row["env_steps"])))
+                size = row.get("replay_size") or ""
+                if replay_full_s is None and size.isdigit() and int(size) >= args.replay_capacity:
+                    replay_full_s = now
+            time.sleep(max(0.0, args.interval - (time.monotonic() - t0 - now)))
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
@@ -150,42 +271,62 @@ def main(argv: list[str] | None = None) -> int:
     warmup_s = args.warmup * total_s
     processes = {}
     counts: dict[str, int] = {}
-    for pid in sorted(series, key=lambda p: (roles[p], p)):
+    for pid in sorted(series, key=lambda p: (roles[p], series[p][0][0], p)):
         role = roles[pid]
         counts[role] = counts.get(role, 0) + 1
-        label = f"{role}-{counts[role] - 1}" if role == "actor" else role
-        if label in processes:  # a restarted process: keep the longest-lived one's label
+        label = f"{role}-{counts[role] - 1}" if role in ("actor", *GENERIC) else role
+        if label in processes:  # a restarted process
             label = f"{label}-pid{pid}"
-        processes[label] = {
-            "pid": pid,
-            "samples": series[pid],
-            **(growth(series[pid], warmup_s, total_s) or {}),
-        }
-    worst = max((p.get("growth", 0.0) for p in processes.values()), default=0.0)
+        g = growth(series[pid], warmup_s, total_s) or {}
+        ga = growth(anon[pid], warmup_s, total_s)
+        if ga is not None:
+            g["anon_after_warmup_mb"], g["anon_end_mb"] = ga["after_warmup_mb"], ga["end_mb"]
+        processes[label] = {"pid": pid, "command": titles.get(pid), "samples": series[pid], **g}
+    total = growth(totals, warmup_s, total_s) or {}
+    s_after, s_end = _steps_at(steps, warmup_s), _steps_at(steps, total_s)
+    if total and s_after is not None and s_end is not None and s_end > s_after:
+        mib = total["end_mb"] - total["after_warmup_mb"]
+        total["mib_per_million_env_steps"] = mib / (s_end - s_after) * 1e6
+    judged = [("total", total.get("growth", 0.0))] + [(k, p.get("growth", 0.0)) for k, p in processes.items()]
+    worst_label, worst = max(judged, key=lambda kv: kv[1])
     report = {
         "benchmark": "soak",
+        "command": " ".join(["python", "benchmarks/soak.py", *(argv if argv is not None else sys.argv[1:])]),
         "obs": args.obs,
         "minutes": args.minutes,
         "interval_s": args.interval,
         "warmup_s": warmup_s,
         "max_growth": args.max_growth,
         "replay_capacity": args.replay_capacity,
+        "replay_full_s": replay_full_s,
         "env_steps": summary.get("env_steps"),
+        "env_steps_after_warmup": s_after,
+        "env_steps_at_end": s_end,
         "learner_updates": summary.get("learner_updates"),
         "replay_size": (summary.get("shards") or {}).get("0", {}).get("size"),
         "worst_growth": worst,
-        "passed": bool(processes) and worst <= args.max_growth,
+        "worst": worst_label,
+        "passed": bool(processes) and bool(total) and worst <= args.max_growth,
+        "total": {**total, "samples": totals},
         "processes": processes,
-        "machine": {"cpus": os.cpu_count()},
+        "env_steps_samples": steps,
+        "machine": {"cpus": os.cpu_count(), "loadavg_end": list(os.getloadavg())},
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")
     _plot(report, plot)
-    for label, p in processes.items():
-        before, after, g = (p.get(k, float("nan")) for k in ("after_warmup_mb", "end_mb", "growth"))
-        print(f"{label:10s} {before:8.1f} MB -> {after:8.1f} MB  growth {g * 100:+.2f}%")
+    print(f"{'process':20s} {'after warm-up':>14s} {'end':>12s} {'growth':>8s} {'MiB/h':>8s}")
+    for label, p in [*processes.items(), ("TOTAL", total)]:
+        before, after, g, slope = (
+            p.get(k, float("nan")) for k in ("after_warmup_mb", "end_mb", "growth", "mib_per_hour")
+        )
+        print(f"{label:20s} {before:10.1f} MiB {after:8.1f} MiB {g * 100:+7.2f}% {slope:+8.1f}")
+    if replay_full_s is None or replay_full_s > warmup_s:
+        print(
+            f"warning: the replay was not full by the end of the warm-up ({replay_full_s})", file=sys.stderr
+        )
     verdict = "passed" if report["passed"] else "FAILED"
-    print(f"{verdict}: worst growth {worst * 100:+.2f}% (limit {args.max_growth:.0%}); {out}")
+    print(f"{verdict}: worst growth {worst * 100:+.2f}% ({worst_label}; limit {args.max_growth:.0%}); {out}")
     return 0 if report["passed"] else 1
 
 
@@ -195,15 +336,25 @@ def _plot(report: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, (ax, axt) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw={"width_ratios": [3, 2]})
     for label, p in report["processes"].items():
         t = [s[0] / 60 for s in p["samples"]]
-        ax.plot(t, [s[1] for s in p["samples"]], label=label)
-    ax.axvline(report["warmup_s"] / 60, color="grey", ls="--", lw=1, label="end of warm-up")
-    ax.set_xlabel("minutes")
-    ax.set_ylabel("resident memory (MB)")
-    ax.set_title(f"soak: 2 actors + learner, {report['obs']} observations, {report['minutes']:g} min")
-    ax.legend(fontsize=8)
+        if max((s[1] for s in p["samples"]), default=0) >= 20:  # the watchdog and such: not drawn
+            ax.plot(t, [s[1] for s in p["samples"]], label=label, lw=1)
+    tot = report["total"]["samples"]
+    axt.plot([s[0] / 60 for s in tot], [s[1] for s in tot], color="black", lw=1.2)
+    for a in (ax, axt):
+        a.axvline(report["warmup_s"] / 60, color="grey", ls="--", lw=1, label="end of warm-up")
+        a.set_xlabel("minutes")
+    ax.set_ylabel("resident memory (MiB)")
+    axt.set_ylabel("total resident memory of the run (MiB)")
+    g = report["total"].get("growth")
+    axt.set_title("total" + (f": {g * 100:+.1f}% after warm-up" if g is not None else ""), fontsize=10)
+    ax.set_title(
+        f"soak: 2 actors + learner, {report['obs']}, replay {report['replay_capacity']:,}, "
+        f"{report['minutes']:g} min", fontsize=10,
+    )  # fmt: skip
+    ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
