@@ -194,7 +194,7 @@ def test_scaling_plans_each_actor_count_and_zero_is_the_sequential_counterpart()
 
 
 def _summary(path, rows):
-    from apex_pong.experiments.runner import write_csv
+    from apex_pong.experiments.writers import write_csv
 
     path.parent.mkdir(parents=True, exist_ok=True)
     out = []
@@ -306,11 +306,11 @@ def test_every_planned_run_is_trained_whatever_the_jobs(tmp_path, monkeypatch, j
     """One sequential run beside distributed ones (fig5 with one seed, scaling 0,2) must still
     train: with jobs > 1 a lone sequential run trains in this process, not nowhere."""
     from apex_pong.apex import session
-    from apex_pong.experiments import executor, runner
+    from apex_pong.experiments import executor, runner, writers
 
     trained = []
     monkeypatch.setattr(executor, "execute", lambda spec, log: trained.append(spec.path.name) or {})
-    monkeypatch.setattr(runner, "write_outputs", lambda exp, specs, log, **kw: {})
+    monkeypatch.setattr(writers, "write_outputs", lambda exp, specs, log, **kw: {})
     monkeypatch.setattr(session, "start_ray", lambda address=None: False)
     monkeypatch.setattr(
         executor,
