@@ -10,7 +10,7 @@ from typing import Any
 
 from apex_pong.config import config_from_dict
 from apex_pong.experiments.paper import ALGORITHMS, BUDGETS, FIGURES, Budget, Figure
-from apex_pong.experiments.reuse import check_run_settings, read_identity, run_state
+from apex_pong.experiments.reuse import check_identity, check_run_settings, read_identity, run_state
 from apex_pong.experiments.runspec import RunSpec
 
 
@@ -77,11 +77,11 @@ class Experiment:
         specs = self.plan()
         for spec in specs:
             config_from_dict(spec.overrides).validate()
-        self._check_existing()
+        check_identity(self.folder, self.identity())
         for spec in specs:
             check_run_settings(spec)
         self._check_outputs()
-        self._check_machine(specs)
+        _check_machine(specs, self.jobs or default_jobs())
         return self
 
     def outputs(self) -> list[Path]:
@@ -100,41 +100,6 @@ class Experiment:
 
         for path in self.outputs():
             check_writable_output(path, self.force, what="from an earlier invocation of this experiment")
-
-    def _check_machine(self, specs: Sequence[RunSpec]) -> None:
-        """The runs that will train, against this machine: their actors against its CPUs, and
-        the memory of the runs that train at once (``jobs`` sequential runs side by side, then
-        each distributed run alone)."""
-        from apex_pong.run.checks import check_actors
-        from apex_pong.run.resources import check_memory, estimate_memory
-
-        todo = [s for s in specs if run_state(s) != "done"]
-        cfgs = {id(s): config_from_dict(s.overrides) for s in todo}
-        seen: set[tuple[int, Any]] = set()
-        for s in todo:
-            cfg = cfgs[id(s)]
-            if (cfg.num_actors, cfg.ray_address) not in seen:
-                seen.add((cfg.num_actors, cfg.ray_address))
-                check_actors(cfg)
-        sequential = [cfgs[id(s)] for s in todo if s.num_actors == 0]
-        if sequential:
-            jobs = self.jobs or default_jobs()
-            started = [c for c in chains(specs) if all(s.num_actors == 0 for s in c)]
-            started = [c for c in started if any(id(s) in cfgs for s in c)]
-            at_once = min(jobs, len(started)) if jobs > 1 and len(started) > 1 else 1
-            biggest = max(sequential, key=lambda c: estimate_memory(c)["total"])
-            try:
-                check_memory(biggest, runs=at_once)
-            except ValueError as exc:
-                hint = f" or fewer at once (--jobs {at_once} now)" if at_once > 1 else ""
-                raise ValueError(f"{exc}{hint}") from None
-        done: set[tuple[Any, ...]] = set()
-        for s in todo:
-            cfg = cfgs[id(s)]
-            key = (cfg.num_actors, cfg.replay_capacity, cfg.replay_shards, cfg.obs, cfg.envs)
-            if s.num_actors >= 1 and key not in done:
-                done.add(key)
-                check_memory(cfg)
 
     # ----------------------------------------------------------------- the runs
     def common_overrides(self) -> dict[str, Any]:
@@ -261,25 +226,47 @@ class Experiment:
             ident["num_actors"] = self.num_actors
         return ident
 
-    def _check_existing(self) -> None:
-        saved = read_identity(self.folder)
-        if saved is not None and saved != self.identity():
-            diff = ", ".join(
-                f"{k}={saved.get(k)!r}"
-                for k in sorted(set(saved) | set(self.identity()))
-                if saved.get(k) != self.identity().get(k)
-            )
-            raise ValueError(
-                f"{str(self.folder)!r} holds this experiment with other settings ({diff}); "
-                "pass the same settings to continue it or another --out"
-            )
-
     def _fig4_reusable(self) -> bool:
         saved = read_identity(self.out / "fig4")
         if saved is None:
             return False
         mine = {**self.identity(), "experiment": "fig4"}
         return saved == mine
+
+
+def _check_machine(specs: Sequence[RunSpec], jobs: int) -> None:
+    """The runs that will train, against this machine: their actors against its CPUs, and
+    the memory of the runs that train at once (``jobs`` sequential runs side by side, then
+    each distributed run alone)."""
+    from apex_pong.run.checks import check_actors
+    from apex_pong.run.resources import check_memory, estimate_memory
+
+    todo = [s for s in specs if run_state(s) != "done"]
+    cfgs = {id(s): config_from_dict(s.overrides) for s in todo}
+    seen: set[tuple[int, Any]] = set()
+    for s in todo:
+        cfg = cfgs[id(s)]
+        if (cfg.num_actors, cfg.ray_address) not in seen:
+            seen.add((cfg.num_actors, cfg.ray_address))
+            check_actors(cfg)
+    sequential = [cfgs[id(s)] for s in todo if s.num_actors == 0]
+    if sequential:
+        started = [c for c in chains(specs) if all(s.num_actors == 0 for s in c)]
+        started = [c for c in started if any(id(s) in cfgs for s in c)]
+        at_once = min(jobs, len(started)) if jobs > 1 and len(started) > 1 else 1
+        biggest = max(sequential, key=lambda c: estimate_memory(c)["total"])
+        try:
+            check_memory(biggest, runs=at_once)
+        except ValueError as exc:
+            hint = f" or fewer at once (--jobs {at_once} now)" if at_once > 1 else ""
+            raise ValueError(f"{exc}{hint}") from None
+    done: set[tuple[Any, ...]] = set()
+    for s in todo:
+        cfg = cfgs[id(s)]
+        key = (cfg.num_actors, cfg.replay_capacity, cfg.replay_shards, cfg.obs, cfg.envs)
+        if s.num_actors >= 1 and key not in done:
+            done.add(key)
+            check_memory(cfg)
 
 
 def default_jobs() -> int:

@@ -34,6 +34,22 @@ def read_identity(folder: Path) -> dict[str, Any] | None:
         raise ValueError(f"{str(path)!r} is not an apex-pong experiment file") from None
 
 
+def check_identity(folder: Path, identity: dict[str, Any]) -> None:
+    """Refuse (ValueError, one line) an experiment folder that holds the experiment with another
+    ``identity`` than it would run with now."""
+    saved = read_identity(folder)
+    if saved is not None and saved != identity:
+        diff = ", ".join(
+            f"{k}={saved.get(k)!r}"
+            for k in sorted(set(saved) | set(identity))
+            if saved.get(k) != identity.get(k)
+        )
+        raise ValueError(
+            f"{str(folder)!r} holds this experiment with other settings ({diff}); "
+            "pass the same settings to continue it or another --out"
+        )
+
+
 def check_run_settings(spec: RunSpec) -> None:
     """Refuse (ValueError, one line) a run directory trained with other learning settings than
     ``spec`` would train with now, e.g. by an apex-pong of other defaults: reusing it would mix
