@@ -1,4 +1,4 @@
-"""Trains an experiment's runs: each to its end; sequential ones at once in a pool passing on Ctrl-C."""
+"""Trains an experiment's runs, each to its end, and sequential ones at once in a pool passing on Ctrl-C."""
 
 from __future__ import annotations
 
