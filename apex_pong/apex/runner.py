@@ -306,6 +306,7 @@ class _Runner:
             return False
         version = int(reply[0])
         self._eval_ref = self.evaluator.evaluate.remote(reply[1], version, self.env_steps, version)
+        self._eval_snapshot_wall = self.wall()
         return True
 
     def _finish_eval(self, wait: bool = False, final: bool = False) -> None:
@@ -327,6 +328,7 @@ class _Runner:
         except Exception as exc:  # a failed evaluation is reported, the run goes on
             self._say(f"apex-pong: warning: evaluation failed: {first_line(exc)}")
             return
+        result["snapshot_wall_time_s"] = self._eval_snapshot_wall
         self.last_eval = result
         self.life.log_eval(result, result["env_steps"], int(result["learner_updates"]), final=final)
 
@@ -615,6 +617,7 @@ class _Runner:
                 next_steps=self.medium_next,
             )
         self._eval_ref: Any = None
+        self._eval_snapshot_wall = 0.0
         stopped = False
         keep_checkpoint = False
         # Ctrl-C stops the drive loop through the flag; the flag stays in place until the summary

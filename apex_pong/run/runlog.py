@@ -10,7 +10,9 @@ Prometheus keeps it too:
   ``learning_starts``, no sigma in a DQN run).
 - ``evals.csv``: one row per greedy evaluation (the periodic ones and the last):
   ``env_steps, wall_time_s, learner_updates, episodes, mean_reward, std_reward, min_reward,
-  max_reward`` (std is the population standard deviation over the games).
+  max_reward, snapshot_wall_time_s`` (std is the population standard deviation over the games;
+  ``env_steps`` and ``learner_updates`` are those at which the evaluated weights were taken, at
+  ``snapshot_wall_time_s``; ``wall_time_s`` is when the games ended).
 - ``events.out.tfevents.*`` in the run directory itself, so ``tensorboard --logdir runs`` lists
   every run by its folder's name: the same values under ``train/``, ``explore/``, ``replay/``,
   ``speed/`` and ``eval/``, with the env steps as the step. Written with tensorboardX (a writer
@@ -57,6 +59,7 @@ EVAL_FIELDS = (
     "std_reward",
     "min_reward",
     "max_reward",
+    "snapshot_wall_time_s",
 )
 TB_TAGS = {
     "loss": "train/loss",
@@ -236,6 +239,7 @@ class RunLog:
             "std_reward": std,
             "min_reward": min(rewards),
             "max_reward": max(rewards),
+            "snapshot_wall_time_s": result.get("snapshot_wall_time_s"),
         }
         self._evals.write(row)
         board = self._board()

@@ -137,7 +137,9 @@ class _Sequential:
         life.checkpoint(learner.state_dict(), self.env_steps)
 
     def evaluate(self) -> dict[str, Any]:
-        return self.life.evaluate(self.learner.online, device=self.learner.device)
+        started = self.life.wall()
+        result = self.life.evaluate(self.learner.online, device=self.learner.device)
+        return {**result, "snapshot_wall_time_s": started}
 
     def train(self) -> dict[str, Any]:
         cfg, life, learner, replay, loop = self.cfg, self.life, self.learner, self.replay, self.loop
