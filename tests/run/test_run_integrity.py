@@ -80,7 +80,9 @@ def _swap_in_other_checkpoint(run: Path, other: Path) -> None:
 
 def _edit_hidden(run: Path, other: Path) -> None:
     text = (run / "config.toml").read_text()
-    (run / "config.toml").write_text(text.replace("hidden = [\n    32,\n    32,\n]", "hidden = [\n    64,\n]"))
+    (run / "config.toml").write_text(
+        text.replace("hidden = [\n    32,\n    32,\n]", "hidden = [\n    64,\n]")
+    )
     assert "64" in (run / "config.toml").read_text()
 
 
@@ -122,7 +124,7 @@ def test_a_refused_resume_changes_nothing(case, run_a, two_runs, capsys):
     if change is not None:
         change(run_a, two_runs[1])
     before = checksums(run_a)
-    code, out, err = run_cli(capsys, "train", "--resume", str(run_a), "--env-steps", "800", *flags)
+    code, _out, err = run_cli(capsys, "train", "--resume", str(run_a), "--env-steps", "800", *flags)
     assert code == 2, err
     lines = error_lines(err)
     assert len(lines) == 1 and expected in lines[0], err
@@ -150,7 +152,7 @@ def test_a_resume_of_a_run_in_use_is_refused_naming_the_process(run_a, capsys):
         assert len(lines) == 1 and f"in use by process {holder.pid}" in lines[0], err
         assert checksums(run_a) == before
         # Readers are not held back by the lock.
-        code, out, err = run_cli(capsys, "eval", "--checkpoint", str(run_a), "--episodes", "1", "--json")
+        code, _out, err = run_cli(capsys, "eval", "--checkpoint", str(run_a), "--episodes", "1", "--json")
         assert code == 0, err
     finally:
         holder.send_signal(signal.SIGKILL)
@@ -230,7 +232,9 @@ def test_a_read_only_folder_is_refused_in_one_line(read_only_folder, capsys):
 
 
 # ---------------------------------------------------------------- how a run ends
-def test_a_run_whose_checkpoint_fails_ends_failed_with_its_last_good_checkpoint(tmp_path, monkeypatch, capsys):
+def test_a_run_whose_checkpoint_fails_ends_failed_with_its_last_good_checkpoint(
+    tmp_path, monkeypatch, capsys
+):
     """A periodic checkpoint that cannot be written (a full disk): the run ends, exit 1 and one
     line; summary.json says failed and why; the checkpoint on disk is the last good one."""
     from apex_pong.run import lifecycle

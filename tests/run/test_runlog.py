@@ -53,7 +53,8 @@ def test_rows_at_a_fixed_interval_with_rates(tmp_path):
     assert rows[2]["updates_per_s"] == pytest.approx(24 / 0.12, rel=1e-3)
     (ev,) = read_csv(tmp_path / "evals.csv")
     assert ev == {"env_steps": 1000, "wall_time_s": pytest.approx(wall, abs=1e-3), "learner_updates": 250,
-                  "episodes": 2, "mean_reward": 1.0, "std_reward": 2.0, "min_reward": -1.0, "max_reward": 3.0}
+                  "episodes": 2, "mean_reward": 1.0, "std_reward": 2.0, "min_reward": -1.0, "max_reward": 3.0,
+                  "snapshot_wall_time_s": None}  # fmt: skip
     header = (tmp_path / "metrics.csv").read_text().splitlines()[0]
     assert header == ",".join(METRIC_FIELDS)
     assert (tmp_path / "evals.csv").read_text().splitlines()[0] == ",".join(EVAL_FIELDS)
