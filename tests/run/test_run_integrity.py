@@ -293,7 +293,8 @@ def test_a_killed_run_can_be_resumed_at_once(tmp_path):
     proc.wait()
     done = load_checkpoint(run)["counters"]["env_steps"]
     out = subprocess.run(
-        [sys.executable, "-m", "apex_pong.cli", "train", "--resume", str(run), "--env-steps", str(done + 400)],
+        [sys.executable, "-m", "apex_pong.cli", "train", "--resume", str(run),
+         "--env-steps", str(done + 400)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
