@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import statistics
 import subprocess
@@ -208,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         "--train-arg", action="append", default=[], metavar="ARG",
         help="one more argument for apex-pong train (repeat it; e.g. --train-arg=--envs=4)",
     )  # fmt: skip
+    parser.add_argument(
+        "--keep", action="store_true", help="keep the run's directory and Ray's logs (printed at the end)"
+    )
     args = parser.parse_args(argv)
     if args.replay_capacity is None:
         args.replay_capacity = 50_000 if args.obs == "state" else 10_000
@@ -268,6 +272,11 @@ def main(argv: list[str] | None = None) -> int:
                 proc.kill()
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    if args.keep:
+        print(f"kept: {work} (the run), {ray_dir} (Ray's session and logs)", file=sys.stderr)
+    else:
+        shutil.rmtree(work, ignore_errors=True)
+        shutil.rmtree(ray_dir, ignore_errors=True)
     warmup_s = args.warmup * total_s
     processes = {}
     counts: dict[str, int] = {}
