@@ -46,7 +46,6 @@ __all__ = [
     "MediumClock",
     "MediumWalk",
     "SharedMediumView",
-    "check_medium_sync",
     "medium_walk",
     "read_medium",
     "shared_medium_view",
@@ -159,25 +158,6 @@ class SharedMediumView(Medium):
         self.speed = self.walk.speed(self.t)
         self.walk.forget_before(self.t)
         return self.speed
-
-
-def check_medium_sync(cfg: Any) -> None:
-    """ValueError unless ``medium_sync`` is ``none`` or a usable ``shared``."""
-    if cfg.medium_sync not in ("none", "shared"):
-        raise ValueError(f"medium_sync={cfg.medium_sync!r} is not allowed; allowed: none, shared")
-    if cfg.medium_sync == "none":
-        return
-    if cfg.num_actors < 1:
-        raise ValueError(
-            "medium_sync='shared' needs num_actors >= 1 (a distributed run); "
-            f"num_actors={cfg.num_actors!r}"
-        )
-    medium = cfg.env_kwargs().get("medium", "static")
-    if not (medium == "random_walk" or isinstance(medium, (tuple, list))):
-        raise ValueError(
-            f"medium_sync='shared' needs a changing medium; env_preset={cfg.env_preset!r} has "
-            f"medium={medium!r}; allowed: a random_walk preset (changing) or a schedule"
-        )
 
 
 def shared_medium_view(cfg: Any, env_kwargs: dict[str, Any]) -> SharedMediumView | None:

@@ -22,7 +22,7 @@ LEARNING_KEYS = tuple(
 
 def read_identity(folder: Path) -> dict[str, Any] | None:
     """The identity an experiment folder's experiment.json records; None when it has none."""
-    from apex_pong.run.inputs import read_small_text
+    from apex_pong.config.reading import read_small_text
 
     path = folder / "experiment.json"
     if not os.path.exists(path):
@@ -105,7 +105,7 @@ def run_state(spec: RunSpec) -> str:
 def load_summary(path: Path) -> dict[str, Any] | None:
     """A run's summary.json; None when it has none or it holds no JSON object. One the OS will
     not read as a small text file (a folder, a FIFO, a device) is a ValueError naming it."""
-    from apex_pong.run.inputs import read_small_text
+    from apex_pong.config.reading import read_small_text
 
     file = Path(path) / "summary.json"
     if not os.path.exists(file):

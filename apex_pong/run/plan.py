@@ -109,10 +109,10 @@ def _known(values: dict[str, Any]) -> dict[str, Any]:
 
 def _check_complete(settings: dict[str, Any], payload: dict[str, Any], config_path: Path) -> None:
     """config.toml must hold every setting the checkpoint was made with."""
-    from apex_pong.config import _legacy
+    from apex_pong.config import legacy_settings
 
-    saved = _known(_legacy(dict(payload["config"])))
-    missing = sorted(set(saved) - set(_legacy(dict(settings))))
+    saved = _known(legacy_settings(dict(payload["config"])))
+    missing = sorted(set(saved) - set(legacy_settings(dict(settings))))
     if missing:
         shown = ", ".join(missing[:5]) + (", ..." if len(missing) > 5 else "")
         raise ValueError(

@@ -1,6 +1,6 @@
 """The shared file helpers: an output that exists is kept unless forced, an output is written
 whole or not at all (``apex_pong.run.outputs``), and a small file the user names is read only
-when it is a regular, readable, small UTF-8 file (``apex_pong.run.inputs``)."""
+when it is a regular, readable, small UTF-8 file (``apex_pong.config.reading``)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from apex_pong.run.inputs import read_small_text
+from apex_pong.config.reading import read_small_text
 from apex_pong.run.outputs import atomic_output, check_writable_output
 
 # ------------------------------------------------------------------------------ outputs

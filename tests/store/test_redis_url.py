@@ -11,7 +11,7 @@ import pytest
 
 from apex_pong.cli import main
 from apex_pong.config import TrainConfig
-from apex_pong.store.redis_store import check_redis_url, redis_db
+from apex_pong.config.urls import check_redis_url, redis_db
 
 GOOD = [
     ("redis://127.0.0.1:6379/0", 0),
