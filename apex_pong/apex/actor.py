@@ -640,7 +640,14 @@ class ApexActor:
 
 
 def apex_actor_class(num_cpus: float, max_restarts: int = -1) -> Any:
-    """The Ray actor class of :class:`ApexActor` with ``num_cpus`` (may be fractional)."""
+    """The Ray actor class of :class:`ApexActor` with ``num_cpus`` (may be fractional).
+
+    No task events for its calls (``enable_task_events=False``, every method: the driver calls
+    ``run_chunk`` a few times a second for the whole run): Ray's GCS keeps the events of every
+    task, up to 100,000 tasks and then a million dropped attempts' ids, which grew it by about
+    a megabyte a minute (benchmarks/README.md, the soak). Errors still reach the caller."""
     import ray
 
-    return ray.remote(num_cpus=float(num_cpus), max_restarts=max_restarts, max_task_retries=0)(ApexActor)
+    return ray.remote(
+        num_cpus=float(num_cpus), max_restarts=max_restarts, max_task_retries=0, enable_task_events=False
+    )(ApexActor)

@@ -521,7 +521,10 @@ def apex_learner_class(
     num_cpus: float, node_id: str | None = None, max_concurrency: int = 8, num_gpus: float = 0.0
 ) -> Any:
     """The Ray actor class of :class:`ApexLearner` (threaded, pinned to ``node_id`` if given,
-    with ``num_gpus`` of its node's GPUs: :func:`apex_pong.apex.session.learner_gpus`)."""
+    with ``num_gpus`` of its node's GPUs: :func:`apex_pong.apex.session.learner_gpus`).
+
+    No task events for its calls (the actors' ``get_weights``, the driver's ``stats`` and
+    ``set_progress`` twice a second): see :func:`apex_pong.apex.actor.apex_actor_class`."""
     import ray
 
     options: dict[str, Any] = {
@@ -529,6 +532,7 @@ def apex_learner_class(
         "num_gpus": float(num_gpus),
         "max_restarts": 0,
         "max_concurrency": max_concurrency,
+        "enable_task_events": False,
     }
     if node_id is not None:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy

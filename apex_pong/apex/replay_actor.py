@@ -349,12 +349,21 @@ class ReplayShardActor(ReplayShard):
 
 
 def replay_shard_actor(node_id: str | None = None) -> Any:
-    """The Ray actor class of a shard: no CPU reserved, pinned to ``node_id`` (the learner's node)."""
+    """The Ray actor class of a shard: no CPU reserved, pinned to ``node_id`` (the learner's node).
+
+    No task events for its calls: the actors' ``add`` and the learner's ``sample`` are hundreds
+    of calls a second, each one a task whose events Ray's GCS would keep (see
+    :func:`apex_pong.apex.actor.apex_actor_class`)."""
     import ray
 
     # Ray restarts a shard that dies with the same arguments: it comes back empty, or from its
     # ``snapshot`` file when it was created with one; the learner pauses on it meanwhile.
-    options: dict[str, Any] = {"num_cpus": 0, "max_restarts": -1, "max_task_retries": 0}
+    options: dict[str, Any] = {
+        "num_cpus": 0,
+        "max_restarts": -1,
+        "max_task_retries": 0,
+        "enable_task_events": False,
+    }
     if node_id is not None:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 

@@ -355,6 +355,16 @@ def refresh_ray_token() -> None:
 TEMP_DIR_ENV = "APEX_PONG_RAY_TEMP_DIR"
 MAX_TEMP_DIR = 48  # Ray adds about 60 bytes of session and socket names; Unix allows ~107
 
+# Ray settings of a local Ray (its GCS and raylet read them at start). The GCS keeps the events
+# of every task in memory, by default up to 100,000 tasks and then the ids of up to a million
+# dropped attempts: an Ape-X run's calls (hundreds a second) grew it by ~550 MiB an hour. The
+# run's actors report no task events (their classes are built with ``enable_task_events=False``);
+# these caps bound what any other task leaves there (benchmarks/README.md, the soak).
+RAY_SYSTEM_CONFIG: dict[str, int] = {
+    "task_events_max_num_task_in_gcs": 10_000,
+    "task_events_max_dropped_task_attempts_tracked_per_job_in_gcs": 10_000,
+}
+
 
 def ray_temp_dir() -> str:
     """The temp dir of a local Ray: ``$APEX_PONG_RAY_TEMP_DIR`` (so that two local runs at once
@@ -408,6 +418,7 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
             object_store_memory=1 << 30,
             log_to_driver=False,
             logging_level=logging.WARNING,
+            _system_config=dict(RAY_SYSTEM_CONFIG),
         )
     except BaseException:  # no local Ray: nothing of its environment stays
         _restore_environment()
