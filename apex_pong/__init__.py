@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 __version__ = "0.1.0"
 
 from apex_pong import envs as _envs  # noqa: F401  (registers the environment)
-from apex_pong._lazy import lazy_names
+from apex_pong.agents.lazy import lazy_names
 from apex_pong.config import TrainConfig
 
 if TYPE_CHECKING:

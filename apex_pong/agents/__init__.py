@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from apex_pong._lazy import lazy_names
+from apex_pong.agents.lazy import lazy_names
 
 if TYPE_CHECKING:
     from apex_pong.agents.exploration import apex_epsilons, exp_epsilon, linear_epsilon

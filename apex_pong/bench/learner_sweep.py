@@ -28,7 +28,7 @@ from apex_pong.bench.learner_inputs import (
     random_sampled_batch,
 )
 from apex_pong.bench.learner_steps import bare_step_fn, time_steps
-from apex_pong.cpu_features import native_bf16
+from apex_pong.run.cpu_features import native_bf16
 
 __all__ = ["run_precision_sweep"]
 
@@ -67,7 +67,7 @@ def run_precision_sweep(
         "benchmark": "learner_sweep",
         "obs": obs,
         "device": str(dev),
-        # bf16 kernels on this CPU (apex_pong.cpu_features; None: unknown): without them a CPU's
+        # bf16 kernels on this CPU (apex_pong.run.cpu_features; None: unknown): without them a CPU's
         # bf16 runs converted to fp32 around each op, and bf16/fp32 falls far below 1.
         "cpu_native_bf16": native_bf16() if dev.type == "cpu" else None,
         "dueling": dueling,

@@ -49,11 +49,11 @@ def may_use_gpu(device: str) -> bool:
 
 def check_precision(cfg: TrainConfig) -> None:
     """``precision=bf16`` for a CPU learner on a CPU without bf16 kernels is a warning: it runs,
-    several times slower than fp32 (``apex_pong.cpu_features``). The learner runs on the driver's
+    several times slower than fp32 (``apex_pong.run.cpu_features``). The learner runs on the driver's
     node, sequential or Ape-X, so this machine's CPU is the one that matters."""
     if cfg.precision != "bf16" or may_use_gpu(cfg.device):
         return
-    from apex_pong.cpu_features import native_bf16
+    from apex_pong.run.cpu_features import native_bf16
 
     if native_bf16() is False:
         print(

@@ -38,7 +38,7 @@ def test_main_json_and_bad_input(capsys: pytest.CaptureFixture[str], monkeypatch
 def test_sweep_reports_both_precisions_and_the_cpus_bf16(
     capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from apex_pong.cpu_features import native_bf16
+    from apex_pong.run.cpu_features import native_bf16
 
     monkeypatch.setattr(learner_sweep, "default_capacity", lambda obs: 64)
     argv = ["--obs", "state", "--sweep", "--batch-sizes", "4,8", "--seconds", "0.03", "--rounds", "1"]

@@ -6,9 +6,9 @@ import platform
 
 import pytest
 
-from apex_pong import cpu_features
 from apex_pong.cli import main
-from apex_pong.cpu_features import cpu_flags, native_bf16
+from apex_pong.run import cpu_features
+from apex_pong.run.cpu_features import cpu_flags, native_bf16
 
 AVX2 = "processor\t: 0\nvendor_id\t: AuthenticAMD\nflags\t\t: fpu sse2 avx avx2 fma\nbugs\t\t: x\n"
 AVX512 = "flags\t: fpu avx2 avx512f avx512dq avx512bw avx512vl\n"
