@@ -87,17 +87,13 @@ def kill_trees(roots: dict[int, int]) -> int:
 
 def _ray_roots() -> dict[int, int]:
     """pid -> start time of the processes this driver's local Ray node started."""
-    import ray
+    from apex_pong.apex.ray_private import local_node_processes
 
-    node = getattr(ray._private.worker, "_global_node", None)
     roots: dict[int, int] = {}
-    for infos in getattr(node, "all_processes", {}).values():
-        for info in infos:
-            proc = getattr(info, "process", None)
-            pid = getattr(proc, "pid", None)
-            st = _stat(pid) if pid else None
-            if st is not None:
-                roots[int(pid)] = st[2]
+    for pid in local_node_processes():
+        st = _stat(pid)
+        if st is not None:
+            roots[pid] = st[2]
     return roots
 
 

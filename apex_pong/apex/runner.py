@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from apex_pong.apex.ray_private import actor_state
 from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line, start_failure
 from apex_pong.run.lifecycle import RunLifecycle
 from apex_pong.run.records import StopFlag
@@ -416,14 +417,14 @@ class _Runner:
             try:
                 ray.get(handle.ping.remote(), timeout=30)
             except Exception as exc:
-                if handle is self.learner or _actor_state(handle) in ("DEAD", None):
+                if handle is self.learner or actor_state(handle) in ("DEAD", None):
                     raise RunFailed(f"{name} died: {first_line(exc)}") from None
 
     def _shard_failed(self, s: int, exc: BaseException) -> None:
         """A call to shard ``s`` failed: one Ray restarts (it comes back empty) is reported once
         and waited for (the learner samples the other shards, or pauses); a dead one, or one not
         back within SHARD_RESTART_TIMEOUT_S, ends the run."""
-        state = _actor_state(self.shards[s])
+        state = actor_state(self.shards[s])
         if state == "DEAD":
             raise RunFailed(f"replay shard {s} died: {first_line(exc)}")
         now = time.perf_counter()
@@ -755,17 +756,6 @@ class _Runner:
             replay_frames_written=sum(int(st.get("frames_written", 0)) for st in self.shard_stats),
             replay_transitions_dropped=sum(int(st.get("transitions_dropped", 0)) for st in self.shard_stats),
         )
-
-
-def _actor_state(handle: Any) -> str | None:
-    """Ray's state of an actor (ALIVE, RESTARTING, DEAD, ...), None when it cannot be read."""
-    try:
-        import ray
-
-        info = ray._private.state.actors(handle._actor_id.hex())  # GCS's actor table
-        return str(info.get("State")) if info else None
-    except Exception:
-        return None
 
 
 def train_distributed(life: RunLifecycle, trace_medium: bool = False) -> dict[str, Any]:

@@ -38,6 +38,8 @@ import threading
 from collections.abc import Iterable, Iterator
 from typing import Any
 
+from apex_pong.apex.ray_private import reload_auth_token, set_cluster_mode
+
 __all__ = [
     "LOOPBACK",
     "LOOPBACK_ENV",
@@ -74,10 +76,10 @@ def _resolve(address: str) -> str:
     """``auto`` as the address of the Ray cluster running on this machine."""
     if address != "auto":
         return address
-    try:
-        from ray._private.services import canonicalize_bootstrap_address_or_die
+    from apex_pong.apex.ray_private import resolve_auto_address
 
-        return canonicalize_bootstrap_address_or_die("auto")
+    try:
+        return resolve_auto_address()
     except Exception as exc:  # Ray raises ConnectionError and others when no cluster runs here
         raise ValueError(
             f"ray_address='auto' found no running Ray cluster on this machine ({exc}".splitlines()[0]
@@ -298,12 +300,9 @@ def _restore_environment(names: Iterable[str] | None = None) -> None:
             os.environ.pop(name, None)
         else:
             os.environ[name] = before
-    constants = sys.modules.get("ray._private.ray_constants")
-    if constants is not None and any(n in LOOPBACK_ENV for n in names):
+    if any(n in LOOPBACK_ENV for n in names):
         with contextlib.suppress(Exception):  # Ray's own reading of it (ray_constants.py)
-            constants.ENABLE_RAY_CLUSTER = constants.env_bool(
-                constants.ENABLE_RAY_CLUSTERS_ENV_VAR, not constants.IS_WINDOWS_OR_OSX
-            )
+            set_cluster_mode(None)
     refresh_ray_token()
 
 
@@ -311,9 +310,7 @@ def _loopback_environment() -> list[str]:
     """Make this process and every Ray process it starts resolve the node to 127.0.0.1;
     returns the variables this call changed."""
     changed = [name for name, value in LOOPBACK_ENV.items() if _set_env(name, value)]
-    constants = sys.modules.get("ray._private.ray_constants")
-    if constants is not None:  # ray already imported: its import-time reading of the variable
-        constants.ENABLE_RAY_CLUSTER = False
+    set_cluster_mode(False)  # ray already imported: its import-time reading of the variable
     return changed
 
 
@@ -344,12 +341,7 @@ def refresh_ray_token() -> None:
     restored ``RAY_AUTH_TOKEN``) would otherwise present the old token to a head started with the
     new one and be refused (``AuthenticationError: InvalidAuthToken``).
     """
-    if "ray._raylet" not in sys.modules:  # not read yet: Ray will read the environment as it is
-        return
-    from ray._raylet import AuthenticationTokenLoader, Config
-
-    Config.initialize("")
-    AuthenticationTokenLoader.instance().reset_cache()
+    reload_auth_token()
 
 
 TEMP_DIR_ENV = "APEX_PONG_RAY_TEMP_DIR"
@@ -545,15 +537,14 @@ def wait_for_nodes(address: str, count: int, timeout_s: float = 300.0) -> int:
     """
     import time
 
-    from ray._raylet import GcsClient
+    from apex_pong.apex.ray_private import alive_node_count
 
     address = _resolve(address)
     deadline = time.monotonic() + timeout_s
     alive = 0
     while True:
         try:
-            nodes = GcsClient(address=address).get_all_node_info(timeout=10)
-            alive = sum(1 for info in nodes.values() if info.state == 0)  # GcsNodeInfo.ALIVE
+            alive = alive_node_count(address, timeout_s=10)
         except Exception:  # the head is still starting
             alive = 0
         if alive >= count:
