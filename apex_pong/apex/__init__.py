@@ -4,7 +4,7 @@ The Ray actors here are thin shells around plain classes that tests drive in one
 :class:`~apex_pong.apex.actor.ActorCore` (vector env, policy copy, n-step adder, initial
 priorities), :class:`~apex_pong.apex.replay_actor.ReplayShard` (the replay module's prioritized
 buffer behind a :class:`~apex_pong.apex.rate_limiter.SampleToInsertRatio`) and
-:class:`~apex_pong.apex.learner.LearnerLoop` (``DQNLearnerCore`` with prefetched samples).
+:class:`~apex_pong.apex.learner_loop.LearnerLoop` (``DQNLearnerCore`` with prefetched samples).
 :func:`~apex_pong.apex.runner.train_distributed` is ``apex-pong train --num-actors N``.
 
 Nothing is imported eagerly: ``import apex_pong.apex`` neither imports Ray nor torch.
@@ -25,7 +25,7 @@ __all__ = [
 
 _WHERE = {
     "ActorCore": "apex_pong.apex.actor",
-    "LearnerLoop": "apex_pong.apex.learner",
+    "LearnerLoop": "apex_pong.apex.learner_loop",
     "ReplayShard": "apex_pong.apex.replay_actor",
     "SampleToInsertRatio": "apex_pong.apex.rate_limiter",
     "check_ray_address": "apex_pong.apex.runner",

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from apex_pong.agents.build import make_learner
-from apex_pong.apex.learner import LearnerLoop
+from apex_pong.apex.learner_loop import LearnerLoop
 from apex_pong.apex.replay_actor import ReplayShard
 from tests.apex.conftest import LocalLearnerTransport, WeightServer
 
@@ -238,7 +238,11 @@ def test_several_batches_per_request_share_one_call_and_send_every_priority(smal
     shards = [_filled_shard(small_cfg, 500)]
     transport = LocalLearnerTransport(shards)
     loop = LearnerLoop(
-        make_learner(small_cfg, (6,), 3), transport, 32, prefetch=2, publish_interval=1000,
+        make_learner(small_cfg, (6,), 3),
+        transport,
+        32,
+        prefetch=2,
+        publish_interval=1000,
         batches_per_request=4,
     )
     loop.run(max_updates=40)
@@ -287,7 +291,7 @@ class _RecordingMethod:
 def test_ray_transport_sends_riding_priorities_as_one_bytes_object():
     """Ray pickles each array argument with out-of-band buffers (about 0.2 ms more a call than
     bytes, measured here): the priorities riding on a sample request travel packed."""
-    from apex_pong.apex.learner import RayLearnerTransport
+    from apex_pong.apex.learner_transport import RayLearnerTransport
     from apex_pong.replay.wire import unpack_priorities
 
     calls: list[tuple] = []
@@ -358,7 +362,8 @@ def test_the_apex_learner_publishes_on_a_pull(small_cfg, monkeypatch):
     """ApexLearner.get_weights: an actor's pull publishes due weights (Ray's put replaced here)."""
     import torch
 
-    from apex_pong.apex.learner import ApexLearner, RayLearnerTransport
+    from apex_pong.apex.learner import ApexLearner
+    from apex_pong.apex.learner_transport import RayLearnerTransport
 
     def put(self, version, weights):
         self.published = (int(version), dict(weights))

@@ -11,7 +11,7 @@ import concurrent.futures
 import threading
 import time
 
-from apex_pong.apex.learner import LearnerLoop
+from apex_pong.apex.learner_loop import LearnerLoop
 from apex_pong.training.sequential import make_learner
 
 REFUSALS = 2_500
