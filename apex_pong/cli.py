@@ -23,7 +23,7 @@ from dataclasses import fields
 from typing import Any
 
 from apex_pong import __version__
-from apex_pong.argparsing import OneLineParser
+from apex_pong.bench.parsing import OneLineParser
 from apex_pong.config import ALGOS, DEVICES, EPSILON_SCHEDULES, OBS_TYPES, PIN_MODES, PRECISIONS, TrainConfig
 
 # Settings with a fixed set of values: --help shows them as {a,b} (TrainConfig.validate refuses others).

@@ -9,7 +9,7 @@ cores and one number would hide which part is short:
    the window), ``inserts_per_s`` (transitions the shard stored, its own counter),
    ``scaling_vs_first``, and ``ray_call_share`` per actor: time in Ray calls (``.remote()``
    submissions, ``future.result()``/``ray.get`` waits for adds and weight pulls) over its wall
-   time, as :class:`~apex_pong.apex.actor.RayActorTransport` times it (mean and max), with the
+   time, as :class:`~apex_pong.apex.actor_transport.RayActorTransport` times it (mean and max), with the
    submission part and the packing of batches (our code, not Ray's) beside it.
 2. **Learner** (``learner``): the learner's updates/s at ``--batch-size`` on a prefilled shard,
    alone (``solo``, before and after the rest) and while one unthrottled actor runs
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from apex_pong.argparsing import OneLineParser
+from apex_pong.bench.parsing import OneLineParser
 from apex_pong.config import TrainConfig
 
 __all__ = ["main", "run_actors_benchmark"]
@@ -244,7 +244,7 @@ def run_actors_benchmark(
     """
     import ray
 
-    from apex_pong.apex.runner import start_ray
+    from apex_pong.apex.session import start_ray
 
     cfg = TrainConfig(
         obs=obs,

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from apex_pong.argparsing import OneLineParser
+from apex_pong.bench.parsing import OneLineParser
 
 ROUNDS = 3
 VECTOR_SIZES = (16, 64)

@@ -16,10 +16,10 @@ from collections.abc import Sequence
 import torch
 
 from apex_pong.agents.learner import PRECISIONS
-from apex_pong.argparsing import OneLineParser
 from apex_pong.bench.learner_inputs import OBS_TYPES
 from apex_pong.bench.learner_measure import run_learner_benchmark
 from apex_pong.bench.learner_sweep import run_precision_sweep
+from apex_pong.bench.parsing import OneLineParser
 
 __all__ = ["main"]
 

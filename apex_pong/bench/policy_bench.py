@@ -148,9 +148,9 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``apex-pong bench policy``: decision latency at batch 1 on one core, state and pixels."""
-    from apex_pong.cli import _Parser  # usage errors: one line, exit 2
+    from apex_pong.bench.parsing import OneLineParser  # usage errors: one line, exit 2
 
-    parser: argparse.ArgumentParser = _Parser(
+    parser: argparse.ArgumentParser = OneLineParser(
         prog="apex-pong bench policy", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--obs", choices=["state", "pixels", "both"], default="both")

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from apex_pong.argparsing import OneLineParser
+from apex_pong.bench.parsing import OneLineParser
 from apex_pong.replay import NStepAdder, ReplayBuffer, make_replay
 from apex_pong.replay.snapshot import load_replay, save_replay
 

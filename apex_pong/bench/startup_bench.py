@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from apex_pong.argparsing import OneLineParser
+from apex_pong.bench.parsing import OneLineParser
 
 POLL_S = 0.05
 

@@ -23,7 +23,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from apex_pong.argparsing import OneLineParser
+from apex_pong.bench.parsing import OneLineParser
 
 # What Stable-Baselines3's DQN computes, in apex-pong's settings (its defaults, 2.x docs).
 SB3_ALGORITHM: dict[str, Any] = {"prioritized": False, "n_step": 1, "dueling": False, "double_q": False}
