@@ -1,7 +1,7 @@
 """Ape-X on Ray: actors, replay shards, the learner and the runner that wires them.
 
 The Ray actors here are thin shells around plain classes that tests drive in one process:
-:class:`~apex_pong.apex.actor.ActorCore` (vector env, policy copy, n-step adder, initial
+:class:`~apex_pong.apex.actor_core.ActorCore` (vector env, policy copy, n-step adder, initial
 priorities), :class:`~apex_pong.apex.replay_actor.ReplayShard` (the replay module's prioritized
 buffer behind a :class:`~apex_pong.apex.rate_limiter.SampleToInsertRatio`) and
 :class:`~apex_pong.apex.learner_loop.LearnerLoop` (``DQNLearnerCore`` with prefetched samples).
@@ -24,7 +24,7 @@ __all__ = [
 ]
 
 _WHERE = {
-    "ActorCore": "apex_pong.apex.actor",
+    "ActorCore": "apex_pong.apex.actor_core",
     "LearnerLoop": "apex_pong.apex.learner_loop",
     "ReplayShard": "apex_pong.apex.replay_actor",
     "SampleToInsertRatio": "apex_pong.apex.rate_limiter",

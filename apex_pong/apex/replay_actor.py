@@ -137,7 +137,7 @@ class ReplayShard:
         """Store an actor's batch, or park it behind the limiter; returns the transitions parked.
 
         ``progress`` (the sending actor's chunk so far, see
-        :meth:`apex_pong.apex.actor.ActorCore.progress`) is kept per actor until the next one:
+        :meth:`apex_pong.apex.actor_core.ActorCore.progress`) is kept per actor until the next one:
         if the actor dies, the runner reads it back with :meth:`actor_progress` and counts the
         env steps and episodes whose transitions are already here.
 

@@ -2,7 +2,7 @@
 
 :class:`ActingLoop` is the one implementation of "play one vector step": the sequential trainer
 calls :meth:`ActingLoop.step` between its learner updates, an Ape-X actor
-(:class:`apex_pong.apex.actor.ActorCore`) between its replay sends. Each step it asks the
+(:class:`apex_pong.apex.actor_core.ActorCore`) between its replay sends. Each step it asks the
 policy for K actions (with one epsilon per game, or one for all), steps the vector env, feeds
 the n-step adder and returns the adder's finished transitions (or None). A game that ended
 becomes an :class:`Episode` in :attr:`ActingLoop.finished`, stamped with what it was when it
@@ -95,8 +95,12 @@ class ActingLoop:
         for i in np.flatnonzero(done).tolist():
             self.finished.append(
                 Episode(
-                    float(self.ep_reward[i]), int(self.ep_length[i]), float(speeds[i]), medium_step,
-                    self.env_steps, now,
+                    float(self.ep_reward[i]),
+                    int(self.ep_length[i]),
+                    float(speeds[i]),
+                    medium_step,
+                    self.env_steps,
+                    now,
                 )
             )
         self.ep_reward[done] = 0.0

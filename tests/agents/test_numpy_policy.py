@@ -144,7 +144,8 @@ def test_a_state_actor_plays_and_scores_its_transitions_without_torch():
     in the process (it would cost 1.3-1.8 s of CPU and ~200 MB in every actor)."""
     code = (
         "import sys\n"
-        "from apex_pong.apex.actor import ActorCore\n"
+        "import apex_pong.apex.actor\n"
+        "from apex_pong.apex.actor_core import ActorCore\n"
         "from apex_pong.config import TrainConfig\n"
         "cfg = TrainConfig(obs='state', algo='noisy', envs=4, hidden=[32, 32], actor_batch=50,\n"
         "                  weight_sync_interval=100, num_actors=2)\n"

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from apex_pong.agents import apex_epsilons
-from apex_pong.apex.actor import ActorCore, actor_epsilons
+from apex_pong.apex.actor_core import ActorCore
+from apex_pong.apex.actor_setup import actor_epsilons
 from apex_pong.apex.replay_actor import ReplayShard
 from tests.apex.conftest import LocalShardTransport, WeightServer
 

@@ -354,12 +354,17 @@ def _state_batch(n, rng, reward=0.0):
 
 def test_actor_transport_throttles_on_parked_adds_and_loses_nothing(ray_runtime):
     """Fire-and-forget adds over real Ray: the actor pauses while the shard parks, nothing is lost."""
-    from apex_pong.apex.actor import RayActorTransport
+    from apex_pong.apex.actor_transport import RayActorTransport
     from apex_pong.apex.replay_actor import replay_shard_actor
 
     cfg = TrainConfig(
-        obs="state", batch_size=32, learning_starts=200, samples_per_insert=2.0,
-        samples_per_insert_tolerance=0.5, replay_capacity=10_000, prioritized=False,
+        obs="state",
+        batch_size=32,
+        learning_starts=200,
+        samples_per_insert=2.0,
+        samples_per_insert_tolerance=0.5,
+        replay_capacity=10_000,
+        prioritized=False,
     ).validate()
     shard = replay_shard_actor().remote(cfg.to_dict(), (6,), 0)
     transport = RayActorTransport(shard, learner=None, window=4)
@@ -889,6 +894,8 @@ def test_run_logs_on_disk(two_actor_run):
     assert int(final["env_steps"]) == cfg.env_steps and final["episodes"] == cfg.eval_episodes
     assert final["mean_reward"] == summary["eval"]["mean_reward"]
     assert list(path.glob("events.out.tfevents.*"))
+
+
 def test_shared_medium_is_published_to_redis(ray_runtime, tmp_path, redis_url):
     """--medium-sync shared with --redis-url: apex-pong:<run>:medium holds the clock's step and speed."""
     from apex_pong.apex.shared_medium import read_medium

@@ -18,7 +18,7 @@ import pytest
 
 from apex_pong.agents.build import make_learner
 from apex_pong.agents.exploration import exp_epsilon, linear_epsilon
-from apex_pong.apex.actor import actor_epsilons
+from apex_pong.apex.actor_setup import actor_epsilons
 from apex_pong.apex.replay_actor import ReplayShard, make_shard_limiter
 from apex_pong.config import TrainConfig
 from apex_pong.replay.nstep import NStepAdder

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from apex_pong.apex.actor import actor_epsilons
+from apex_pong.apex.actor_setup import actor_epsilons
 from apex_pong.config import config_from_dict, load_toml
 from apex_pong.run.rundir import load_checkpoint, read_episodes
 from apex_pong.training.sequential import epsilon_at

@@ -1,0 +1,47 @@
+"""What sets actor i of N apart: its games' epsilons, its seed, the policy class it acts with."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from apex_pong.agents.exploration import apex_epsilons
+from apex_pong.config import TrainConfig
+
+__all__ = ["actor_epsilons", "actor_policy_class", "actor_seed"]
+
+
+def actor_epsilons(cfg: TrainConfig, actor_id: int, num_actors: int) -> np.ndarray:
+    """Epsilons ``(K,)`` of actor ``actor_id``'s games: Ape-X's spread over all N x K games (game j
+    of actor i takes index i K + j); zeros for noisy-net (greedy on its own noise).
+
+    Ape-X gives every one of its explorers a fixed epsilon; here an explorer is a game, so game j
+    of DQN actor i of N (K games each) uses eps_g = base^(1 + alpha g / (N K - 1)) with
+    g = i K + j (one epsilon per row of ``Policy.act``). Noisy-net actors act greedily on their
+    own noise (the policy's seed differs per actor and per restart: :func:`actor_seed`)."""
+    k = int(cfg.envs)
+    if cfg.algo == "noisy":
+        return np.zeros(k)
+    spread = apex_epsilons(num_actors * k, cfg.apex_epsilon_base, cfg.apex_epsilon_alpha)
+    return spread[actor_id * k : (actor_id + 1) * k].copy()
+
+
+def actor_policy_class(cfg: TrainConfig) -> type:
+    """The actor's policy for ``cfg.obs``: numpy on state observations, torch on pixels.
+
+    On state observations :class:`~apex_pong.agents.numpy_policy.NumpyMLPPolicy`, the same MLP in
+    numpy, so an actor's process never imports torch (1.3-1.8 s of CPU and about 200 MB each,
+    while the learner starts beside it); on pixels the torch :class:`~apex_pong.agents.Policy` (a
+    CNN, one torch thread). Ray starts actor workers with ``OMP_NUM_THREADS=1``, which numpy's
+    BLAS follows too."""
+    if cfg.obs == "state":
+        from apex_pong.agents.numpy_policy import NumpyMLPPolicy
+
+        return NumpyMLPPolicy
+    from apex_pong.agents.policy import Policy
+
+    return Policy
+
+
+def actor_seed(cfg: TrainConfig, actor_id: int, incarnation: int = 0) -> int:
+    """Seed of actor ``actor_id``'s games, epsilon draws and noise (another one after a restart)."""
+    return (cfg.seed * 1_000_003 + 7919 * (actor_id + 1) + 104_729 * incarnation) % (2**31 - 1)
