@@ -1,4 +1,9 @@
-"""CPU placement on a local Ray: actors and shards stay off the cores kept for the learner.
+"""Placement: which CPUs and GPUs each part of a run gets, on a local Ray or a cluster.
+
+The learner's node, GPU and torch threads (:func:`learner_node`, :func:`learner_gpus`,
+:func:`learner_threads`), each actor's CPU share such that every actor fits a node
+(:func:`actor_share`), and CPU pinning on a local Ray: actors and shards stay off the cores kept
+for the learner.
 
 This module owns :func:`cpu_plan` (which CPUs the learner keeps, which the rest of the run may
 use), :func:`pin_this_process` (apply a CPU set to every thread of the calling process, Linux)
@@ -23,6 +28,7 @@ import os
 import sys
 import threading
 from collections.abc import Iterable
+from typing import Any
 
 from apex_pong.config import PIN_MODES
 
@@ -31,6 +37,9 @@ __all__ = [
     "PIN_MODES",
     "actor_share",
     "cpu_plan",
+    "learner_gpus",
+    "learner_node",
+    "learner_threads",
     "lower_this_thread_priority",
     "pin_this_process",
     "process_placement",
@@ -152,3 +161,77 @@ def actor_share(free_cpus: list[float], num_actors: int, fixed: float | None = N
         f"{', '.join(f'{c:g}' for c in free) or 'no'} free CPUs (after the learner's); allowed: at most "
         f"{fits(MIN_ACTOR_CPUS)} actors at the smallest share of {MIN_ACTOR_CPUS} CPU, or more nodes"
     )
+
+
+# ---------------------------------------------------------------------- the learner's node
+def learner_node(node_id: str) -> dict[str, Any]:
+    """The Ray node ``node_id`` as ``{"id", "address", "cpus", "gpus"}`` (its logical CPUs and
+    the GPUs Ray counts on it)."""
+    import ray
+
+    for node in ray.nodes():
+        if node["NodeID"] == node_id:
+            resources = node.get("Resources", {})
+            return {
+                "id": node_id,
+                "address": node["NodeManagerAddress"],
+                "cpus": float(resources.get("CPU", 0.0)),
+                "gpus": float(resources.get("GPU", 0.0)),
+            }
+    return {"id": node_id, "address": None, "cpus": 0.0, "gpus": 0.0}
+
+
+def learner_gpus(device: str, node_gpus: float, free_gpus: float | None = None) -> float:
+    """The GPUs the learner actor asks Ray for: one when ``device`` may use CUDA (``auto``,
+    ``cuda``, ``cuda:N``) and its node has one, else none; never more than ``free_gpus`` (what
+    Ray has not given to others, ``ray.available_resources()``), so that a second run on a
+    cluster whose GPU another learner holds still starts (its learner then asks for none).
+
+    Ray gives a GPU only to an actor that asks for it: then it sets that process's
+    ``CUDA_VISIBLE_DEVICES`` to the GPU it chose and counts it as taken. An actor that asks for
+    none sees, uncounted, whatever the node's environment shows (Ray 2.61), or no GPU at all
+    (earlier releases that this project's range admits set its ``CUDA_VISIBLE_DEVICES`` empty),
+    so ``--device auto`` could train on the CPU beside an idle GPU. A node with a fraction of a
+    GPU (a declared resource) gives the learner that fraction.
+
+    Raises ValueError for ``cuda`` when Ray counts no GPU on the learner's node.
+    """
+    device = str(device)
+    if device == "cpu":
+        return 0.0
+    gpus = min(1.0, max(0.0, float(node_gpus)))
+    if device.startswith("cuda") and gpus <= 0:
+        raise ValueError(
+            f"device={device!r} is invalid for this run: Ray counts no GPU on the learner's node "
+            "(the driver's); allowed: auto, cpu, or cuda on a node whose Ray has a GPU"
+        )
+    if free_gpus is not None:
+        gpus = min(gpus, max(0.0, float(free_gpus)))
+    return gpus
+
+
+def learner_threads(
+    torch_threads: int, node_cpus: float, num_actors: int, actor_cpus: float, obs: str = "state"
+) -> int:
+    """Torch threads of the learner: ``torch_threads`` when set; else, for state observations,
+    its node's CPUs less those the actors can take on that node (at least 1), and for pixels all
+    of its node's CPUs.
+
+    State: the actors' share is at most ``num_actors * actor_cpus`` and at most what is left on
+    the node after the learner's one CPU; on a one-node Ray with one CPU per core this is the
+    machine's cores minus the actors, on a cluster whose actors run elsewhere it is the node.
+    The small MLP's update gains little from a second thread, and a thread that has to share its
+    core with a busy actor slows every step of the others.
+
+    Pixels: the CNN update is the run's bottleneck and the actors wait for it most of the time
+    (throttled 72% of a two-actor run on 2 cores), so the learner's threads share the actors'
+    cores too. Measured on a 2-core VM (``benchmarks/README.md``): 103-104 env steps/s with two
+    threads against 79-89 with one, 44 ms an update against 53-59 ms.
+    """
+    if torch_threads:
+        return int(torch_threads)
+    cpus = int(node_cpus)
+    if obs == "pixels":
+        return max(1, cpus)
+    actors_here = min(max(0.0, node_cpus - 1.0), num_actors * actor_cpus)
+    return max(1, int(cpus - actors_here))

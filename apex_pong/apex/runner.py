@@ -25,9 +25,9 @@ Placement: the learner and the replay shards are pinned to the driver's node (th
 ``apex-pong train`` runs: the head in the compose cluster); ``summary.json`` names it
 (``learner_node``). Learner threads: ``torch_threads`` when set, else that node's CPUs less
 those its actors can take, or all of them for pixels
-(:func:`apex_pong.apex.session.learner_threads`). GPU: the learner
+(:func:`apex_pong.apex.placement.learner_threads`). GPU: the learner
 asks Ray for one GPU of that node when ``device`` is ``auto`` or ``cuda`` and Ray counts one there
-(:func:`apex_pong.apex.session.learner_gpus`); ``summary.json``'s ``learner`` block names the
+(:func:`apex_pong.apex.placement.learner_gpus`); ``summary.json``'s ``learner`` block names the
 device it trained on and the GPU Ray gave it (``device``, ``gpu_ids``). CPU placement
 (``pin_cpus``, :mod:`apex_pong.apex.placement`): on a local Ray that many CPUs
 are kept for the learner and the actors and shards are pinned to the others; the plan is in
@@ -43,12 +43,14 @@ from typing import Any
 
 import numpy as np
 
+from apex_pong.apex.placement import learner_gpus, learner_node, learner_threads
 from apex_pong.apex.ray_private import actor_state
+from apex_pong.apex.session import start_ray, stop_ray
 from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line, start_failure
 from apex_pong.run.lifecycle import RunLifecycle
 from apex_pong.run.records import StopFlag
 
-__all__ = ["actor_name", "check_ray_address", "ray_temp_dir", "start_ray", "train_distributed"]
+__all__ = ["actor_name", "train_distributed"]
 
 CHUNK_STEPS = 2000  # env steps per run_chunk call: ~0.1-1 s of an actor's time
 POLL_S = 0.5
@@ -58,23 +60,6 @@ MAX_ADD_ERRORS = 1000
 SHARD_RESTART_TIMEOUT_S = 300.0  # a dead shard that Ray has not brought back by then ends the run
 EVAL_TIMEOUT_S = 600.0  # the evaluator's greedy games (pixels on a busy CPU: minutes)
 SNAPSHOT_TIMEOUT_S = 300.0  # every shard's replay written beside a checkpoint (pixels: ~1 s a GB)
-
-
-# ---------------------------------------------------------------------- Ray setup
-# Starting or joining Ray (token, loopback, versions) lives in apex_pong.apex.session; these
-# names stay importable from here for existing callers.
-from apex_pong.apex.session import (  # noqa: E402, F401  (re-exported)
-    LOOPBACK,
-    LOOPBACK_ENV,
-    _split_address,
-    check_ray_address,
-    learner_gpus,
-    learner_node,
-    learner_threads,
-    ray_temp_dir,
-    start_ray,
-    stop_ray,
-)
 
 
 # ---------------------------------------------------------------------- the run

@@ -47,7 +47,9 @@ __all__ = [
     "joined_here",
     "node_versions",
     "ray_temp_dir",
+    "split_address",
     "start_ray",
+    "stop_ray",
     "version_mismatches",
     "versions_here",
 ]
@@ -61,7 +63,7 @@ PROBE_TIMEOUT_S = 120.0
 _joined: str | None = None
 
 
-def _split_address(address: str) -> tuple[str, int]:
+def split_address(address: str) -> tuple[str, int]:
     text = address.split("://", 1)[-1]
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
@@ -230,7 +232,7 @@ def check_ray_address(cfg: Any, timeout_s: float = GRPC_TIMEOUT_S) -> None:
     if _joined is not None and ray.is_initialized():
         return
     resolved = _resolve(address)
-    host, port = _split_address(resolved)
+    host, port = split_address(resolved)
     _reachable(address, host, port, timeout_s)
     if ray.is_initialized():  # connected by someone else (a notebook): leave it to them
         return
@@ -454,79 +456,6 @@ def stop_ray() -> None:
         release_guard()
     finally:
         _restore_environment()
-
-
-def learner_node(node_id: str) -> dict[str, Any]:
-    """The Ray node ``node_id`` as ``{"id", "address", "cpus", "gpus"}`` (its logical CPUs and
-    the GPUs Ray counts on it)."""
-    import ray
-
-    for node in ray.nodes():
-        if node["NodeID"] == node_id:
-            resources = node.get("Resources", {})
-            return {
-                "id": node_id,
-                "address": node["NodeManagerAddress"],
-                "cpus": float(resources.get("CPU", 0.0)),
-                "gpus": float(resources.get("GPU", 0.0)),
-            }
-    return {"id": node_id, "address": None, "cpus": 0.0, "gpus": 0.0}
-
-
-def learner_gpus(device: str, node_gpus: float, free_gpus: float | None = None) -> float:
-    """The GPUs the learner actor asks Ray for: one when ``device`` may use CUDA (``auto``,
-    ``cuda``, ``cuda:N``) and its node has one, else none; never more than ``free_gpus`` (what
-    Ray has not given to others, ``ray.available_resources()``), so that a second run on a
-    cluster whose GPU another learner holds still starts (its learner then asks for none).
-
-    Ray gives a GPU only to an actor that asks for it: then it sets that process's
-    ``CUDA_VISIBLE_DEVICES`` to the GPU it chose and counts it as taken. An actor that asks for
-    none sees, uncounted, whatever the node's environment shows (Ray 2.61), or no GPU at all
-    (earlier releases that this project's range admits set its ``CUDA_VISIBLE_DEVICES`` empty),
-    so ``--device auto`` could train on the CPU beside an idle GPU. A node with a fraction of a
-    GPU (a declared resource) gives the learner that fraction.
-
-    Raises ValueError for ``cuda`` when Ray counts no GPU on the learner's node.
-    """
-    device = str(device)
-    if device == "cpu":
-        return 0.0
-    gpus = min(1.0, max(0.0, float(node_gpus)))
-    if device.startswith("cuda") and gpus <= 0:
-        raise ValueError(
-            f"device={device!r} is invalid for this run: Ray counts no GPU on the learner's node "
-            "(the driver's); allowed: auto, cpu, or cuda on a node whose Ray has a GPU"
-        )
-    if free_gpus is not None:
-        gpus = min(gpus, max(0.0, float(free_gpus)))
-    return gpus
-
-
-def learner_threads(
-    torch_threads: int, node_cpus: float, num_actors: int, actor_cpus: float, obs: str = "state"
-) -> int:
-    """Torch threads of the learner: ``torch_threads`` when set; else, for state observations,
-    its node's CPUs less those the actors can take on that node (at least 1), and for pixels all
-    of its node's CPUs.
-
-    State: the actors' share is at most ``num_actors * actor_cpus`` and at most what is left on
-    the node after the learner's one CPU; on a one-node Ray with one CPU per core this is the
-    machine's cores minus the actors, on a cluster whose actors run elsewhere it is the node.
-    The small MLP's update gains little from a second thread, and a thread that has to share its
-    core with a busy actor slows every step of the others.
-
-    Pixels: the CNN update is the run's bottleneck and the actors wait for it most of the time
-    (throttled 72% of a two-actor run on 2 cores), so the learner's threads share the actors'
-    cores too. Measured on a 2-core VM (``benchmarks/README.md``): 103-104 env steps/s with two
-    threads against 79-89 with one, 44 ms an update against 53-59 ms.
-    """
-    if torch_threads:
-        return int(torch_threads)
-    cpus = int(node_cpus)
-    if obs == "pixels":
-        return max(1, cpus)
-    actors_here = min(max(0.0, node_cpus - 1.0), num_actors * actor_cpus)
-    return max(1, int(cpus - actors_here))
 
 
 def wait_for_nodes(address: str, count: int, timeout_s: float = 300.0) -> int:

@@ -13,8 +13,14 @@ import time
 
 import pytest
 
-from apex_pong.apex.runner import LOOPBACK_ENV, _split_address, check_ray_address
-from apex_pong.apex.session import learner_gpus, learner_threads, speaks_grpc, version_mismatches
+from apex_pong.apex.placement import learner_gpus, learner_threads
+from apex_pong.apex.session import (
+    LOOPBACK_ENV,
+    check_ray_address,
+    speaks_grpc,
+    split_address,
+    version_mismatches,
+)
 from apex_pong.config import TrainConfig
 
 
@@ -38,7 +44,7 @@ def test_unreachable_address_names_it():
 @pytest.mark.parametrize("address", ["nohost", "127.0.0.1:", "127.0.0.1:99999", ":6379"])
 def test_malformed_address(address):
     with pytest.raises(ValueError, match="is invalid; allowed: HOST:PORT"):
-        _split_address(address)
+        split_address(address)
 
 
 def _listener(reply: bytes | None):
@@ -85,11 +91,10 @@ def test_grpc_settings_frame_is_recognised():
         assert speaks_grpc("127.0.0.1", server.getsockname()[1], timeout_s=1.0)
 
 
-def test_runner_reexports_the_session_functions():
+def test_the_runner_starts_ray_through_the_session():
     from apex_pong.apex import runner, session
 
-    assert runner.check_ray_address is session.check_ray_address
-    assert runner.start_ray is session.start_ray
+    assert runner.start_ray is session.start_ray and runner.stop_ray is session.stop_ray
 
 
 def test_version_mismatches_name_the_node_and_what_differs():

@@ -24,7 +24,7 @@ from apex_pong.experiments.runner import run_experiment
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ray = pytest.importorskip("ray")
 
-from apex_pong.apex.runner import start_ray  # noqa: E402
+from apex_pong.apex.session import start_ray  # noqa: E402
 
 
 @pytest.fixture(scope="module")

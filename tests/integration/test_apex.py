@@ -25,7 +25,8 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from apex_pong.apex.runner import actor_name, start_ray  # noqa: E402
+from apex_pong.apex.runner import actor_name  # noqa: E402
+from apex_pong.apex.session import start_ray  # noqa: E402
 from apex_pong.api import prepare_run, run_training  # noqa: E402
 from apex_pong.config import TrainConfig  # noqa: E402
 from apex_pong.run.rundir import RunDir, load_checkpoint, read_episodes  # noqa: E402
@@ -792,7 +793,7 @@ def test_local_ray_writes_nothing_into_home(tmp_path):
     """A local run keeps token auth on without writing ~/.ray/auth_token (a per-run token in env)."""
     code = (
         "import ray\n"
-        "from apex_pong.apex.runner import start_ray\n"
+        "from apex_pong.apex.session import start_ray\n"
         "assert start_ray(num_cpus=1)\n"
         "import os; assert os.environ['RAY_AUTH_MODE'] == 'token'\n"
         "print(ray.get(ray.remote(lambda: 7).remote()))\n"
