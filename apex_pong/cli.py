@@ -272,77 +272,21 @@ def stdout_to_stderr():
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from apex_pong.agents import resolve_device
-    from apex_pong.agents.build import make_learner
-    from apex_pong.config import config_from_dict
-    from apex_pong.run.evaluate import evaluate, record_video
-    from apex_pong.run.outputs import atomic_output, check_writable_output
-    from apex_pong.run.rundir import load_checkpoint
+    from apex_pong.policy.evaluate import evaluate_checkpoint
 
-    if args.episodes < 1:
-        raise CliError(f"--episodes={args.episodes} is out of range; allowed: an integer >= 1")
-    if args.video_max_frames < 0:
-        raise CliError(
-            f"--video-max-frames={args.video_max_frames} is out of range; allowed: 0 (the whole game) or >= 1"
-        )
-    overrides: dict[str, Any] = {"device": args.device}
-    if args.env_preset is not None:
-        overrides["env_preset"] = args.env_preset
-    if args.refraction_speed is not None:
-        overrides["refraction_speed"] = args.refraction_speed
     try:
-        if args.video:  # before any game is played: an existing video is kept without --force
-            check_writable_output(args.video, args.force, "--video")
-        payload = load_checkpoint(args.checkpoint)
-        saved = config_from_dict(dict(payload["config"]))
-        # Evaluation is one process playing on one env: how the run was distributed (its shared
-        # medium, Ray, Redis, metrics, fine-tuning source) is none of its settings, and is not
-        # checked against the evaluation's env (a shared medium needs a changing one).
-        one_process = dataclasses.replace(
-            saved, medium_sync="none", ray_address=None, redis_url=None, init_from=None, run_dir=None,
-            metrics_port=0,
+        result = evaluate_checkpoint(
+            args.checkpoint, episodes=args.episodes, seed=args.seed, device=args.device,
+            env_preset=args.env_preset, refraction_speed=args.refraction_speed, video=args.video,
+            video_max_frames=args.video_max_frames, force=args.force,
         )  # fmt: skip
-        cfg = config_from_dict(overrides, one_process).validate()
-        device = resolve_device(cfg.device)
-        if args.video and not str(args.video).lower().endswith((".gif", ".mp4")):
-            raise ValueError(f"--video={args.video!r} has an unsupported suffix; allowed: .gif, .mp4")
-        if args.video and str(args.video).lower().endswith(".mp4"):
-            import importlib.util
-
-            if importlib.util.find_spec("imageio_ffmpeg") is None:
-                raise ValueError(
-                    "--video .mp4 needs imageio-ffmpeg (pip install imageio-ffmpeg); allowed: .gif"
-                )
-        from apex_pong.envs import RefractivePongEnv
-
-        probe = RefractivePongEnv(**cfg.env_kwargs())
-        learner = make_learner(cfg, tuple(probe.observation_space.shape), int(probe.action_space.n))
-        probe.close()
-        learner.load_state_dict(payload["learner"])
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    except (KeyError, RuntimeError, TypeError) as exc:  # a state dict of another network or shape
-        raise CliError(
-            f"checkpoint {str(args.checkpoint)!r} does not fit the network its settings describe "
-            f"({_state_dict_reason(exc)})"
-        ) from None
-    result = evaluate(learner.online, cfg.env_kwargs(), args.episodes, seed=args.seed, device=device)
-    result.update({"checkpoint": str(args.checkpoint), "env_preset": cfg.env_preset, "algo": cfg.algo})
-    if args.video:  # written to a temporary file beside it, renamed once whole
-        try:
-            with atomic_output(args.video, args.force, "--video") as partial:
-                video = record_video(
-                    learner.online, cfg.env_kwargs(), partial, seed=args.seed, device=device,
-                    max_frames=args.video_max_frames,
-                )  # fmt: skip
-        except ValueError as exc:  # the file appeared while the game was recorded
-            raise CliError(str(exc)) from None
-        result["video"] = {**video, "video": str(args.video)}
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
         print(
-            f"{cfg.algo} on {cfg.env_preset}: mean reward {result['mean_reward']:+.2f} over "
+            f"{result['algo']} on {result['env_preset']}: mean reward {result['mean_reward']:+.2f} over "
             f"{result['episodes']} games {result['rewards']}"
         )
         if args.video:
@@ -356,14 +300,6 @@ def _eval(args: argparse.Namespace) -> int:
             )
             print(f"video {video['video']}: {how}")
     return 0
-
-
-def _state_dict_reason(exc: BaseException) -> str:
-    """The informative line of a load_state_dict error (PyTorch's text spans several lines)."""
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    detail = next((ln for ln in lines[1:] if ln.startswith(("size mismatch", "Missing", "Unexpected"))), None)
-    text = detail or (lines[0] if lines else type(exc).__name__)
-    return text[:200]
 
 
 def _bench(args: argparse.Namespace) -> int:

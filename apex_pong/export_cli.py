@@ -1,4 +1,4 @@
-"""The `apex-pong export` command's arguments and its entry point, apart from :mod:`apex_pong.export`.
+"""The `apex-pong export` command's arguments and its entry point, apart from :mod:`apex_pong.policy.export`.
 
 Building the command line (``apex-pong --help``, a bad argument's one-line error) must not import
 torch; :func:`run` imports the exporter, and with it torch, when the command runs.
@@ -11,9 +11,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["EXAMPLES", "FORMATS", "add_parser", "run"]
+from apex_pong.policy.contract import FORMATS
 
-FORMATS = ("onnx", "torchscript")
+__all__ = ["EXAMPLES", "add_parser", "run"]
+
 EXAMPLES = """examples:
   apex-pong export --checkpoint runs/mine --format onnx --out policy.onnx
   apex-pong export --checkpoint runs/mine/checkpoint.pt --format torchscript --out policy.pt
@@ -44,7 +45,7 @@ def add_parser(subparsers: Any, formatter_class: Any = None) -> argparse.Argumen
 
 def run(args: argparse.Namespace) -> int:
     """The command; ValueError is the caller's one-line error (exit 2)."""
-    from apex_pong.export import export_policy
+    from apex_pong.policy.export import export_policy
 
     contract = export_policy(args.checkpoint, args.out, args.format, force=args.force)
     if args.json:

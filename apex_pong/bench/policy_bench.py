@@ -71,7 +71,7 @@ def _random_policy(obs_type: str, seed: int) -> Any:
     from apex_pong.agents.networks import QNetwork
     from apex_pong.config import TrainConfig
     from apex_pong.envs import RefractivePongEnv
-    from apex_pong.inference import GreedyPolicy
+    from apex_pong.policy.greedy import GreedyPolicy
 
     cfg = TrainConfig(obs=obs_type)
     env = RefractivePongEnv(**cfg.env_kwargs())
@@ -97,7 +97,7 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
     """Latency figures of one policy (see the module docstring)."""
     import torch
 
-    from apex_pong.export import GreedyModule, export_policy_module
+    from apex_pong.policy.export import GreedyModule, export_policy_module
 
     obs = _observation(policy, seed)
     x = torch.as_tensor(obs[None])
@@ -176,7 +176,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(f"cpu={args.cpu} is not allowed; allowed: one of {allowed}")
     policies: dict[str, Any] = {}
     if args.checkpoint:
-        from apex_pong.inference import load_policy
+        from apex_pong.policy.greedy import load_policy
 
         try:
             policy = load_policy(args.checkpoint)

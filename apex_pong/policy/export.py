@@ -1,11 +1,12 @@
-"""`apex-pong export`: a run's greedy policy as one ONNX or TorchScript file, plus its contract.
+"""A run's greedy policy as one ONNX or TorchScript file, plus its contract (``apex-pong export``).
 
-The exported graph is the plain network of :func:`apex_pong.inference.greedy_network` (noisy
+The exported graph is the plain network of :func:`apex_pong.policy.greedy.greedy_network` (noisy
 layers on their mean weights) followed by the argmax: input ``obs`` (a batch, any size), outputs
 ``action`` (int64, ``[batch]``) and ``q_values`` (float32, ``[batch, 3]``). Beside ``FILE`` goes
-``FILE.json``: the observation contract (obs type, shape, dtype, scaling, frame stack, action
-meanings, the agent's paddle) and the export's provenance. Both files are written to temporary
-files and renamed; an existing ``FILE`` or ``FILE.json`` needs ``--force``.
+``FILE.json``: the observation contract (:mod:`apex_pong.policy.contract`: obs type, shape,
+dtype, scaling, frame stack, action meanings, the agent's paddle) and the export's provenance.
+Both files are written to temporary files and renamed; an existing ``FILE`` or ``FILE.json``
+needs ``force``.
 
 ONNX goes through ``torch.onnx.export(..., dynamo=True)`` (needs the ``onnx`` and ``onnxscript``
 packages: ``pip install "apex-pong[export]"``); run it with onnxruntime. TorchScript is a
@@ -23,10 +24,10 @@ from typing import Any
 
 import torch
 
-from apex_pong.export_cli import EXAMPLES, FORMATS
+from apex_pong.policy.contract import FORMATS
 from apex_pong.run.outputs import atomic_output, check_writable_output
 
-__all__ = ["EXAMPLES", "FORMATS", "GreedyModule", "export_policy", "export_policy_module"]
+__all__ = ["GreedyModule", "export_policy", "export_policy_module"]
 
 
 class GreedyModule(torch.nn.Module):
@@ -104,16 +105,14 @@ def export_policy_module(module: GreedyModule, policy: Any, out: Path, fmt: str,
             _write_torchscript(module, _example(policy), tmp)
 
 
-def export_policy(
-    checkpoint: str | Path, out: str | Path, fmt: str, force: bool = False
-) -> dict[str, Any]:
+def export_policy(checkpoint: str | Path, out: str | Path, fmt: str, force: bool = False) -> dict[str, Any]:
     """Write the greedy policy of ``checkpoint`` to ``out`` (and its contract to ``out.json``).
 
     Returns the contract. Bad input (format, a missing or foreign checkpoint, an existing ``out``
     without ``force``, a missing output folder) raises ValueError before anything is written.
     """
     from apex_pong import __version__
-    from apex_pong.inference import load_policy
+    from apex_pong.policy.greedy import load_policy
 
     if fmt not in FORMATS:
         raise ValueError(f"format={fmt!r} is not allowed; allowed: {', '.join(FORMATS)}")

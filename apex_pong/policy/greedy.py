@@ -9,9 +9,7 @@ al. 2017 evaluate the same way). The policy holds a plain :class:`QNetwork` whos
 carry the noisy layers' ``mu`` (``weight_mu`` -> ``weight``): the same function as the noisy net
 in eval mode, with half the parameters and no noise buffers, so an exported file is small.
 
-The observation contract (:func:`observation_contract`) is what a receiver must feed: obs type,
-shape, dtype, scaling, the state vector's layout, the frame stack's order, the action meanings and
-which paddle the policy moves (the right one).
+Every policy carries its observation contract (:mod:`apex_pong.policy.contract`).
 """
 
 from __future__ import annotations
@@ -24,11 +22,9 @@ import numpy as np
 import torch
 
 from apex_pong.agents.networks import QNetwork
+from apex_pong.policy.contract import observation_contract
 
-__all__ = ["ACTION_MEANINGS", "GreedyPolicy", "load_policy", "observation_contract"]
-
-ACTION_MEANINGS = ("NOOP", "UP", "DOWN")  # apex_pong.envs.pong: NOOP, UP, DOWN = 0, 1, 2
-CONTRACT_VERSION = 1
+__all__ = ["GreedyPolicy", "greedy_network", "load_policy"]
 
 
 def _mean_weights(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -48,53 +44,6 @@ def greedy_network(learner_state: Mapping[str, Any]) -> QNetwork:
     net = QNetwork(**kwargs)
     net.load_state_dict(_mean_weights(learner_state["online"]))
     return net.eval()
-
-
-def observation_contract(config: Mapping[str, Any], obs_shape: tuple[int, ...]) -> dict[str, Any]:
-    """What a consumer of the policy must feed it and what its outputs mean (a JSON-able dict)."""
-    from apex_pong.envs.pong import STATE_LAYOUT
-
-    obs_type = str(config.get("obs", "state"))
-    contract: dict[str, Any] = {
-        "contract_version": CONTRACT_VERSION,
-        "env_id": "apex_pong/RefractivePong-v0",
-        "obs_type": obs_type,
-        "input_name": "obs",
-        "input_shape": ["batch", *[int(d) for d in obs_shape]],
-        "outputs": {
-            "action": "int64 [batch]: argmax of q_values",
-            "q_values": f"float32 [batch, {len(ACTION_MEANINGS)}]",
-        },
-        "action_meanings": list(ACTION_MEANINGS),
-        "agent_paddle": "right",
-        "greedy": True,
-        "algo": config.get("algo"),
-        "trained_on": {
-            "env_preset": config.get("env_preset"),
-            "points_to_win": config.get("points_to_win"),
-            "refraction_speed": config.get("refraction_speed"),
-        },
-    }
-    if obs_type == "pixels":
-        contract.update(
-            dtype="uint8",
-            scaling="raw 0..255 grey levels; the network divides by 255 itself",
-            frame_stack=int(obs_shape[0]),
-            frame_order="oldest frame first",
-            frame_size=[int(obs_shape[1]), int(obs_shape[2])],
-            frame_content="ball 255, both paddles 170, black background; the layer is not drawn",
-        )
-    else:
-        contract.update(
-            dtype="float32",
-            scaling=(
-                "positions 2x-1 and 2y/aspect_ratio-1 (about [-1, 1]); velocities per step "
-                "divided by max_ball_speed, as the env returns them"
-            ),
-            state_layout=list(STATE_LAYOUT),
-            frame_stack=1,
-        )
-    return contract
 
 
 class GreedyPolicy:
@@ -175,6 +124,4 @@ def load_policy(run_dir_or_checkpoint: str | Path, device: str = "cpu") -> Greed
         raise ValueError(
             f"checkpoint {str(run_dir_or_checkpoint)!r} holds no usable network: {str(exc).splitlines()[0]}"
         ) from None
-    return GreedyPolicy(
-        network, payload["config"], device=where, source=str(run_dir_or_checkpoint)
-    )
+    return GreedyPolicy(network, payload["config"], device=where, source=str(run_dir_or_checkpoint))

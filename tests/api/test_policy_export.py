@@ -15,7 +15,7 @@ import torch
 import apex_pong
 from apex_pong import TrainConfig, load_policy, train
 from apex_pong.cli import main
-from apex_pong.inference import greedy_network
+from apex_pong.policy.greedy import greedy_network
 from apex_pong.run.rundir import load_checkpoint
 
 TINY = dict(

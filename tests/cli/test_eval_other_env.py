@@ -69,7 +69,7 @@ def test_eval_still_refuses_a_bad_preset(shared_medium_run, capsys):
 
 
 def test_the_policy_of_a_shared_medium_run_loads(shared_medium_run):
-    from apex_pong.inference import load_policy
+    from apex_pong.policy.greedy import load_policy
 
     policy = load_policy(shared_medium_run)
     assert policy.contract["trained_on"]["env_preset"] == "changing"

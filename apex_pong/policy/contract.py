@@ -1,0 +1,66 @@
+"""What a receiver of a run's greedy policy must feed it, and the files it can get it as.
+
+:func:`observation_contract` is a JSON-able dict: obs type, shape, dtype, scaling, the state
+vector's layout, the frame stack's order, the action meanings and which paddle the policy moves
+(the right one). :class:`~apex_pong.policy.greedy.GreedyPolicy` carries it, and
+:mod:`apex_pong.policy.export` writes it beside the exported file. Nothing here imports torch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+__all__ = ["ACTION_MEANINGS", "CONTRACT_VERSION", "FORMATS", "observation_contract"]
+
+ACTION_MEANINGS = ("NOOP", "UP", "DOWN")  # apex_pong.envs.pong: NOOP, UP, DOWN = 0, 1, 2
+CONTRACT_VERSION = 1
+#: The file formats :func:`apex_pong.policy.export.export_policy` writes.
+FORMATS = ("onnx", "torchscript")
+
+
+def observation_contract(config: Mapping[str, Any], obs_shape: tuple[int, ...]) -> dict[str, Any]:
+    """What a consumer of the policy must feed it and what its outputs mean (a JSON-able dict)."""
+    from apex_pong.envs.pong import STATE_LAYOUT
+
+    obs_type = str(config.get("obs", "state"))
+    contract: dict[str, Any] = {
+        "contract_version": CONTRACT_VERSION,
+        "env_id": "apex_pong/RefractivePong-v0",
+        "obs_type": obs_type,
+        "input_name": "obs",
+        "input_shape": ["batch", *[int(d) for d in obs_shape]],
+        "outputs": {
+            "action": "int64 [batch]: argmax of q_values",
+            "q_values": f"float32 [batch, {len(ACTION_MEANINGS)}]",
+        },
+        "action_meanings": list(ACTION_MEANINGS),
+        "agent_paddle": "right",
+        "greedy": True,
+        "algo": config.get("algo"),
+        "trained_on": {
+            "env_preset": config.get("env_preset"),
+            "points_to_win": config.get("points_to_win"),
+            "refraction_speed": config.get("refraction_speed"),
+        },
+    }
+    if obs_type == "pixels":
+        contract.update(
+            dtype="uint8",
+            scaling="raw 0..255 grey levels; the network divides by 255 itself",
+            frame_stack=int(obs_shape[0]),
+            frame_order="oldest frame first",
+            frame_size=[int(obs_shape[1]), int(obs_shape[2])],
+            frame_content="ball 255, both paddles 170, black background; the layer is not drawn",
+        )
+    else:
+        contract.update(
+            dtype="float32",
+            scaling=(
+                "positions 2x-1 and 2y/aspect_ratio-1 (about [-1, 1]); velocities per step "
+                "divided by max_ball_speed, as the env returns them"
+            ),
+            state_layout=list(STATE_LAYOUT),
+            frame_stack=1,
+        )
+    return contract
