@@ -20,7 +20,9 @@ if TYPE_CHECKING:
     from apex_pong.config.settings import TrainConfig
 
 __all__ = [
+    "MAXIMA",
     "at_least",
+    "at_most",
     "check_medium_sync",
     "choice",
     "in_open_range",
@@ -30,6 +32,25 @@ __all__ = [
     "replay_fits",
     "validate_settings",
 ]
+
+
+# Far past any use (every run this project measured sits 100x or more below each), and each of
+# these would exhaust memory or time before a run could answer: ``samples_per_insert=1e308`` made
+# the sequential trainer's learner loop run forever and ignore Ctrl-C; a batch, an eval or an
+# n-step window of millions allocates gigabytes per step. Larger values are refused in one line.
+MAXIMA: dict[str, float] = {
+    "samples_per_insert": 4096.0,
+    "batch_size": 65_536,
+    "n_step": 1000,
+    "envs": 4096,
+    "frame_stack": 64,
+    "eval_episodes": 10_000,
+    "replay_shards": 256,
+    "actor_batch": 1_000_000,
+    "points_to_win": 1_000_000,
+}
+MAX_HIDDEN_LAYERS = 16
+MAX_HIDDEN_WIDTH = 65_536
 
 
 def validate_settings(cfg: TrainConfig) -> None:
@@ -44,6 +65,15 @@ def validate_settings(cfg: TrainConfig) -> None:
     choice("pin_cpus", cfg.pin_cpus, PIN_MODES)
     choice("medium_sync", cfg.medium_sync, MEDIUM_SYNC)
     choice("env_preset", cfg.env_preset, tuple(ENV_PRESETS))
+    for name, high in MAXIMA.items():  # after the types: each is a number here
+        at_most(name, getattr(cfg, name), high)
+    if len(cfg.hidden) > MAX_HIDDEN_LAYERS or any(
+        h > MAX_HIDDEN_WIDTH for h in cfg.hidden if isinstance(h, int)
+    ):
+        raise ValueError(
+            f"hidden={cfg.hidden!r} is out of range; allowed: at most {MAX_HIDDEN_LAYERS} layers of at "
+            f"most {MAX_HIDDEN_WIDTH} units"
+        )
     int_at_least("n_step", cfg.n_step, 1)
     int_at_least("batch_size", cfg.batch_size, 1)
     int_at_least("target_update_interval", cfg.target_update_interval, 1)
@@ -138,6 +168,12 @@ def positive(name: str, value: Any) -> None:
 def at_least(name: str, value: Any, low: float) -> None:
     if not isinstance(value, (int, float)) or not math.isfinite(value) or value < low:
         raise ValueError(f"{name}={value!r} is out of range; allowed: a number >= {low}")
+
+
+def at_most(name: str, value: Any, high: float) -> None:
+    """A number no larger than ``high`` (a value of another type is left to the type checks)."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value > high:
+        raise ValueError(f"{name}={value!r} is out of range; allowed: at most {high:g}")
 
 
 def replay_fits(cfg: TrainConfig) -> None:
