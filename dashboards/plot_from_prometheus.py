@@ -1,10 +1,10 @@
 #!/usr/bin/env python3
 """Draw the "Training" dashboard's panels as one PNG, from a Prometheus server.
 
-No Grafana needed: the panels and their PromQL come from apex_pong.telemetry.dashboards (the
-same source as dashboards/*.json); each query runs through Prometheus' /api/v1/query_range with
-Grafana's variables replaced (``$run`` by a regex, ``$__rate_interval`` and ``$smoothing`` by
-the windows given here). Stat panels are drawn as their latest value.
+No Grafana needed: the panels and their PromQL come from the dashboard files beside this script
+(dashboards/<name>.json, what Grafana loads); each query runs through Prometheus'
+/api/v1/query_range with Grafana's variables replaced (``$run`` by a regex, ``$__rate_interval``
+and ``$smoothing`` by the windows given here). Stat panels are drawn as their latest value.
 
     python dashboards/plot_from_prometheus.py --prometheus http://127.0.0.1:9090 \\
         --minutes 30 --out docs/img/training-dashboard.png
@@ -23,11 +23,7 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
-try:
-    from apex_pong.telemetry import dashboards
-except ImportError:  # run from a checkout without the package installed
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from apex_pong.telemetry import dashboards
+HERE = Path(__file__).resolve().parent  # the committed dashboards/*.json
 
 
 def query_range(url: str, expr: str, start: float, end: float, step: float) -> list[dict[str, Any]]:
@@ -61,7 +57,7 @@ def plot(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    board = dashboards.render(stem)
+    board = json.loads((HERE / f"{stem}.json").read_text(encoding="utf-8"))
     panels = board["panels"]
     stats = [p for p in panels if p["type"] == "stat"]
     series_panels = [p for p in panels if p["type"] != "stat"]
@@ -75,7 +71,7 @@ def plot(
     grid = fig.add_gridspec(rows, cols * len(stats) if stats else cols)
     # Headline stats in the top row.
     for i, panel in enumerate(stats):
-        ax = fig.add_subplot(grid[0, i * cols: (i + 1) * cols] if stats else grid[0, 0])
+        ax = fig.add_subplot(grid[0, i * cols : (i + 1) * cols] if stats else grid[0, 0])
         ax.axis("off")
         value = math.nan
         for target in panel["targets"]:
@@ -89,7 +85,7 @@ def plot(
     width = len(stats) if stats else 1
     for i, panel in enumerate(series_panels):
         r, c = 1 + i // cols, i % cols
-        ax = fig.add_subplot(grid[r, c * width: (c + 1) * width])
+        ax = fig.add_subplot(grid[r, c * width : (c + 1) * width])
         drawn = 0
         for target in panel["targets"]:
             expr = substitute(target["expr"], run, rate_interval, smoothing)
@@ -123,14 +119,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--minutes", type=float, default=30.0, help="time range, ending now")
     parser.add_argument("--rate-interval", default="1m", help="stands in for $__rate_interval")
     parser.add_argument("--smoothing", default="5m", help="stands in for $smoothing")
-    parser.add_argument("--dashboard", default="training", choices=sorted(dashboards.DASHBOARDS))
+    parser.add_argument(
+        "--dashboard", default="training", choices=sorted(p.stem for p in HERE.glob("*.json"))
+    )
     parser.add_argument("--out", type=Path, default=Path("docs/img/training-dashboard.png"))
     args = parser.parse_args(argv)
     if args.minutes <= 0:
         parser.error(f"--minutes must be > 0, got {args.minutes}")
     try:
-        path = plot(args.prometheus, args.run, args.minutes, args.rate_interval, args.smoothing, args.out,
-                    args.dashboard)
+        path = plot(
+            args.prometheus,
+            args.run,
+            args.minutes,
+            args.rate_interval,
+            args.smoothing,
+            args.out,
+            args.dashboard,
+        )
     except OSError as exc:  # URLError is an OSError
         print(f"plot_from_prometheus: cannot query {args.prometheus}: {exc}", file=sys.stderr)
         return 2

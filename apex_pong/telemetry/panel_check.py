@@ -26,7 +26,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
-from apex_pong.telemetry.dashboards import all_expressions
+from apex_pong.telemetry.promql import all_expressions
 
 __all__ = ["check_panels", "grafana_variables"]
 

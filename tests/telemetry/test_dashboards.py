@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from apex_pong.telemetry import dashboards
+from apex_pong.telemetry import dashboards, promql
 from apex_pong.telemetry.metrics import METRICS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -102,8 +102,8 @@ def test_dashboard_provider_points_at_the_mounted_folder() -> None:
 @pytest.mark.parametrize("name", sorted(dashboards.build_all()))
 def test_queries_name_only_served_metrics(name: str) -> None:
     rules = recording_rules()
-    for title, expr in dashboards.all_expressions(committed()[name]):
-        names = dashboards.promql_metric_names(expr, HISTOGRAMS)
+    for title, expr in promql.all_expressions(committed()[name]):
+        names = promql.promql_metric_names(expr, HISTOGRAMS)
         assert names, f"{title}: no metric in {expr!r}"
         unknown = names - EXPORTED - set(rules)
         assert not unknown, f"{title}: {sorted(unknown)} is neither exported nor recorded"
@@ -117,7 +117,7 @@ def test_histogram_sums_are_not_read_where_prometheus_client_omits_them() -> Non
     negative = {s.name for s in METRICS if s.kind == "histogram" and s.buckets[0] < 0}
     assert negative == {"apex_episode_reward"}
     for board in committed().values():
-        for title, expr in dashboards.all_expressions(board):
+        for title, expr in promql.all_expressions(board):
             for name in negative:
                 assert f"{name}_sum" not in expr, title
 
@@ -127,12 +127,12 @@ def test_recording_rules_read_only_exported_metrics_and_dashboards_use_listed_on
     assert set(dashboards.RECORDING_RULES) <= set(rules)
     for record, expr in rules.items():
         assert re.fullmatch(r"[a-z_]+:apex_[a-z_]+:[a-z0-9]+", record), record
-        assert dashboards.promql_metric_names(expr, HISTOGRAMS) <= EXPORTED, record
+        assert promql.promql_metric_names(expr, HISTOGRAMS) <= EXPORTED, record
 
 
 def test_rates_before_sums_and_rate_interval() -> None:
     for board in committed().values():
-        for title, expr in dashboards.all_expressions(board):
+        for title, expr in promql.all_expressions(board):
             assert 'run=~"$run"' in expr, f"{title}: no $run filter"
             # A counter is never summed or shown raw as a rate source without rate()/increase();
             # `sum(rate(...))`, never `rate(sum(...))`.
@@ -164,7 +164,7 @@ def test_run_template_variable() -> None:
 )
 def test_promql_metric_names(expr: str, names: set[str]) -> None:
     histograms = HISTOGRAMS
-    assert dashboards.promql_metric_names(expr, histograms) == names
+    assert promql.promql_metric_names(expr, histograms) == names
 
 
 def test_check_mode_detects_a_stale_file(tmp_path: Path) -> None:
