@@ -2,8 +2,8 @@
 
 No prefix abbreviations (``--env-step`` is not ``--env-steps``): a typo must not start a real run.
 The benchmarks' own ``main(argv)`` parse with it (``python -m apex_pong.bench.<name>`` and
-``apex-pong bench <name>`` alike), and so does the CLI (:mod:`apex_pong.cli`), which sits above
-the benchmarks: it lives here, below both, because nothing outside the CLI imports the CLI.
+``apex-pong bench <name>`` alike), and so does the ``apex-pong`` command line, which sits above
+the benchmarks: it lives here, below both, because nothing outside the command line imports it.
 """
 
 from __future__ import annotations

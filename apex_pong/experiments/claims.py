@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from apex_pong.experiments.paper import ALGORITHMS
+from apex_pong.experiments.paper import ALGORITHMS, EXPERIMENTS
 
 REPRODUCED, NOT_REPRODUCED, NOT_RESOLVED = "reproduced", "not reproduced", "not resolved"
 
@@ -62,6 +62,7 @@ def compare(a: dict[str, Any] | None, b: dict[str, Any] | None, better: str) -> 
             return REPRODUCED
         if b["n"] == b["of"] and a["n"] == 0:
             return NOT_REPRODUCED
+
         # One side reached it with every seed, the other with some, and those were slower than
         # the first side's whole interval: the rest, slower still, cannot change that.
         def slowest(x):  # the lowest bound of the seeds that got there
@@ -228,9 +229,17 @@ def claims_markdown(out: str | Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_claims(out: str | Path) -> Path:
+def write_claims(out: str | Path, force: bool = False) -> str:
+    """Write ``out/claims.md`` (:func:`claims_markdown`) and return its text. ValueError, before
+    anything is written, when ``out`` holds no experiment's summary.csv, or holds a claims.md
+    and ``force`` is false."""
+    from apex_pong.run.outputs import check_writable_output
     from apex_pong.run.rundir import atomic_write_text
 
+    if not any((Path(out) / name / "summary.csv").is_file() for name in EXPERIMENTS):
+        raise ValueError(f"{str(out)!r} holds no experiment's summary.csv")
     path = Path(out) / "claims.md"
-    atomic_write_text(path, claims_markdown(out))
-    return path
+    check_writable_output(path, force, "--out")
+    text = claims_markdown(out)
+    atomic_write_text(path, text)
+    return text

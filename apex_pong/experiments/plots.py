@@ -255,3 +255,28 @@ def groups_from_run_dirs(run_dirs: Sequence[str | Path]) -> Groups:
             label = f"{label} ({cfg.get('env_preset', 'baseline')})"
         groups.setdefault(label, []).append(([r["reward"] for r in rows], [r["length"] for r in rows]))
     return groups
+
+
+def plot_runs(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    window: int = 10,
+    title: str | None = None,
+    force: bool = False,
+) -> Path:
+    """Draw ``run_dirs`` (:func:`groups_from_run_dirs`) as :func:`draw_episodes` does into the
+    PNG ``out`` (missing folders above it are made); ``title`` defaults to the number of runs
+    ("3 runs"). ValueError for a bad ``window`` or suffix, an unreadable run, or an existing
+    ``out`` without ``force`` (checked before the runs are read)."""
+    from apex_pong.run.outputs import check_writable_output
+
+    if window < 1:
+        raise ValueError(f"--window={window} is out of range; allowed: an integer >= 1")
+    if not str(out).lower().endswith(".png"):
+        raise ValueError(f"--out={str(out)!r} has an unsupported suffix; allowed: .png")
+    path = check_writable_output(out, force, "--out")
+    groups = groups_from_run_dirs(run_dirs)
+    fig = draw_episodes(groups, window, title or f"{len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''}")
+    save(fig, path, force=force)
+    return path

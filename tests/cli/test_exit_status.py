@@ -16,6 +16,7 @@ import pytest
 
 from apex_pong import cli
 from apex_pong.cli import main
+from apex_pong.cli.common import exit_status
 from tests.cli.conftest import TINY
 
 
@@ -68,7 +69,7 @@ def test_train_stopped_by_ctrl_c_exits_130_with_its_summary(tmp_path, capsys):
     ],
 )
 def test_the_exit_status_of_a_summary(summary, code):
-    assert cli.exit_status(summary) == code
+    assert exit_status(summary) == code
 
 
 def test_ctrl_c_in_a_command_of_its_own_module_is_130(monkeypatch, capsys, tmp_path):

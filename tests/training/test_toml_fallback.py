@@ -20,7 +20,7 @@ def test_settings_load_with_tomli_when_tomllib_is_missing(tmp_path):
         import sys
         sys.modules["tomllib"] = None  # as on Python 3.10: `import tomllib` fails
         from apex_pong import config
-        from apex_pong.experiments.experiment_cmd import parse_settings
+        from apex_pong.cli.experiment import parse_settings
 
         assert config.tomllib.__name__ == "tomli", config.tomllib
         cfg = config.resolve_config({str(tmp_path / "my.toml")!r}, {{}})
@@ -38,9 +38,7 @@ def test_settings_load_with_tomli_when_tomllib_is_missing(tmp_path):
         print("ok")
         """
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.strip().splitlines()[-1] == "ok"
 

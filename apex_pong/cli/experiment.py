@@ -1,11 +1,13 @@
-"""`apex-pong experiment fig4|fig5|fig6|fig7|scaling`: one of the paper's experiments, end to end."""
+"""`apex-pong experiment fig4|fig5|fig6|fig7|scaling|claims`: one of the paper's experiments, end
+to end (:func:`apex_pong.experiments.runner.run_experiment`), or its claims against the figures
+(:func:`apex_pong.experiments.claims.write_claims`)."""
 
 from __future__ import annotations
 
 import argparse
-import sys
 
-from apex_pong.experiments.paper import ALGORITHM_KEYS, BUDGET_NAMES, BUDGETS, EXPERIMENTS
+from apex_pong.cli.common import CliError, CommandFailed, Interrupted, add_command, stdout_to_stderr
+from apex_pong.experiments.paper import ALGORITHM_KEYS, BUDGET_NAMES, EXPERIMENTS, budgets_help
 
 
 def _ints(text: str) -> list[int]:
@@ -74,9 +76,11 @@ def parse_settings(items: list[str]) -> dict:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    budgets = "; ".join(f"{b.name}: {b.describe}" for b in BUDGETS.values())
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "experiment",
+        run,
+        prog_name="apex-pong experiment {experiment}",
         help="the paper's figures 4-7 and the actor scaling, with tables and a figure",
         description=(
             "Train every algorithm and seed of one experiment into DIR/<experiment>/, then write "
@@ -88,7 +92,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "the same DIR to skip finished runs and resume cut-off ones."
         ),
         # argparse %-formats a description or epilog only when it holds "%(prog)": no escaping here.
-        epilog=f"Budgets: {budgets}.",
+        epilog=f"Budgets: {budgets_help()}.",
     )
     p.add_argument(
         "experiment",
@@ -154,33 +158,22 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "earlier invocation's (claims: claims.md); finished runs are still reused, never trained "
         "again or removed",
     )
-    p.set_defaults(run_command=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from apex_pong.experiments.executor import ExperimentFailed, ExperimentInterrupted
+    if args.experiment == "claims":
+        from apex_pong.experiments.claims import write_claims
+
+        try:
+            print(write_claims(args.out, force=args.force), end="")
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        return 0
+    from apex_pong.experiments.executor import ExperimentFailed, ExperimentInterrupted, first_line
     from apex_pong.experiments.planner import make_experiment
     from apex_pong.experiments.runner import run_experiment
 
-    prog = f"apex-pong experiment {args.experiment}"
-    if args.experiment == "claims":
-        from pathlib import Path
-
-        from apex_pong.experiments.claims import claims_markdown, write_claims
-        from apex_pong.run.outputs import check_writable_output
-
-        if not any((Path(args.out) / f / "summary.csv").is_file() for f in EXPERIMENTS):
-            print(f"{prog}: error: {args.out!r} holds no experiment's summary.csv", file=sys.stderr)
-            return 2
-        try:
-            check_writable_output(Path(args.out) / "claims.md", args.force, "--out")
-        except ValueError as exc:
-            print(f"{prog}: error: {exc}", file=sys.stderr)
-            return 2
-        write_claims(args.out)
-        print(claims_markdown(args.out), end="")
-        return 0
     kw = {
         "seeds": args.seeds,
         "obs": args.obs,
@@ -195,10 +188,7 @@ def run(args: argparse.Namespace) -> int:
         kw["algos"] = tuple(args.algos or ("apex-noisy",))
     else:
         if args.num_actors is not None and len(args.num_actors) != 1:
-            print(
-                f"{prog}: error: --num-actors takes one count here (a list is for scaling)", file=sys.stderr
-            )
-            return 2
+            raise CliError("--num-actors takes one count here (a list is for scaling)")
         kw["num_actors"] = (args.num_actors or [2])[0]
         kw["algos"] = tuple(args.algos or ALGORITHM_KEYS)
     try:
@@ -211,26 +201,19 @@ def run(args: argparse.Namespace) -> int:
 
             check_ray_address(SimpleNamespace(ray_address=exp.ray_address))
     except ValueError as exc:
-        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 2
-    from apex_pong.cli import stdout_to_stderr
-    from apex_pong.experiments.executor import first_line
-
+        raise CliError(str(exc)) from None
+    resume = "run the same command again to resume"
     try:
         with stdout_to_stderr():  # Ray prints to stdout; stdout is for the result
             result = run_experiment(exp)
     except ExperimentInterrupted as exc:
-        print(f"{prog}: {exc}; run the same command again to resume", file=sys.stderr)
-        return 130
+        raise Interrupted(f"{exc}; {resume}") from None
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted; run the same command again to resume", file=sys.stderr)
-        return 130
+        raise Interrupted(f"interrupted; {resume}") from None
     except ExperimentFailed as exc:
-        print(f"{prog}: error: {first_line(exc)}", file=sys.stderr)
-        return 1
+        raise CommandFailed(first_line(exc)) from None
     except Exception as exc:  # writing the tables or the figure: one line, not a traceback
         kind = "" if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: "
-        print(f"{prog}: error: {kind}{first_line(exc)}", file=sys.stderr)
-        return 1
+        raise CommandFailed(f"{kind}{first_line(exc)}") from None
     print(result["folder"])
     return 0

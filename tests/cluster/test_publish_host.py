@@ -11,10 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from apex_pong import cluster
 from apex_pong.cli import main
+from apex_pong.cluster.exposure import is_loopback
+from apex_pong.cluster.settings import read_env
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENGINE_OK = 'case "$1" in version) echo 20.10.24; exit 0;; compose) exit 1;; *) exit 0;; esac'
 
 
@@ -46,7 +47,7 @@ def _warnings(lines: list[str]) -> list[str]:
 def test_every_interface_is_one_warning_naming_the_reachable_services(tmp_path, monkeypatch, capsys):
     rc, err = _up(tmp_path, monkeypatch, capsys, "--publish-host", "0.0.0.0", "--ray-dashboard")
     assert rc == 0, err
-    env = cluster.read_env(tmp_path / ".env")
+    env = read_env(tmp_path / ".env")
     (warning,) = _warnings(err)
     assert warning.startswith("apex-pong cluster: warning: --publish-host='0.0.0.0' is not a loopback")
     for name, key in (("Prometheus", "PROMETHEUS_PORT"), ("/metrics", "APEX_METRICS_PUBLISH_PORT"),
@@ -67,4 +68,4 @@ def test_loopback_says_nothing(tmp_path, monkeypatch, capsys):
      ("0.0.0.0", False), ("::", False), ("192.0.2.7", False), ("", False)],
 )  # fmt: skip
 def test_what_counts_as_loopback(host, loopback):
-    assert cluster.is_loopback(host) is loopback
+    assert is_loopback(host) is loopback

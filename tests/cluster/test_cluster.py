@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from apex_pong import cluster
 from apex_pong.cli import main
+from apex_pong.cluster import settings as cluster
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 # ---------------------------------------------------------------------- .env
@@ -259,7 +259,7 @@ def test_train_sh_says_what_it_runs_without_a_password(tmp_path):
     import subprocess
 
     fake = tmp_path / "apex-pong"
-    fake.write_text("#!/bin/sh\necho \"ran: $*\"\n")
+    fake.write_text('#!/bin/sh\necho "ran: $*"\n')
     fake.chmod(0o755)
     env = {
         **os.environ,
@@ -268,7 +268,7 @@ def test_train_sh_says_what_it_runs_without_a_password(tmp_path):
         "APEX_REDIS_URL": "redis://:s3cret-pw@redis:6379/0",
         "APEX_TRAIN_ARGS": "--obs state",
     }
-    script = Path(__file__).resolve().parents[1] / "deploy" / "entrypoints" / "train.sh"
+    script = ROOT / "deploy" / "entrypoints" / "train.sh"
     out = subprocess.run([str(script), "--seed", "3"], env=env, capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
     said = out.stderr.strip().splitlines()[-1]
