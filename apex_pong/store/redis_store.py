@@ -29,6 +29,12 @@ Without ``--redis-url`` a run keeps the same records in its run directory (``epi
 Nothing read from Redis is unpickled: weights decode through
 :func:`~apex_pong.replay.wire.unpack_batch` (numeric dtypes only, sizes checked) and episode
 fields through msgpack.
+
+Retries are redis-py's: the client reconnects and sends a command again after a dropped
+connection with its own ``redis.retry.Retry`` and ``redis.backoff.ExponentialBackoff``, and the
+store spaces its attempts during an outage by the same ``ExponentialBackoff`` (1 s, 2 s, ... 30 s).
+What the store keeps of its own is what the library has no notion of: while Redis is away it
+does not block the run, it warns once, counts, and keeps the episodes to send when Redis answers.
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ __all__ = ["EPISODE_FIELDS", "RedisStore", "open_store"]
 EPISODE_FIELDS = (
     "episode", "actor", "reward", "length", "env_steps", "learner_updates", "medium_speed", "medium_step",
     "wall_time_s",
-)
+)  # fmt: skip
 
 # Write the weights only if the stored version is older (or absent): one round trip, atomic.
 _SET_IF_NEWER = """
@@ -76,6 +82,8 @@ class RedisStore:
 
     def __init__(self, url: str, run_name: str, max_episodes: int = 100_000, timeout_s: float = 5.0) -> None:
         import redis
+        from redis.backoff import ExponentialBackoff
+        from redis.retry import Retry
 
         check_redis_url(url)
         if not run_name or not isinstance(run_name, str):
@@ -98,9 +106,15 @@ class RedisStore:
             extra["password"] = env_password
         # What no message may show: the URL as given and either password.
         self._secrets = tuple(filter(None, (url, url_password, env_password)))
+        # redis-py's retries, for a connection that dropped (a restarted server, a pooled socket the
+        # server closed): reconnect and send again after 50 and 100 ms, so a write while Redis is
+        # down holds the run for about 0.15 s. Only on ConnectionError: a command that timed out
+        # may have been applied (an episode twice in the stream), and a hung server would hold the
+        # run for one timeout per retry; the outage schedule below tries again later instead.
+        retry = Retry(ExponentialBackoff(cap=0.1, base=0.025), 2, (redis.ConnectionError,))
         try:
             self.client = redis.Redis.from_url(
-                url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s, **extra
+                url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s, retry=retry, **extra
             )
             self.client.ping()
         except (redis.RedisError, OSError, ValueError) as exc:
@@ -111,15 +125,19 @@ class RedisStore:
         self._set_if_newer = self.client.register_script(_SET_IF_NEWER)
         self.weights_version = -1  # the newest version this process wrote
         # A Redis that goes away mid-run (see send_episode): failures counted, one warning per
-        # outage, episodes kept (up to max_backlog) and sent when it answers again.
+        # outage, episodes kept (up to max_backlog) and sent when it answers again. Spaced by
+        # redis-py's ExponentialBackoff (after the n-th failure: 1 s, 2 s, 4 s, ... 30 s), but not
+        # a Retry loop: Retry.call_with_retry sleeps in the caller, and the caller is the training
+        # loop; here a write is skipped, its episode kept, until the next attempt is due.
         self.errors = 0
         self.on_error: Callable[[], None] | None = None  # e.g. Metrics.store_error
         self.max_backlog = 100_000
         self.backlog_dropped = 0
         self._backlog: list[Mapping[str, Any]] = []
         self._outage = False
+        self._outage_failures = 0
         self._retry_at = 0.0
-        self._retry_s = 1.0
+        self._backoff = ExponentialBackoff(cap=30.0, base=0.5)
 
     def key(self, name: str) -> str:
         return self.prefix + name
@@ -211,14 +229,13 @@ class RedisStore:
                 file=sys.stderr,
                 flush=True,
             )
-        else:
-            self._retry_s = min(30.0, 2 * self._retry_s)
-        self._retry_at = time.monotonic() + self._retry_s
+        self._outage_failures += 1
+        self._retry_at = time.monotonic() + self._backoff.compute(self._outage_failures)
 
     def _recovered(self, sent: int = 0) -> None:
         if self._outage:
             self._outage = False
-            self._retry_s = 1.0
+            self._outage_failures = 0
             print(
                 f"apex-pong: Redis at {self.shown_url} answers again ({sent} waiting episode(s) sent)",
                 file=sys.stderr,
