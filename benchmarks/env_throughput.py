@@ -1,6 +1,6 @@
-"""Environment throughput benchmark (prints JSON): refractive Pong vs ALE Pong, same run.
+"""Environment throughput benchmark: refractive Pong vs ALE Pong, same run.
 
-    python benchmarks/env_throughput.py [--seconds 2] [--no-ale]
+    python benchmarks/env_throughput.py [--seconds 2] [--no-ale] [--json]
 
 A thin wrapper around ``apex_pong.bench.env_bench.main`` (also ``apex-pong bench env --json``).
 """

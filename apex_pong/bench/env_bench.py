@@ -1,8 +1,9 @@
 """Environment throughput: refractive Pong (single, made, vector) against ALE Pong with DQN
 preprocessing, measured in the same run with random actions.
 
-``python -m apex_pong.bench.env_bench [--seconds S] [--no-ale]`` (or ``apex-pong bench env
---json``, or ``benchmarks/env_throughput.py``) prints one JSON object. Every case is measured in
+``apex-pong bench env [--seconds S] [--no-ale] [--json]`` (or ``python -m
+apex_pong.bench.env_bench``, or ``benchmarks/env_throughput.py``) prints the figures, with
+``--json`` as one JSON object. Every case is measured in
 ``ROUNDS`` interleaved rounds and reports its best round, so a burst of load from elsewhere on
 the machine hits all cases alike instead of one; ``ratio_to_ale`` compares with the ALE case of
 the same run. Steps count env steps (K per vector step); resets on episode end are included.
@@ -43,7 +44,7 @@ def _single_runner(env: Any, seed: int) -> Callable[[float], tuple[int, float]]:
         t0 = time.perf_counter()
         end = t0 + seconds
         while True:
-            for a in actions[(n & 0xFFFF):(n & 0xFFFF) + 256]:
+            for a in actions[(n & 0xFFFF) : (n & 0xFFFF) + 256]:
                 _, _, terminated, truncated, _ = step(a)
                 if terminated or truncated:
                     reset()
@@ -139,8 +140,12 @@ def run_env_benchmark(seconds_per_case: float = 2.0, include_ale: bool = True) -
     targets = {}
     for name, (metric, threshold) in TARGETS.items():
         value = best[name].get(metric)
-        targets[name] = {"metric": metric, "threshold": threshold, "value": value,
-                         "met": None if value is None else bool(value >= threshold)}
+        targets[name] = {
+            "metric": metric,
+            "threshold": threshold,
+            "value": value,
+            "met": None if value is None else bool(value >= threshold),
+        }
     return {
         "benchmark": "env_throughput",
         "seconds_per_case": seconds_per_case,
@@ -148,23 +153,42 @@ def run_env_benchmark(seconds_per_case: float = 2.0, include_ale: bool = True) -
         "ale": ale is not None,
         "cases": best,
         "targets": targets,
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                    "platform": platform.platform(), "numpy": np.__version__},
+        "machine": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "numpy": np.__version__,
+        },
     }
 
 
+def result_text(result: dict[str, Any]) -> str:
+    """The figures for people: one line a case (env steps/s, the ratio to ALE), then the targets."""
+    lines = []
+    for name, fig in result["cases"].items():
+        ratio = f"  {fig['ratio_to_ale']:.2f}x ALE" if "ratio_to_ale" in fig else ""
+        lines.append(f"{name:<22} {fig['steps_per_s']:>12,.0f} env steps/s{ratio}")
+    if not result["ale"]:
+        lines.append("(no ALE Pong: pip install 'apex-pong[bench]' for the ratios)")
+    for name, target in result["targets"].items():
+        met = {True: "met", False: "missed", None: "not measured"}[target["met"]]
+        lines.append(f"target {name}: {target['metric']} >= {target['threshold']:g}: {met}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Command line: print the benchmark's JSON to stdout."""
-    parser = OneLineParser(prog="env_bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=2.0, help="seconds per case (default 2)")
+    """``apex-pong bench env``: the figures as text, or with ``--json`` as one JSON object."""
+    parser = OneLineParser(
+        prog="apex-pong bench env", description=__doc__.split("\n\n")[0].replace("\n", " ")
+    )
+    parser.add_argument("--seconds", type=float, default=2.0, help="seconds per case (default: 2)")
     parser.add_argument("--no-ale", action="store_true", help="skip the ALE Pong comparison")
-    parser.add_argument("--json", action="store_true", help="accepted for symmetry; output is always JSON")
+    parser.add_argument("--json", action="store_true", help="print one JSON object (default: a short text)")
     args = parser.parse_args(argv)
     if args.seconds <= 0:
         parser.error(f"--seconds={args.seconds} is out of range; allowed: > 0")
     result = run_env_benchmark(args.seconds, include_ale=not args.no_ale)
-    json.dump(result, sys.stdout, indent=2)
-    sys.stdout.write("\n")
+    print(json.dumps(result, indent=2) if args.json else result_text(result))
     return 0
 
 

@@ -1,8 +1,9 @@
 """Sequential trainer throughput beside Stable-Baselines3 DQN, measured in the same run.
 
-Both train on state observations of the baseline medium with the same batch size, train
-frequency (env steps per gradient step), replay size, learning start and MLP (256, 256), for the
-same number of env steps, and report env steps per second including learning. SB3 is what a
+Both train on state observations of the baseline medium with the same batch size, replay ratio
+(``--samples-per-insert``, as ``apex-pong train`` names it: SB3's ``train_freq`` is batch size /
+ratio env steps per gradient step), replay size, learning start and MLP (256, 256), for the same
+number of env steps, and report env steps per second including learning. SB3 is what a
 user would pick instead (docs/reference.md, peer figures: `DQN(policy, env, buffer_size=50000,
 learning_starts=1000, train_freq=4, batch_size=32)`); it needs the optional `bench` extra (`pip install
 stable-baselines3`), and without it only apex-pong's figures are printed.
@@ -32,7 +33,7 @@ SB3_ALGORITHM: dict[str, Any] = {"prioritized": False, "n_step": 1, "dueling": F
 def run_apex_pong(
     env_steps: int,
     batch_size: int,
-    train_freq: int,
+    samples_per_insert: float,
     envs: int,
     seed: int,
     same_algorithm_as_sb3: bool = True,
@@ -50,7 +51,7 @@ def run_apex_pong(
     threads = torch.get_num_threads()
     algorithm = dict(SB3_ALGORITHM) if same_algorithm_as_sb3 else {}
     if same_algorithm_as_sb3:  # SB3 copies its target every 10,000 env steps
-        algorithm["target_update_interval"] = max(1, 10_000 // train_freq)
+        algorithm["target_update_interval"] = max(1, round(10_000 * samples_per_insert / batch_size))
     with tempfile.TemporaryDirectory(prefix="apex-bench-") as tmp:
         # Ape-X: the same replay ratio (samples_per_insert, below) on N actors.
         extra: dict[str, Any] = {"num_actors": num_actors} if num_actors else {}
@@ -63,7 +64,7 @@ def run_apex_pong(
             envs=envs,
             env_steps=env_steps,
             batch_size=batch_size,
-            samples_per_insert=batch_size / float(train_freq),  # SB3: one update per train_freq steps
+            samples_per_insert=samples_per_insert,
             replay_capacity=50_000 if obs == "state" else 20_000,
             learning_starts=1000,
             seed=seed,
@@ -110,7 +111,7 @@ def warm_up(algos: Sequence[str], envs: int, seed: int) -> float:
     """
     t0 = time.perf_counter()
     for algo in algos:
-        run_apex_pong(WARM_UP_ENV_STEPS, 32, 4, envs, seed, same_algorithm_as_sb3=False, algo=algo)
+        run_apex_pong(WARM_UP_ENV_STEPS, 32, 8.0, envs, seed, same_algorithm_as_sb3=False, algo=algo)
     return time.perf_counter() - t0
 
 
@@ -154,7 +155,7 @@ def run_sb3(
 def run_noisy_vs_dqn(
     env_steps: int,
     batch_size: int,
-    train_freq: int,
+    samples_per_insert: float,
     envs: int,
     seed: int,
     rounds: int = 2,
@@ -168,8 +169,14 @@ def run_noisy_vs_dqn(
         for algo in ("dqn", "noisy"):
             runs[algo].append(
                 run_apex_pong(
-                    env_steps, batch_size, train_freq, envs, seed, same_algorithm_as_sb3=False,
-                    algo=algo, num_actors=num_actors,
+                    env_steps,
+                    batch_size,
+                    samples_per_insert,
+                    envs,
+                    seed,
+                    same_algorithm_as_sb3=False,
+                    algo=algo,
+                    num_actors=num_actors,
                 )
             )
     ratios = [n["env_steps_per_s"] / d["env_steps_per_s"] for d, n in zip(runs["dqn"], runs["noisy"])]
@@ -177,7 +184,10 @@ def run_noisy_vs_dqn(
         "benchmark": "noisy_vs_dqn",
         "num_actors": num_actors,
         "settings": {
-            "batch_size": batch_size, "train_freq": train_freq, "env_steps": env_steps, "envs": envs
+            "batch_size": batch_size,
+            "samples_per_insert": samples_per_insert,
+            "env_steps": env_steps,
+            "envs": envs,
         },
         "dqn_env_steps_per_s": [round(r["env_steps_per_s"], 1) for r in runs["dqn"]],
         "noisy_env_steps_per_s": [round(r["env_steps_per_s"], 1) for r in runs["noisy"]],
@@ -189,11 +199,27 @@ def run_noisy_vs_dqn(
 def main(argv: Sequence[str] | None = None) -> int:
     """``apex-pong bench trainer``: env steps/s of both trainers, with the ratio."""
     parser = OneLineParser(prog="apex-pong bench trainer", description=__doc__.splitlines()[0])
-    parser.add_argument("--env-steps", type=int, default=30_000, help="env steps each trainer runs")
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--train-freq", type=int, default=4, help="env steps per gradient step")
-    parser.add_argument("--envs", type=int, default=8, help="games in apex-pong's vector env")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--env-steps",
+        type=int,
+        default=30_000,
+        metavar="N",
+        help="env steps each trainer runs (default: 30000)",
+    )
+    parser.add_argument("--batch-size", type=int, default=32, metavar="N", help="learner batch (default: 32)")
+    parser.add_argument(
+        "--samples-per-insert",
+        type=float,
+        default=8.0,
+        metavar="X",
+        help="replay ratio, as apex-pong train names it: transitions sampled per inserted one (SB3: "
+        "train_freq = batch size / this env steps per gradient step; default: 8, SB3's train_freq 4 "
+        "at batch 32)",
+    )
+    parser.add_argument(
+        "--envs", type=int, default=8, metavar="N", help="games in apex-pong's vector env (default: 8)"
+    )
+    parser.add_argument("--seed", type=int, default=0, metavar="N", help="seed of both (default: 0)")
     parser.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3")
     parser.add_argument("--obs", choices=("state", "pixels"), default="state", help="observations (network)")
     parser.add_argument("--num-actors", type=int, default=0, help="0: sequential; N: Ape-X with N actors")
@@ -204,18 +230,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=2, help="--noisy-vs-dqn: runs of each")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(list(argv) if argv is not None else None)
-    for name in ("env_steps", "batch_size", "train_freq", "envs"):
+
+    def fail(message: str) -> int:
+        print(f"apex-pong bench trainer: error: {message}", file=sys.stderr)
+        return 2
+
+    for name in ("env_steps", "batch_size", "envs"):
         if getattr(args, name) < 1:
-            print(
-                f"apex-pong bench trainer: error: {name}={getattr(args, name)} is out of range; "
-                "allowed: >= 1",
-                file=sys.stderr,
-            )
-            return 2
+            return fail(f"{name}={getattr(args, name)} is out of range; allowed: >= 1")
+    if args.samples_per_insert <= 0:
+        return fail(f"samples_per_insert={args.samples_per_insert:g} is out of range; allowed: > 0")
+    train_freq = args.batch_size / args.samples_per_insert  # SB3's: env steps per gradient step
+    if not (args.no_sb3 or args.noisy_vs_dqn) and (train_freq < 1 or train_freq != int(train_freq)):
+        return fail(
+            f"samples_per_insert={args.samples_per_insert:g} is invalid beside SB3; allowed: a ratio that "
+            "makes batch_size / samples_per_insert a whole number of env steps >= 1 (or --no-sb3)"
+        )
     if args.num_actors < 0 or args.rounds < 1:
         print("apex-pong bench trainer: error: num_actors >= 0 and rounds >= 1 required", file=sys.stderr)
         return 2
-    common = (args.env_steps, args.batch_size, args.train_freq, args.envs, args.seed)
+    common = (args.env_steps, args.batch_size, args.samples_per_insert, args.envs, args.seed)
     algos = ("dqn", "noisy") if args.noisy_vs_dqn else ("dqn",)
     # In-process (sequential) runs share this process's one-time costs; Ape-X runs start their
     # learner and actors in processes of their own each time, alike for every run.
@@ -223,22 +257,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.noisy_vs_dqn:
         res = run_noisy_vs_dqn(*common, rounds=args.rounds, num_actors=args.num_actors)
         res["warm_up_s"] = round(warm_up_s, 2)
-        print(json.dumps(res) if args.json else (
-            f"noisy {res['noisy_env_steps_per_s']} vs dqn {res['dqn_env_steps_per_s']} env steps/s: "
-            f"noisy/dqn {res['ratio_noisy_over_dqn']:.2f}"
-        ))
+        print(
+            json.dumps(res)
+            if args.json
+            else (
+                f"noisy {res['noisy_env_steps_per_s']} vs dqn {res['dqn_env_steps_per_s']} env steps/s: "
+                f"noisy/dqn {res['ratio_noisy_over_dqn']:.2f}"
+            )
+        )
         return 0
     mode = {"obs": args.obs, "num_actors": args.num_actors, "precision": args.precision}
     ours = run_apex_pong(*common, same_algorithm_as_sb3=True, **mode)
-    sb3 = None if args.no_sb3 else run_sb3(
-        args.env_steps, args.batch_size, args.train_freq, args.seed, obs=args.obs
+    sb3 = (
+        None
+        if args.no_sb3
+        else run_sb3(args.env_steps, args.batch_size, int(train_freq), args.seed, obs=args.obs)
     )
     defaults = run_apex_pong(*common, same_algorithm_as_sb3=False, **mode)
     result: dict[str, Any] = {
         "benchmark": "trainer",
         "settings": {
             "batch_size": args.batch_size,
-            "train_freq": args.train_freq,
+            "samples_per_insert": args.samples_per_insert,
+            "sb3_train_freq": None if args.no_sb3 else int(train_freq),
             "env_steps": args.env_steps,
             **mode,
         },

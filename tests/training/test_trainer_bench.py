@@ -10,7 +10,8 @@ from apex_pong.bench import trainer_bench
 
 
 def test_no_sb3_json_reports_both_algorithms(capsys: pytest.CaptureFixture[str]) -> None:
-    argv = ["--env-steps", "1200", "--envs", "4", "--batch-size", "8", "--no-sb3", "--json"]
+    argv = ["--env-steps", "1200", "--envs", "4", "--batch-size", "8", "--samples-per-insert", "2",
+            "--no-sb3", "--json"]  # fmt: skip
     assert trainer_bench.main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     same, defaults = result["apex_pong"], result["apex_pong_defaults"]
@@ -33,7 +34,8 @@ def test_pixels_beside_sb3_cnn_policy_in_one_run(capsys: pytest.CaptureFixture[s
     """The pixel side by side of issue 12: apex-pong's pixel trainer and SB3's CnnPolicy DQN on
     the same env, replay ratio and batch, in one process, with the ratio reported."""
     pytest.importorskip("stable_baselines3")  # a dev dependency: in CI a skip fails the suite
-    argv = ["--obs", "pixels", "--env-steps", "1300", "--envs", "4", "--batch-size", "8", "--json"]
+    argv = ["--obs", "pixels", "--env-steps", "1300", "--envs", "4", "--batch-size", "8",
+            "--samples-per-insert", "2", "--json"]  # fmt: skip
     assert trainer_bench.main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["settings"]["obs"] == "pixels"
@@ -55,7 +57,7 @@ def test_noisy_vs_dqn_alternates_runs_and_reports_the_median_ratio(monkeypatch: 
         return {"env_steps_per_s": next(speeds)}
 
     monkeypatch.setattr(trainer_bench, "run_apex_pong", fake_run)
-    res = trainer_bench.run_noisy_vs_dqn(1000, 32, 4, 8, 0, rounds=2)
+    res = trainer_bench.run_noisy_vs_dqn(1000, 32, 8.0, 8, 0, rounds=2)
     assert order == ["dqn", "noisy", "dqn", "noisy"]
     assert res["per_round_ratios"] == [0.8, 0.9]
     assert res["ratio_noisy_over_dqn"] == pytest.approx(0.85)
