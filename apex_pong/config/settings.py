@@ -239,9 +239,56 @@ class TrainConfig:
 FIELD_NAMES = tuple(f.name for f in fields(TrainConfig))
 
 
+_SAME = "its name in Stable-Baselines3 and CleanRL"
+#: Other libraries' names of our settings (Stable-Baselines3's DQN, CleanRL's dqn.py, RLlib's
+#: DQN), each with our name and, where the two differ in more than the name, how.
+OTHER_NAMES: dict[str, tuple[str, str]] = {
+    "learning_rate": ("lr", _SAME),
+    "buffer_size": ("replay_capacity", _SAME + ", in transitions"),
+    "total_timesteps": ("env_steps", _SAME + ": env steps of all games and actors"),
+    "num_envs": ("envs", "CleanRL's name: games per actor"),
+    "n_envs": ("envs", "Stable-Baselines3's name: games per actor"),
+    "train_freq": ("samples_per_insert", "the replay ratio here: batch_size / train_freq"),
+    "train_frequency": ("samples_per_insert", "the replay ratio here: batch_size / train_frequency"),
+    "gradient_steps": (
+        "samples_per_insert",
+        "the replay ratio here: gradient_steps x batch_size / train_freq",
+    ),
+    "tau": ("target_update_interval", "here the target network is copied whole every N learner updates"),
+    "target_network_frequency": ("target_update_interval", "CleanRL's name; here in learner updates"),
+    "target_network_update_freq": ("target_update_interval", "RLlib's name; here in learner updates"),
+    "exploration_fraction": ("epsilon_decay_steps", "here in env steps, not a fraction of the budget"),
+    "exploration_initial_eps": ("epsilon0", "Stable-Baselines3's name"),
+    "exploration_final_eps": ("epsilon_floor", "Stable-Baselines3's name"),
+    "start_e": ("epsilon0", "CleanRL's name"),
+    "end_e": ("epsilon_floor", "CleanRL's name"),
+    "max_grad_norm": ("grad_clip", "Stable-Baselines3's name"),
+    "net_arch": ("hidden", "Stable-Baselines3's name: the MLP's hidden sizes"),
+    "hiddens": ("hidden", "RLlib's name: the MLP's hidden sizes"),
+    "adam_epsilon": ("adam_eps", "RLlib's name"),
+    "prioritized_replay_alpha": ("priority_alpha", "RLlib's name"),
+    "prioritized_replay_beta": ("priority_beta0", "RLlib's name: the initial exponent, annealed to 1"),
+    "prioritized_replay_eps": ("priority_eps", "RLlib's name"),
+    "sigma0": ("noisy_sigma0", "RLlib's name"),
+    "noisy": ("algo", 'a noisy net is algo = "noisy"'),
+    "num_workers": ("num_actors", "RLlib's name: Ape-X actors"),
+    "num_env_runners": ("num_actors", "RLlib's name: Ape-X actors"),
+    "num_steps_sampled_before_learning_starts": ("learning_starts", "RLlib's name"),
+    "env_id": ("env_preset", "CleanRL's name: here one of the refractive Pong's media"),
+    "cuda": ("device", 'CleanRL\'s switch: here device = "cuda"'),
+}
+
+
 def unknown_setting_message(key: str) -> str:
-    """``unknown setting 'lr_rate'; did you mean `lr`?`` (the closest name, difflib), one line."""
+    """``unknown setting 'lr_rate'; did you mean `lr`?`` (the closest name, difflib), one line.
+
+    A setting as Stable-Baselines3, CleanRL or RLlib name it is pointed to ours
+    (:data:`OTHER_NAMES`): ``unknown setting 'learning_rate'; did you mean `lr`? (its name in
+    Stable-Baselines3 and CleanRL)``."""
     text = str(key).strip().lower().replace("-", "_")
+    if text in OTHER_NAMES:
+        ours, how = OTHER_NAMES[text]
+        return f"unknown setting {str(key)!r}; did you mean `{ours}`? ({how})"
     close = difflib.get_close_matches(text, FIELD_NAMES, n=1, cutoff=0.6)
     if not close:  # a known name as one word of it: lr_rate -> lr
         close = [name for name in FIELD_NAMES if name in text.split("_")][:1]
