@@ -7,7 +7,8 @@ for the learner.
 
 This module owns :func:`cpu_plan` (which CPUs the learner keeps, which the rest of the run may
 use), :func:`pin_this_process` (apply a CPU set to every thread of the calling process, Linux)
-and :func:`lower_this_thread_priority` (nice one thread, Linux).
+and :func:`lower_this_thread_priority` (nice one thread, Linux). The CPUs a process may use and
+its threads are psutil's figures (``Process().cpu_affinity()``, ``Process().threads()``).
 
 Why: Ray's CPU resources are bookkeeping, not isolation. On a small machine (2 cores here) an
 unthrottled actor, its replay shard and the learner are three busy processes on two cores, and
@@ -48,10 +49,13 @@ __all__ = [
 
 
 def usable_cpus() -> list[int]:
-    """The CPUs this process may run on (all of them where the OS cannot say)."""
-    if hasattr(os, "sched_getaffinity"):
-        return sorted(os.sched_getaffinity(0))
-    return list(range(os.cpu_count() or 1))
+    """The CPUs this process may run on (all of them where the OS cannot say, as on macOS)."""
+    import psutil
+
+    try:
+        return sorted(psutil.Process().cpu_affinity())
+    except (AttributeError, psutil.Error):  # no affinity on this platform
+        return list(range(os.cpu_count() or 1))
 
 
 def cpu_plan(
@@ -80,7 +84,8 @@ def pin_this_process(cpus: Iterable[int] | None) -> bool:
     """Restrict every thread of this process (and the threads it starts later) to ``cpus``.
 
     ``os.sched_setaffinity(0, ...)`` moves only the calling thread; a Ray worker already runs
-    several (gRPC, the core worker's io loop), so each thread in ``/proc/self/task`` is moved.
+    several (gRPC, the core worker's io loop), so each of the process's threads (psutil's
+    ``Process().threads()``) is moved.
     Returns False (and changes nothing) for None, an empty set, or a platform without affinity.
     """
     if cpus is None or not hasattr(os, "sched_setaffinity"):
@@ -88,9 +93,11 @@ def pin_this_process(cpus: Iterable[int] | None) -> bool:
     wanted = {int(c) for c in cpus}
     if not wanted:
         return False
+    import psutil
+
     try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
+        tids = [thread.id for thread in psutil.Process().threads()]
+    except psutil.Error:
         tids = [0]
     moved = False
     for tid in tids:

@@ -39,7 +39,13 @@ _guard: subprocess.Popen | None = None
 
 
 def _stat(pid: int) -> tuple[str, int, int] | None:
-    """(state, ppid, start time) of process ``pid`` from /proc, None when it is gone."""
+    """(state, ppid, start time) of process ``pid`` from /proc, None when it is gone.
+
+    Read here rather than with psutil (the run's other process figures are psutil's): the
+    watchdog runs as ``python -S`` (no site-packages, so no psutil: it starts in tens of ms,
+    importing psutil alone takes longer here), and the driver and the watchdog name a process
+    by its start time in clock ticks, an integer both read from this same field; psutil's
+    ``create_time()`` is a float derived from the boot time."""
     try:
         with open(f"/proc/{pid}/stat") as fh:
             text = fh.read()

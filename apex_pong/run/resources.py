@@ -16,18 +16,23 @@ holds once its replay is full:
 - a fixed allowance per process that imports torch (the learner or sequential trainer, each
   replay shard, each actor) and, for a local Ray, for Ray's own processes.
 
-:func:`check_memory` raises ValueError when that exceeds what is available: ``MemAvailable`` of
-``/proc/meminfo`` (psutil elsewhere), or less where the process's cgroup sets a memory limit
-(v2 ``memory.max``, v1 ``memory.limit_in_bytes``): that limit less what the cgroup uses, its
-inactive page cache counted as free. Runs on a joined cluster (``ray_address``) are not checked:
+:func:`check_memory` raises ValueError when that exceeds what is available: psutil's available
+memory (``psutil.virtual_memory()``: on Linux ``MemAvailable`` of ``/proc/meminfo``), or less
+where the process's cgroup sets a memory limit (v2 ``memory.max``, v1 ``memory.limit_in_bytes``):
+that limit less what the cgroup uses, its inactive page cache counted as free. psutil does the
+machine's figure; the cgroup's is read here, from ``/proc/self/cgroup`` and ``/sys/fs/cgroup``,
+as psutil has no cgroup reading. Runs on a joined cluster (``ray_address``) are not checked:
 their shards and actors may live on other nodes, whose memory is known only once joined.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 from typing import Any
+
+import psutil
 
 from apex_pong.config import TrainConfig
 
@@ -49,7 +54,6 @@ STREAM_WINDOW, MAX_STREAMS = 16384, 64  # PixelStorage's defaults: frame tables 
 POOL_SETS = 8  # ReplayBuffer._POOL_SETS: sample output sets kept per batch size
 NORMAL_BLOCK = 256  # apex_pong.envs.params.NORMAL_BLOCK: float64 normals buffered per game
 
-PROC_MEMINFO = Path("/proc/meminfo")
 #: cgroup version -> (its limit, its usage, the inactive page cache's key in memory.stat).
 CGROUP_FILES = {
     "v2": ("memory.max", "memory.current", "inactive_file"),
@@ -151,17 +155,6 @@ def _stat_value(path: Path, key: str) -> int:
     return 0
 
 
-def _meminfo_available() -> int | None:
-    for line in (_read(PROC_MEMINFO) or "").splitlines():
-        if line.startswith("MemAvailable:"):
-            parts = line.split()
-            try:
-                return int(parts[1]) * (1024 if len(parts) > 2 and parts[2].lower() == "kb" else 1)
-            except (IndexError, ValueError):
-                return None
-    return None
-
-
 def _cgroup_dirs() -> list[tuple[str, Path]]:
     """(version, folder) of the cgroups that may limit this process: its own, then the root."""
     out: list[tuple[str, Path]] = []
@@ -198,15 +191,14 @@ def _cgroup_available() -> tuple[int, str] | None:
 
 def available_memory() -> tuple[int | None, str]:
     """Bytes this process may still allocate, and where the figure comes from; None if unknown."""
-    avail: int | None = _meminfo_available()
-    source = f"MemAvailable in {PROC_MEMINFO}"
-    if avail is None:
-        try:
-            import psutil
-
-            avail, source = int(psutil.virtual_memory().available), "psutil"
-        except Exception:  # not installed, or no figure on this system
-            avail, source = None, "unknown"
+    avail: int | None
+    try:
+        avail = int(psutil.virtual_memory().available)
+    except Exception:  # no figure on this system
+        avail, source = None, "unknown"
+    else:  # on Linux psutil reads MemAvailable, and the message says so
+        linux = sys.platform.startswith("linux")
+        source = f"MemAvailable in {psutil.PROCFS_PATH}/meminfo" if linux else "psutil.virtual_memory()"
     limited = _cgroup_available()
     if limited is not None and (avail is None or limited[0] < avail):
         avail, source = limited

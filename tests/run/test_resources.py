@@ -1,10 +1,12 @@
 """The memory estimate of a run against real allocations, and the check against what the
-machine (or its cgroup) has, with the readers of /proc/meminfo and the cgroup files pointed at
-files made here."""
+machine (or its cgroup) has, with psutil's figure stood in for and the reader of the cgroup files
+pointed at files made here."""
 
 from __future__ import annotations
 
 import math
+import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -79,20 +81,14 @@ def test_adders_envs_and_processes_scale_with_the_actors():
     assert four["total"] > one["total"] > 0
 
 
-def _meminfo(tmp_path, available_kib: int):
-    path = tmp_path / "meminfo"
-    path.write_text(
-        f"MemTotal:       99999999 kB\nMemFree:          1000 kB\nMemAvailable:   {available_kib} kB\n"
-    )
-    return path
-
-
 def test_available_memory_is_memavailable_or_the_cgroup_limit_left_whichever_is_lower(tmp_path, monkeypatch):
-    meminfo = _meminfo(tmp_path, 8 * 1024 * 1024)
-    monkeypatch.setattr(resources, "PROC_MEMINFO", meminfo)
+    monkeypatch.setattr(resources.psutil, "virtual_memory", lambda: SimpleNamespace(available=8 * GiB))
     monkeypatch.setattr(resources, "CGROUP_ROOT", tmp_path / "cgroup")
     monkeypatch.setattr(resources, "PROC_SELF_CGROUP", tmp_path / "self_cgroup")
-    assert resources.available_memory() == (8 * GiB, f"MemAvailable in {meminfo}")
+    machine = (
+        "MemAvailable in /proc/meminfo" if sys.platform.startswith("linux") else "psutil.virtual_memory()"
+    )
+    assert resources.available_memory() == (8 * GiB, machine)
     v2 = tmp_path / "cgroup"
     v2.mkdir()
     (v2 / "memory.max").write_text("max\n")
