@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 
 from apex_pong.cli.common import CliError, CommandFailed, Interrupted, add_command, stdout_to_stderr
-from apex_pong.experiments.paper import ALGORITHM_KEYS, BUDGET_NAMES, EXPERIMENTS, budgets_help
+from apex_pong.experiments.paper import ALGORITHM_KEYS, BUDGET_NAMES, EXPERIMENTS, algorithm_key, budgets_help
 
 
 def _ints(text: str) -> list[int]:
@@ -21,7 +21,7 @@ def _ints(text: str) -> list[int]:
 
 
 def _algos(text: str) -> list[str]:
-    values = [p.strip() for p in text.split(",") if p.strip()]
+    values = [algorithm_key(p.strip()) for p in text.split(",") if p.strip()]  # apex-dqn: dqn-apex
     bad = [v for v in values if v not in ALGORITHM_KEYS]
     if bad or not values:
         raise argparse.ArgumentTypeError(
@@ -120,7 +120,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=_algos,
         default=None,
         metavar="A,A",
-        help=f"algorithms, of {', '.join(ALGORITHM_KEYS)} (default all four; scaling: apex-noisy)",
+        help=f"algorithms, of {', '.join(ALGORITHM_KEYS)} (default all four; scaling: noisy-apex)",
     )
     p.add_argument(
         "--env-steps", type=int, default=None, metavar="N", help="override the budget's env steps a run"
@@ -185,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.experiment == "scaling":
         kw["actor_counts"] = tuple(args.num_actors or (1, 2, 4, 10))
-        kw["algos"] = tuple(args.algos or ("apex-noisy",))
+        kw["algos"] = tuple(args.algos or ("noisy-apex",))
     else:
         if args.num_actors is not None and len(args.num_actors) != 1:
             raise CliError("--num-actors takes one count here (a list is for scaling)")

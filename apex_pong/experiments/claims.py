@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from apex_pong.experiments.paper import ALGORITHMS, EXPERIMENTS
+from apex_pong.experiments.paper import ALGORITHMS, EXPERIMENTS, algorithm_key
 
 REPRODUCED, NOT_REPRODUCED, NOT_RESOLVED = "reproduced", "not reproduced", "not resolved"
 
@@ -24,7 +24,7 @@ def _read(path: Path) -> dict[str, dict[str, str]]:
     if not path.is_file():
         return {}
     with open(path, newline="") as fh:
-        return {row["algorithm"]: row for row in csv.DictReader(fh)}
+        return {algorithm_key(row["algorithm"]): row for row in csv.DictReader(fh)}
 
 
 def _stat(row: dict[str, str] | None, key: str) -> dict[str, Any] | None:
@@ -130,7 +130,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
         "fig4: distributed DQN reaches a higher final reward than DQN",
         "distributed > sequential",
         fig4,
-        "apex-dqn",
+        "dqn-apex",
         "dqn",
         "final_avg_reward",
         "higher",
@@ -139,14 +139,14 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
         "fig4: distributed noisy reaches a higher final reward than noisy",
         "distributed > sequential",
         fig4,
-        "apex-noisy",
+        "noisy-apex",
         "noisy",
         "final_avg_reward",
         "higher",
     )
     # fig5: the distributed noisy-net does best of all four.
-    others = [k for k in ("dqn", "noisy", "apex-dqn") if k in fig5]
-    best = _stat(fig5.get("apex-noisy"), "final_avg_reward")
+    others = [k for k in ("dqn", "noisy", "dqn-apex") if k in fig5]
+    best = _stat(fig5.get("noisy-apex"), "final_avg_reward")
     verdicts = [compare(best, _stat(fig5[k], "final_avg_reward"), "higher") for k in others]
     if not others or best is None:
         verdict = NOT_RESOLVED
@@ -161,7 +161,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
             "claim": "fig5 (half speed): the distributed noisy-net does best",
             "paper": "only distributed noisy shows a breakout",
             "measured": ", ".join(
-                f"{_label(k)} {_fmt(_stat(fig5.get(k), 'final_avg_reward'))}" for k in ("apex-noisy", *others)
+                f"{_label(k)} {_fmt(_stat(fig5.get(k), 'final_avg_reward'))}" for k in ("noisy-apex", *others)
             )
             if fig5
             else "not run",
@@ -181,8 +181,8 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
         "fig6 (changing medium): distributed noisy beats distributed DQN",
         "(shared medium: not in the paper)",
         fig6,
-        "apex-noisy",
-        "apex-dqn",
+        "noisy-apex",
+        "dqn-apex",
         "final_avg_reward",
         "higher",
     )

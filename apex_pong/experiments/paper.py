@@ -1,8 +1,12 @@
 """The paper's experiments as presets: algorithms, figures and budgets.
 
 The paper ("Reinforcement Learning for Underwater Communication", Pegg, Aggarwal and Li) compares
-four agents, named here as in its legends: "DQN" and "Noisy" (sequential, one process) and
-"Distributed" and "Distributed Noisy" (Ape-X on Ray). Its figures 4 to 7 train them on four
+four agents, labelled as in its legends: "DQN" and "Noisy" (sequential, one process) and
+"Distributed" and "Distributed Noisy" (Ape-X on Ray). Their names in commands, folders and tables
+are those of the runs: the algorithm (``dqn``, ``noisy``), and ``-apex`` after it when it is
+distributed (``dqn-apex``; a run directory adds the actors, ``dqn-apex2``). Earlier versions
+named the distributed two ``apex-dqn`` and ``apex-noisy``; those names are still read
+(:func:`algorithm_key`, and the run folders of an earlier invocation). Its figures 4 to 7 train them on four
 media; figure 7 first trains on the baseline and then fine-tunes on a double-speed layer.
 
 A budget says how long each run trains. ``smoke`` is for tests (seconds a run, tiny games),
@@ -23,7 +27,7 @@ from typing import Any
 class Algorithm:
     """One of the paper's four agents."""
 
-    key: str  # the --algos name
+    key: str  # the --algos name: algo, with "-apex" when distributed
     label: str  # the paper's legend name
     algo: str  # TrainConfig.algo
     distributed: bool  # num_actors >= 1 (Ape-X) or 0 (sequential)
@@ -34,11 +38,24 @@ ALGORITHMS: dict[str, Algorithm] = {
     for a in (
         Algorithm("dqn", "DQN", "dqn", False),
         Algorithm("noisy", "Noisy", "noisy", False),
-        Algorithm("apex-dqn", "Distributed", "dqn", True),
-        Algorithm("apex-noisy", "Distributed Noisy", "noisy", True),
+        Algorithm("dqn-apex", "Distributed", "dqn", True),
+        Algorithm("noisy-apex", "Distributed Noisy", "noisy", True),
     )
 }
 ALGORITHM_KEYS = tuple(ALGORITHMS)
+#: The distributed algorithms' names before they followed the run directories' (still read).
+OLD_KEYS = {"apex-dqn": "dqn-apex", "apex-noisy": "noisy-apex"}
+
+
+def algorithm_key(name: str) -> str:
+    """``name`` as an :data:`ALGORITHMS` key: an old name (``apex-dqn``) is read as its new one;
+    any other name is returned as it is (and refused where it is checked)."""
+    return OLD_KEYS.get(name, name)
+
+
+def old_key(key: str) -> str | None:
+    """The name an earlier version gave algorithm ``key`` (its run folders may still hold it)."""
+    return next((old for old, new in OLD_KEYS.items() if new == key), None)
 
 
 def label_of(algo: str, num_actors: int) -> str:

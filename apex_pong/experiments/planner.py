@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from apex_pong.config import config_from_dict
-from apex_pong.experiments.paper import ALGORITHMS, BUDGETS, FIGURES, Budget, Figure
+from apex_pong.experiments.paper import ALGORITHMS, BUDGETS, FIGURES, Budget, Figure, algorithm_key, old_key
 from apex_pong.experiments.reuse import check_identity, check_run_settings, read_identity, run_state
 from apex_pong.experiments.runspec import RunSpec
 
@@ -138,7 +138,11 @@ class Experiment:
             overrides.pop("ray_address", None)
         if preset == "changing" and num_actors >= 1 and self.figure.shared_medium:
             overrides["medium_sync"] = "shared"
-        return RunSpec(algorithm, seed, num_actors, folder / name, overrides, episodes, phase, a.label)
+        path, old = folder / name, old_key(algorithm)
+        if old and not path.exists() and (folder / name.replace(algorithm, old, 1)).exists():
+            path = folder / name.replace(algorithm, old, 1)  # an earlier invocation's run, reused
+            overrides["run_dir"] = str(path)
+        return RunSpec(algorithm, seed, num_actors, path, overrides, episodes, phase, a.label)
 
     def plan(self) -> list[RunSpec]:
         fig, budget = self.figure, self.budget
@@ -291,4 +295,6 @@ def make_experiment(name: str, out: str | Path, budget: str = "short", **kw: Any
     """An :class:`Experiment` by names (``budget`` one of smoke, short, paper)."""
     if budget not in BUDGETS:
         raise ValueError(f"budget={budget!r} is not allowed; allowed: {', '.join(BUDGETS)}")
+    if "algos" in kw:  # the old names of the distributed algorithms are read as their new ones
+        kw["algos"] = tuple(algorithm_key(a) for a in kw["algos"])
     return Experiment(name=name, out=Path(out), budget=BUDGETS[budget], **kw)

@@ -71,7 +71,7 @@ def test_more_actors_than_a_local_ray_runs_is_refused_before_anything(tmp_path, 
     one_line(capsys, argv, f"num_actors={too_many} is out of range on this machine")
     assert not out.exists()
     with pytest.raises(ValueError, match=f"num_actors={too_many}"):
-        make_experiment("scaling", out, "smoke", actor_counts=(1, too_many), algos=("apex-noisy",)).validate()
+        make_experiment("scaling", out, "smoke", actor_counts=(1, too_many), algos=("noisy-apex",)).validate()
 
 
 def test_a_folder_of_finished_runs_is_not_checked_against_the_machine(tmp_path, monkeypatch):
@@ -110,7 +110,7 @@ def test_a_run_that_needs_more_memory_than_the_machine_has_is_refused(tmp_path, 
     monkeypatch.setattr(resources, "available_memory", lambda: (GiB // 2, "test"))
     out = tmp_path / "exp"
     argv = ["experiment", "fig5", "--out", str(out), "--budget", "short", "--seeds", "1",
-            "--algos", "apex-dqn", "--obs", "pixels", "--jobs", "1"]  # fmt: skip
+            "--algos", "dqn-apex", "--obs", "pixels", "--jobs", "1"]  # fmt: skip
     one_line(capsys, argv, "replay_capacity=100000 is out of range on this machine: the run needs about")
     assert not out.exists()
 

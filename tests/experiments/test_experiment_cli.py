@@ -8,6 +8,7 @@ import shutil
 import pytest
 
 from apex_pong.cli import main
+from apex_pong.config import TrainConfig
 from apex_pong.experiments.paper import ALGORITHMS, BUDGETS
 from apex_pong.experiments.planner import chains, make_experiment
 
@@ -181,16 +182,51 @@ def test_plan_runs_every_algorithm_and_seed_with_the_budget():
         assert s.overrides["env_preset"] == "half-speed"
         assert s.env_steps == BUDGETS["short"].env_steps
         assert s.overrides["metrics_port"] == 0
-    assert {s.path.name for s in specs} >= {"dqn__seed0", "apex-noisy__seed2"}
+    assert {s.path.name for s in specs} >= {"dqn__seed0", "noisy-apex__seed2"}
 
 
 def test_scaling_plans_each_actor_count_and_zero_is_the_sequential_counterpart():
     exp = make_experiment(
-        "scaling", "/tmp/x", "smoke", seeds=2, actor_counts=(0, 1, 10), algos=("apex-noisy",)
+        "scaling", "/tmp/x", "smoke", seeds=2, actor_counts=(0, 1, 10), algos=("noisy-apex",)
     )
     specs = exp.plan()
     assert [(s.num_actors, s.seed) for s in specs] == [(0, 0), (0, 1), (1, 0), (1, 1), (10, 0), (10, 1)]
     assert all(s.overrides["algo"] == "noisy" for s in specs)
+
+
+def test_the_distributed_algorithms_are_named_as_their_runs_and_the_old_names_are_read(tmp_path):
+    """dqn-apex / noisy-apex, as a run directory names a distributed run (dqn-apex2); an earlier
+    version's apex-dqn / apex-noisy still work in --algos and its run folders are reused."""
+    from apex_pong.cli.experiment import _algos
+    from apex_pong.experiments.paper import ALGORITHM_KEYS, algorithm_key
+    from apex_pong.run.rundir import default_run_dir
+
+    assert ALGORITHM_KEYS == ("dqn", "noisy", "dqn-apex", "noisy-apex")
+    for key, a in ALGORITHMS.items():
+        run = default_run_dir(TrainConfig(algo=a.algo, num_actors=2 if a.distributed else 0))
+        assert run.name.split("__")[1] == (f"{key}2" if a.distributed else key)
+    assert _algos("dqn,apex-dqn,apex-noisy") == ["dqn", "dqn-apex", "noisy-apex"]
+    assert algorithm_key("apex-noisy") == "noisy-apex" and algorithm_key("dqn") == "dqn"
+    exp = make_experiment("fig4", tmp_path, "smoke", seeds=1, algos=("apex-dqn", "noisy-apex"))
+    assert exp.algos == ("dqn-apex", "noisy-apex")
+    (tmp_path / "fig4" / "apex-dqn__seed0").mkdir(parents=True)  # an earlier invocation's run
+    paths = {s.algorithm: s.path for s in exp.plan()}
+    assert paths == {
+        "dqn-apex": tmp_path / "fig4" / "apex-dqn__seed0",
+        "noisy-apex": tmp_path / "fig4" / "noisy-apex__seed0",
+    }
+    assert {s.overrides["run_dir"] for s in exp.plan()} == {str(p) for p in paths.values()}
+
+
+def test_claims_read_an_earlier_versions_names(tmp_path):
+    from apex_pong.experiments.claims import claim_rows
+
+    stats = {"final_avg_reward": (5.0, 4.0, 6.0, 3, 3)}
+    _summary(tmp_path / "fig4" / "summary.csv", {"dqn": stats, "apex-dqn": stats})
+    row = {r["claim"]: r for r in claim_rows(tmp_path)}[
+        "fig4: distributed DQN reaches a higher final reward than DQN"
+    ]
+    assert row["measured"] == "Distributed 5.0 [4.0, 6.0] vs DQN 5.0 [4.0, 6.0]", row
 
 
 def _summary(path, rows):
@@ -220,11 +256,11 @@ def test_claims_read_the_summaries_and_judge_by_the_intervals(tmp_path, capsys):
                 "episodes_to_target": (40.0, 30.0, 50.0, 3, 3),
                 "final_avg_reward": (9.0, 8.0, 10.0, 3, 3),
             },
-            "apex-dqn": {
+            "dqn-apex": {
                 "episodes_to_target": (nan, nan, nan, 0, 3),
                 "final_avg_reward": (2.5, 0.0, 5.0, 3, 3),
             },
-            "apex-noisy": {
+            "noisy-apex": {
                 "episodes_to_target": (30.0, 20.0, 40.0, 3, 3),
                 "final_avg_reward": (5.0, 4.0, 6.0, 3, 3),
             },
@@ -318,11 +354,11 @@ def test_every_planned_run_is_trained_whatever_the_jobs(tmp_path, monkeypatch, j
         lambda exp, todo, n, log: trained.extend(s.path.name for c in todo for s in c),
     )
     for exp in (
-        make_experiment("fig5", tmp_path, "smoke", seeds=1, algos=("dqn", "apex-noisy"), jobs=jobs),
+        make_experiment("fig5", tmp_path, "smoke", seeds=1, algos=("dqn", "noisy-apex"), jobs=jobs),
         make_experiment(
-            "scaling", tmp_path, "smoke", seeds=1, actor_counts=(0, 2), algos=("apex-noisy",), jobs=jobs
+            "scaling", tmp_path, "smoke", seeds=1, actor_counts=(0, 2), algos=("noisy-apex",), jobs=jobs
         ),
-        make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn", "noisy", "apex-dqn"), jobs=jobs),
+        make_experiment("fig4", tmp_path, "smoke", seeds=2, algos=("dqn", "noisy", "dqn-apex"), jobs=jobs),
     ):
         trained.clear()
         runner.run_experiment(exp, log=lambda m: None)

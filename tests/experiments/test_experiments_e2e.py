@@ -101,7 +101,7 @@ def fig4(ray_runtime, tmp_path_factory):
 def test_fig4_runs_all_four_algorithms_and_writes_its_tables(fig4):
     out, result = fig4
     check_experiment(out, "fig4", result, list(ALGORITHMS))
-    cfg = load_toml(out / "fig4" / "apex-noisy__seed0" / "config.toml")
+    cfg = load_toml(out / "fig4" / "noisy-apex__seed0" / "config.toml")
     assert (cfg["algo"], cfg["num_actors"], cfg["env_preset"]) == ("noisy", 2, "baseline")
 
 
@@ -145,7 +145,7 @@ def test_fig7_fine_tunes_fig4s_runs_and_measures_forgetting(fig4):
 
 def test_fig5_trains_on_the_half_speed_layer(ray_runtime, tmp_path):
     """With extra settings (`--set` on the CLI): both trainers' runs record and use them."""
-    algos = ("dqn", "apex-noisy")
+    algos = ("dqn", "noisy-apex")
     extra = {"lr": 5e-4, "target_update_interval": 1000}
     result = run_experiment(
         make_experiment("fig5", tmp_path, "smoke", seeds=1, algos=algos, extra=extra), log=lambda m: None
@@ -165,13 +165,13 @@ def test_fig6_trains_all_four_in_the_changing_medium(ray_runtime, tmp_path):
     speeds = [float(r["medium_speed"]) for r in results]
     assert all(0.5 <= s <= 2.0 for s in speeds) and len(set(speeds)) > 1
     assert info["medium_sync"] == "shared"
-    for algo in ("apex-dqn", "apex-noisy"):
+    for algo in ("dqn-apex", "noisy-apex"):
         assert load_toml(tmp_path / "fig6" / f"{algo}__seed0" / "config.toml")["medium_sync"] == "shared"
     assert load_toml(tmp_path / "fig6" / "dqn__seed0" / "config.toml")["medium_sync"] == "none"
 
 
 def test_scaling_times_each_actor_count(ray_runtime, tmp_path):
-    exp = make_experiment("scaling", tmp_path, "smoke", seeds=1, actor_counts=(0, 2), algos=("apex-noisy",))
+    exp = make_experiment("scaling", tmp_path, "smoke", seeds=1, actor_counts=(0, 2), algos=("noisy-apex",))
     run_experiment(exp, log=lambda m: None)
     rows = read(tmp_path / "scaling" / "summary.csv")
     assert sorted(int(r["num_actors"]) for r in rows) == [0, 2]
