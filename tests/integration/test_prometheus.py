@@ -23,7 +23,7 @@ import yaml
 from prom_util import PROM_DIR, ROOT, query, render_config
 
 from apex_pong.telemetry import dashboards, promql
-from apex_pong.telemetry.metrics import METRICS
+from apex_pong.telemetry.metric_specs import METRICS
 
 pytestmark = pytest.mark.integration
 

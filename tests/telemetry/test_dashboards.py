@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from apex_pong.telemetry import dashboards, promql
-from apex_pong.telemetry.metrics import METRICS
+from apex_pong.telemetry.metric_specs import METRICS
 
 ROOT = Path(__file__).resolve().parents[2]
 DASHBOARD_DIR = ROOT / "dashboards"

@@ -10,7 +10,8 @@ import urllib.request
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from apex_pong.telemetry.metrics import METRICS, Metrics
+from apex_pong.telemetry.metric_specs import METRICS
+from apex_pong.telemetry.metrics import Metrics
 
 # docs/reference.md, metric names: name -> (type, per actor?)
 DESIGN_NAMES = {
@@ -192,7 +193,7 @@ def test_two_runs_in_one_process_do_not_collide() -> None:
     a.actor_steps(0, 5)
     b.actor_steps(0, 1)
     assert (a.value("apex_actor_env_steps_total", 0), b.value("apex_actor_env_steps_total", 0)) == (5, 1)
-    assert b"run=\"a\"" not in b.exposition()
+    assert b'run="a"' not in b.exposition()
 
 
 def test_host_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
