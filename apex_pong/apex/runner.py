@@ -43,31 +43,23 @@ from typing import Any
 
 import numpy as np
 
-from apex_pong.apex.placement import learner_gpus, learner_node, learner_threads
+from apex_pong.apex.placement import learner_gpus, learner_node
 from apex_pong.apex.ray_private import actor_state
 from apex_pong.apex.session import start_ray, stop_ray
-from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line, start_failure
+from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line
+from apex_pong.apex.watch import LearnerWatch, ShardWatch
 from apex_pong.run.lifecycle import RunLifecycle
 from apex_pong.run.records import StopFlag
 
-__all__ = ["actor_name", "train_distributed"]
+__all__ = ["train_distributed"]
 
 CHUNK_STEPS = 2000  # env steps per run_chunk call: ~0.1-1 s of an actor's time
 POLL_S = 0.5
-# A shard whose adds keep failing ends the run: this many failed in a row, or this many in all.
-MAX_ADD_ERRORS_IN_A_ROW = 20
-MAX_ADD_ERRORS = 1000
-SHARD_RESTART_TIMEOUT_S = 300.0  # a dead shard that Ray has not brought back by then ends the run
 EVAL_TIMEOUT_S = 600.0  # the evaluator's greedy games (pixels on a busy CPU: minutes)
 SNAPSHOT_TIMEOUT_S = 300.0  # every shard's replay written beside a checkpoint (pixels: ~1 s a GB)
 
 
 # ---------------------------------------------------------------------- the run
-def actor_name(run_name: str, actor_id: int) -> str:
-    """The Ray name of a run's actor i (``ray.get_actor`` finds it; ``ray list actors`` shows it)."""
-    return f"apex-pong/{run_name}/actor-{actor_id}"
-
-
 class _Runner:
     """How Ape-X plays and learns a run: actors, replay shards and the learner on Ray. The run's
     files, checks, evaluations' seed and summary belong to its :class:`RunLifecycle`."""
@@ -83,7 +75,6 @@ class _Runner:
         self.progress = life.progress
         self.run_log = life.run_log
         self.episode_log = life.episodes
-        self.cfg_dict = cfg.to_dict()
         self.error: str | None = None
         counters = life.start_counters
         self.env_steps = life.start_env_steps
@@ -92,19 +83,13 @@ class _Runner:
         self.medium_clock: Any = None
         self.learner_updates = int(life.resume["learner"]["num_updates"]) if life.resume else 0
         self.weights_version = self.learner_updates
-        self.last_loss: float | None = None
         self.last_eval: dict[str, Any] | None = None
         self.replay_totals = {"size": 0, "inserts": 0, "samples": 0}
         self.learner_state: dict[str, Any] | None = None
         self.dropped_transitions = 0  # counted env steps whose transitions never reached replay
         self._chunks_issued = 0
-        self.shard_down: dict[int, float] = {}  # shard -> when its outage was noticed
-        self.shard_restarts = 0
-        self._add_errors_seen: dict[int, int] = {}
-        self._add_errors_reported = False
-        self._shard_base: dict[int, dict[str, int]] = {}
-        self.shard_stats: list[dict[str, Any]] = []
-        self.learner_stats: dict[str, Any] = {}
+        self.learner_watch = LearnerWatch(self.metrics)
+        self.shard_watch = ShardWatch(cfg.replay_shards, self._say, self.metrics.replay_add_errors)
         self.slots: list[ActorSlot] = []
         life.summary_fields = self.fields
 
@@ -118,99 +103,24 @@ class _Runner:
 
     # ------------------------------------------------------------------ setup
     def _build(self) -> None:
-        import ray
+        from apex_pong.apex.topology import build_topology
 
-        from apex_pong.agents.build import make_learner
-        from apex_pong.apex.actor import apex_actor_class
-        from apex_pong.apex.learner import apex_learner_class
-        from apex_pong.apex.placement import actor_share, cpu_plan
-        from apex_pong.apex.replay_actor import replay_shard_actor
-        from apex_pong.envs import RefractivePongEnv
-
-        cfg = self.cfg
-        probe = RefractivePongEnv(**cfg.env_kwargs())
-        self.obs_shape = tuple(int(d) for d in probe.observation_space.shape)
-        self.num_actions = int(probe.action_space.n)
-        probe.close()
-        # A resume's learner state, or a fresh one holding a fine-tuning source's weights.
-        self.learner_state = self.life.learner_state(
-            lambda: make_learner(cfg, self.obs_shape, self.num_actions, device="cpu")
-        )
-        node_id = ray.get_runtime_context().get_node_id()
-        total_cpus = float(ray.cluster_resources().get("CPU", 1.0))
-        n = cfg.num_actors
-        run_name = self.run_dir.path.name
-        self.shard_names = [f"apex-pong/{run_name}/replay-{s}" for s in range(cfg.replay_shards)]
-        self.learner_name = f"apex-pong/{run_name}/learner"
-        learner_cpus = min(1.0, total_cpus)
-        # Each actor's share such that every one fits a node (a ValueError before any work else).
-        free = [
-            float(node.get("Resources", {}).get("CPU", 0.0))
-            - (learner_cpus if node["NodeID"] == node_id else 0.0)
-            for node in ray.nodes()
-            if node.get("Alive")
-        ]
-        actor_cpus = actor_share(free, n, cfg.actor_cpus or None)
-        self.learner_node = learner_node(node_id)
-        gpus = learner_gpus(cfg.device, self.learner_node["gpus"], ray.available_resources().get("GPU", 0.0))
-        threads = learner_threads(cfg.torch_threads, self.learner_node["cpus"], n, actor_cpus, cfg.obs)
-        self.learner_node["torch_threads"] = threads
-        # Actors and shards stay off the learner's cores, on a one-node Ray on this machine only.
-        one_node = sum(1 for node in ray.nodes() if node.get("Alive")) == 1
-        self.cpu_plan = cpu_plan(cfg.pin_cpus, threads, local=cfg.ray_address is None and one_node)
-        others = self.cpu_plan["others"] if self.cpu_plan else None
-        self._shard_base = {
-            s: {"inserts": 0, "samples": 0, "add_errors": 0, "add_error_transitions": 0}
-            for s in range(cfg.replay_shards)
-        }
-        self.shards = [
-            replay_shard_actor(node_id)
-            .options(name=name)
-            .remote(self.cfg_dict, self.obs_shape, s, others, snapshot=self._shard_snapshot(s))
-            for s, name in enumerate(self.shard_names)
-        ]
-        self.learner = (
-            apex_learner_class(learner_cpus, node_id, num_gpus=gpus)
-            .options(name=self.learner_name)
-            .remote(self.cfg_dict, self.obs_shape, self.num_actions, self.shards, self.learner_state, threads)
-        )
-        from apex_pong.apex.evaluator import evaluator_actor
-
-        self.evaluator = (
-            evaluator_actor(node_id)
-            .options(name=f"apex-pong/{run_name}/evaluator")
-            .remote(self.cfg_dict, self.obs_shape, self.num_actions, self.life.eval_seed, others)
-        )
-        self.actor_cpus = actor_cpus
-        actor_cls = apex_actor_class(actor_cpus)
-        self.slots = [
-            ActorSlot(
-                i,
-                actor_cls.options(name=actor_name(run_name, i)).remote(
-                    self.cfg_dict,
-                    i,
-                    n,
-                    self.shard_names[i % len(self.shards)],
-                    self.learner_name,
-                    others,
-                    self.trace_medium,
-                ),
-            )
-            for i in range(n)
-        ]
+        top = build_topology(self.life, self._shard_snapshot, self.trace_medium)
+        self.topology = top
+        self.obs_shape, self.num_actions = top.obs_shape, top.num_actions
+        self.learner_state = top.learner_state
+        self.shards, self.learner, self.evaluator = top.shards, top.learner, top.evaluator
+        self.learner_node, self.cpu_plan, self.actor_cpus = top.learner_node, top.cpu_plan, top.actor_cpus
+        self.slots = [ActorSlot(i, handle) for i, handle in enumerate(top.actors)]
         self.supervisor = Supervisor(
             self.slots,
-            cfg.envs,
+            self.cfg.envs,
             on_restart=self.metrics.actor_restart,
             write=self._say,  # above the bar, or on stderr with --no-progress
             check_infrastructure=self._check_infrastructure,
             restarts=self.actor_restarts,
         )
-        try:
-            pings = [s.ping.remote() for s in self.shards]
-            ray.get([*pings, self.learner.ping.remote(), self.evaluator.ping.remote()], timeout=300)
-        except Exception as exc:
-            raise RunFailed(start_failure(exc)) from None
+        top.wait_started()
 
     # ------------------------------------------------------------------ checkpoints
     def _fetch_learner_state(self, timeout_s: float = 60.0) -> bool:
@@ -405,57 +315,6 @@ class _Runner:
                 if handle is self.learner or actor_state(handle) in ("DEAD", None):
                     raise RunFailed(f"{name} died: {first_line(exc)}") from None
 
-    def _shard_failed(self, s: int, exc: BaseException) -> None:
-        """A call to shard ``s`` failed: one Ray restarts (it comes back empty) is reported once
-        and waited for (the learner samples the other shards, or pauses); a dead one, or one not
-        back within SHARD_RESTART_TIMEOUT_S, ends the run."""
-        state = actor_state(self.shards[s])
-        if state == "DEAD":
-            raise RunFailed(f"replay shard {s} died: {first_line(exc)}")
-        now = time.perf_counter()
-        if s not in self.shard_down:
-            self.shard_down[s] = now
-            self.shard_restarts += 1
-            self._say(
-                f"apex-pong: replay shard {s} died ({first_line(exc)}); the learner pauses on it "
-                "while Ray restarts it (empty: the transitions it held are lost)"
-            )
-        elif now - self.shard_down[s] > SHARD_RESTART_TIMEOUT_S:
-            raise RunFailed(
-                f"replay shard {s} died and was not restarted within {SHARD_RESTART_TIMEOUT_S:.0f} s"
-            )
-
-    def _shard_answered(self, s: int, stats: dict[str, Any]) -> None:
-        """Fresh stats of shard ``s``: note a restart (its counters start again) and add errors."""
-        previous = self.shard_stats[s] if s < len(self.shard_stats) else None
-        if previous is not None and previous.get("pid") != stats.get("pid"):
-            for key in ("inserts", "samples", "add_errors", "add_error_transitions"):
-                self._shard_base[s][key] += int(previous.get(key, 0))
-            self._add_errors_seen[s] = 0
-            if s not in self.shard_down:  # died and came back between two polls
-                self.shard_restarts += 1
-        if s in self.shard_down:
-            del self.shard_down[s]
-            self._say(f"apex-pong: replay shard {s} is back (empty); learning goes on")
-        errors = int(stats.get("add_errors", 0))
-        if errors > self._add_errors_seen.get(s, 0):
-            if not any(self._add_errors_seen.values()) and not self._add_errors_reported:
-                self._add_errors_reported = True
-                self._say(
-                    f"apex-pong: warning: replay shard {s}: an add failed ({stats.get('add_error')}); "
-                    "failed adds are counted (replay_add_errors) and their transitions dropped"
-                )
-            self.metrics.replay_add_errors(errors - self._add_errors_seen.get(s, 0))
-            self._add_errors_seen[s] = errors
-        total = errors + self._shard_base[s]["add_errors"]
-        if int(stats.get("add_errors_in_a_row", 0)) >= MAX_ADD_ERRORS_IN_A_ROW or total >= MAX_ADD_ERRORS:
-            if s < len(self.shard_stats):  # the summary counts these errors too
-                self.shard_stats[s] = stats
-            raise RunFailed(
-                f"replay adds keep failing: shard {s}, {total} failed "
-                f"({stats.get('add_errors_in_a_row', 0)} in a row), first: {stats.get('add_error')}"
-            )
-
     def _poll(self, force: bool = False) -> None:
         import ray
 
@@ -479,49 +338,21 @@ class _Runner:
             try:
                 stats = ray.get(ref, timeout=10)
             except Exception as exc:
-                self._shard_failed(s, exc)
-                stats = self.shard_stats[s] if s < len(self.shard_stats) else {}
+                self.shard_watch.failed(s, self.shards[s], exc)
+                stats = self.shard_watch.last(s)
             else:
-                self._shard_answered(s, stats)
+                self.shard_watch.answered(s, stats)
             shard_stats.append(stats)
         if learner_stats.get("error"):
             self._check_infrastructure()  # a dead shard is the usual cause: name it
             raise RunFailed(f"learner failed: {learner_stats['error']}")
-        m = self.metrics
         self.learner_updates = int(learner_stats["num_updates"])
         self.weights_version = int(learner_stats["weights_version"])
         self._publish_weights()
-        # The learner's counters are cumulative: this poll reports what changed since the last.
-        seen = self._learner_seen
-        updates = int(learner_stats["updates_total"]) - seen["updates_total"]
-        if updates > 0:
-            self.last_loss = learner_stats.get("loss")
-            m.learner_update(
-                learner_stats["loss"],
-                learner_stats["q_mean"],
-                (learner_stats["step_seconds_total"] - seen["step_seconds_total"]) / updates,
-                learner_stats.get("grad_norm"),
-                updates=updates,
-            )
-        waits = int(learner_stats["sample_waits_total"]) - seen["sample_waits_total"]
-        recent = learner_stats["sample_waits_recent"]
-        for seconds in recent[max(0, len(recent) - waits) :] if waits > 0 else ():
-            m.replay_sample_seconds(seconds)
-        for key in seen:
-            seen[key] = learner_stats[key]
-        m.weights(self.weights_version)
-        if learner_stats.get("noisy_sigma") is not None:
-            m.noisy_sigma(learner_stats["noisy_sigma"])
-        self.learner_stats = learner_stats
-        self.shard_stats = shard_stats
-        self.replay_totals = {
-            key: sum(
-                int(st.get(key, 0)) + (self._shard_base[s].get(key, 0) if key != "size" else 0)
-                for s, st in enumerate(shard_stats)
-            )
-            for key in ("size", "inserts", "samples")
-        }
-        m.replay(self.replay_totals["size"], self.replay_totals["inserts"], self.replay_totals["samples"])
+        self.learner_watch.take(learner_stats, self.weights_version)
+        self.shard_watch.stats = shard_stats
+        self.replay_totals = {key: self.shard_watch.total(key) for key in ("size", "inserts", "samples")}
+        self.metrics.replay(*(self.replay_totals[k] for k in ("size", "inserts", "samples")))
         if self.run_log.due(self.env_steps):
             self.run_log.metrics(
                 self.env_steps, self.wall(), self.learner_updates, loss=learner_stats.get("loss"),
@@ -589,7 +420,6 @@ class _Runner:
 
         cfg = self.cfg
         self._stats_refs: list[Any] | None = None
-        self._learner_seen = {"updates_total": 0, "step_seconds_total": 0.0, "sample_waits_total": 0}
         self._next_poll = 0.0
         if cfg.medium_sync == "shared":
             from apex_pong.apex.shared_medium import MediumClock, medium_walk
@@ -686,14 +516,13 @@ class _Runner:
     def fields(self) -> dict[str, Any]:
         """What this trainer puts in the summary (also of a run that failed part way)."""
         cfg = self.cfg
-        base = self._shard_base
         return dict(
             env_steps=self.env_steps,
             learner_updates=self.learner_updates,
             weights_version=self.weights_version,
             last_eval=self.last_eval,
             replay_inserts=self.replay_totals["inserts"],
-            last_loss=self.last_loss,
+            last_loss=self.learner_watch.last_loss,
             replay_shards=cfg.replay_shards,
             replay_samples=self.replay_totals["samples"],
             actor_restarts=self.restarts(),
@@ -701,45 +530,11 @@ class _Runner:
             cpu_plan=getattr(self, "cpu_plan", None),
             learner_node=getattr(self, "learner_node", None),
             actors={str(s.actor_id): s.report() for s in self.slots},
-            learner={
-                k: self.learner_stats.get(k)
-                for k in (
-                    "busy_fraction",
-                    "busy_fraction_after_fill",
-                    "fill_seconds",
-                    "refused_samples",
-                    "noisy_sigma",
-                    "updates_total",
-                    "step_seconds_total",
-                    "wait_seconds_total",
-                    "device",
-                    "gpu_ids",
-                )
-            },
-            replay_refused_inserts=sum(int(st.get("refused_inserts", 0)) for st in self.shard_stats),
-            replay_parked=sum(int(st.get("parked", 0)) for st in self.shard_stats),
-            replay_shard_restarts=self.shard_restarts,
-            shards={
-                str(s): {
-                    key: int(st.get(key, 0)) + base.get(s, {}).get(key, 0)
-                    for key in ("inserts", "samples", "add_errors")
-                }
-                | {"size": int(st.get("size", 0)), "parked": int(st.get("parked", 0))}
-                for s, st in enumerate(self.shard_stats)
-            },
-            replay_add_errors=sum(
-                int(st.get("add_errors", 0)) + base.get(s, {}).get("add_errors", 0)
-                for s, st in enumerate(self.shard_stats)
-            ),
+            learner=self.learner_watch.summary(),
             # Counted env steps whose transitions never reached replay: open n-step windows of
             # an actor that died or of the run's end, and the transitions of failed adds.
-            dropped_transitions=self.dropped_transitions
-            + sum(
-                int(st.get("add_error_transitions", 0)) + base.get(s, {}).get("add_error_transitions", 0)
-                for s, st in enumerate(self.shard_stats)
-            ),
-            replay_frames_written=sum(int(st.get("frames_written", 0)) for st in self.shard_stats),
-            replay_transitions_dropped=sum(int(st.get("transitions_dropped", 0)) for st in self.shard_stats),
+            dropped_transitions=self.dropped_transitions + self.shard_watch.total("add_error_transitions"),
+            **self.shard_watch.summary(),
         )
 
 

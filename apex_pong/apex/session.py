@@ -89,25 +89,20 @@ def _resolve(address: str) -> str:
         ) from None
 
 
-# An HTTP/2 client preface and an empty SETTINGS frame: a gRPC server answers with SETTINGS.
-_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
-
-
 def speaks_grpc(host: str, port: int, timeout_s: float = GRPC_TIMEOUT_S) -> bool:
-    """True if ``host:port`` answers an HTTP/2 handshake with a SETTINGS frame (gRPC does)."""
+    """True if a gRPC channel to ``host:port`` becomes ready within ``timeout_s`` (a Ray head's
+    GCS is a gRPC server; grpcio comes with Ray). Anything else (an HTTP/1 server, a silent
+    port) never gets the channel ready: False once the time is up."""
+    import grpc
+
+    channel = grpc.insecure_channel(f"{host}:{port}")
     try:
-        with socket.create_connection((host, port), timeout=timeout_s) as conn:
-            conn.settimeout(timeout_s)
-            conn.sendall(_H2_PREFACE)
-            head = b""
-            while len(head) < 9:
-                chunk = conn.recv(9 - len(head))
-                if not chunk:
-                    return False
-                head += chunk
-    except OSError:
+        grpc.channel_ready_future(channel).result(timeout=timeout_s)
+        return True
+    except grpc.FutureTimeoutError:
         return False
-    return head[3] == 0x04  # frame type SETTINGS
+    finally:
+        channel.close()
 
 
 def _reachable(address: str, host: str, port: int, timeout_s: float) -> None:

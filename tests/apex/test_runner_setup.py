@@ -85,10 +85,18 @@ def test_http_server_is_not_grpc():
         assert not speaks_grpc("127.0.0.1", server.getsockname()[1], timeout_s=1.0)
 
 
-def test_grpc_settings_frame_is_recognised():
-    settings = b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
-    with _listener(settings) as server:
-        assert speaks_grpc("127.0.0.1", server.getsockname()[1], timeout_s=1.0)
+def test_a_real_grpc_server_is_recognised():
+    from concurrent import futures
+
+    import grpc
+
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=1))
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    try:
+        assert speaks_grpc("127.0.0.1", port, timeout_s=5.0)
+    finally:
+        server.stop(None)
 
 
 def test_the_runner_starts_ray_through_the_session():
