@@ -25,8 +25,8 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from apex_pong.apex.topology import actor_name  # noqa: E402
 from apex_pong.apex.session import start_ray  # noqa: E402
+from apex_pong.apex.topology import actor_name  # noqa: E402
 from apex_pong.api import prepare_run, run_training  # noqa: E402
 from apex_pong.config import TrainConfig  # noqa: E402
 from apex_pong.run.rundir import RunDir, load_checkpoint, read_episodes  # noqa: E402
