@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-__version__ = "0.1.0"
-
 from apex_pong import envs as _envs  # noqa: F401  (registers the environment)
 from apex_pong.agents.lazy import lazy_names
 from apex_pong.config import TrainConfig
+from apex_pong.config.constants import package_version
+
+__version__ = package_version()
 
 if TYPE_CHECKING:
     from apex_pong.api import train

@@ -126,9 +126,9 @@ def versions_here() -> dict[str, str]:
     """This process's apex-pong, Ray and Python versions."""
     import ray
 
-    import apex_pong
+    from apex_pong.config.constants import package_version
 
-    return {"apex-pong": apex_pong.__version__, "ray": ray.__version__, "python": platform.python_version()}
+    return {"apex-pong": package_version(), "ray": ray.__version__, "python": platform.python_version()}
 
 
 def version_mismatches(reference: dict[str, str], nodes: dict[str, dict[str, str]]) -> list[str]:

@@ -1,9 +1,12 @@
-"""The value checks of the settings: each raises ValueError naming the value and its allowed range."""
+"""The value checks of the settings: each raises ValueError naming the value and its allowed range.
+
+``cfg`` is a :class:`~apex_pong.config.settings.TrainConfig` (typed ``Any`` here: the settings
+import these checks, and a check never needs the class itself)."""
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from apex_pong.config.constants import (
     ALGOS,
@@ -15,9 +18,6 @@ from apex_pong.config.constants import (
     PRECISIONS,
 )
 from apex_pong.config.urls import check_redis_url
-
-if TYPE_CHECKING:
-    from apex_pong.config.settings import TrainConfig
 
 __all__ = [
     "MAXIMA",
@@ -53,7 +53,7 @@ MAX_HIDDEN_LAYERS = 16
 MAX_HIDDEN_WIDTH = 65_536
 
 
-def validate_settings(cfg: TrainConfig) -> None:
+def validate_settings(cfg: Any) -> None:
     """Every setting's check (TrainConfig.validate); the first bad value is a ValueError."""
     from apex_pong.envs import ENV_PRESETS
 
@@ -176,7 +176,7 @@ def at_most(name: str, value: Any, high: float) -> None:
         raise ValueError(f"{name}={value!r} is out of range; allowed: at most {high:g}")
 
 
-def replay_fits(cfg: TrainConfig) -> None:
+def replay_fits(cfg: Any) -> None:
     """A replay that can never hold a batch (or ``learning_starts`` transitions) never learns."""
     need = max(cfg.batch_size, cfg.learning_starts)
     if cfg.replay_capacity < need:
@@ -194,7 +194,7 @@ def replay_fits(cfg: TrainConfig) -> None:
         )
 
 
-def check_medium_sync(cfg: TrainConfig) -> None:
+def check_medium_sync(cfg: Any) -> None:
     """ValueError unless ``medium_sync`` is ``none`` or a usable ``shared`` (a distributed run
     on a changing medium: a random walk or a schedule)."""
     choice("medium_sync", cfg.medium_sync, MEDIUM_SYNC)

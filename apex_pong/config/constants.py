@@ -2,6 +2,17 @@
 
 from __future__ import annotations
 
+from importlib import metadata
+
+
+def package_version() -> str:
+    """The installed apex-pong's version (its package metadata: pyproject.toml's ``version``)."""
+    try:
+        return metadata.version("apex-pong")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return "0+unknown"
+
+
 ALGOS = ("dqn", "noisy")
 OBS_TYPES = ("state", "pixels")
 EPSILON_SCHEDULES = ("exp", "linear")

@@ -111,7 +111,7 @@ def export_policy(checkpoint: str | Path, out: str | Path, fmt: str, force: bool
     Returns the contract. Bad input (format, a missing or foreign checkpoint, an existing ``out``
     without ``force``, a missing output folder) raises ValueError before anything is written.
     """
-    from apex_pong import __version__
+    from apex_pong.config.constants import package_version
     from apex_pong.policy.greedy import load_policy
 
     if fmt not in FORMATS:
@@ -131,7 +131,7 @@ def export_policy(checkpoint: str | Path, out: str | Path, fmt: str, force: bool
         "format": fmt,
         "file": out.name,
         "exported_from": str(checkpoint),
-        "apex_pong_version": __version__,
+        "apex_pong_version": package_version(),
         "torch_version": torch.__version__,
     }
     export_policy_module(module, policy, out, fmt, force=force)
