@@ -9,12 +9,12 @@ from typing import Any
 
 import numpy as np
 
+from apex_pong.agents.acting import ActingLoop
 from apex_pong.apex.actor_setup import actor_epsilons, actor_policy_class, actor_seed
 from apex_pong.apex.actor_transport import ActorTransport
 from apex_pong.config import TrainConfig, config_from_dict
 from apex_pong.replay import NStepAdder, batch_size, concat_batches
 from apex_pong.replay.batches import FrameSender
-from apex_pong.training.acting import ActingLoop
 
 __all__ = ["ActorCore"]
 
@@ -43,7 +43,7 @@ class ActorCore:
     (:func:`~apex_pong.apex.actor_setup.actor_epsilons`).
 
     The acting itself (policy, vector env, n-step adder, episode bookkeeping) is
-    :class:`apex_pong.training.acting.ActingLoop`, the loop the sequential trainer runs too.
+    :class:`apex_pong.agents.acting.ActingLoop`, the loop the sequential trainer runs too.
 
     Args:
         cfg: the run's settings (``envs``, ``n_step``, ``gamma``, ``actor_batch``,

@@ -83,7 +83,7 @@ class EpisodeLog:
         learner_updates: int,
         wall_time_s: list[float],
     ) -> None:
-        """Record ``episodes`` (:class:`~apex_pong.training.acting.Episode` or rows of
+        """Record ``episodes`` (:class:`~apex_pong.agents.acting.Episode` or rows of
         ``reward, length, medium_speed, medium_step``) of one actor, each with its own
         ``env_steps`` and ``wall_time_s`` stamp (when it ended)."""
         if not episodes:

@@ -18,13 +18,13 @@ import numpy as np
 import torch
 
 from apex_pong.agents import DQNLearnerCore, Policy, exp_epsilon, flush_denormals, linear_epsilon
+from apex_pong.agents.acting import ActingLoop
 from apex_pong.agents.build import make_learner
 from apex_pong.config import TrainConfig
 from apex_pong.envs.vector import RefractivePongVectorEnv
 from apex_pong.replay import NStepAdder, make_replay
 from apex_pong.run.lifecycle import RunLifecycle
 from apex_pong.run.records import StopFlag
-from apex_pong.training.acting import ActingLoop
 
 
 def learner_threads(cfg: TrainConfig) -> int:
