@@ -51,6 +51,8 @@ class CommandFailed(Exception):
         lines = [line for line in stderr.strip().splitlines() if line.strip()]
         super().__init__(f"{what} failed (exit {status}): {lines[-1] if lines else 'no message'}")
         self.status = int(status)
+
+
 FLOOR_CODE = """
 import time
 t0 = time.perf_counter()
