@@ -22,8 +22,9 @@ import pytest
 import yaml
 from prom_util import PROM_DIR, ROOT, query, render_config
 
-from apex_pong.telemetry import dashboards, promql
+from apex_pong.telemetry import dashboards
 from apex_pong.telemetry.metric_specs import METRICS
+from apex_pong.telemetry.promql import all_expressions, promql_metric_names
 
 pytestmark = pytest.mark.integration
 
@@ -113,7 +114,7 @@ def _panel_problem(prom: Any, source: Any, expr: str) -> str | None:
     result = query(prom, promql)
     if not result:
         return f"empty result for {promql}"
-    if promql.promql_metric_names(expr, HISTOGRAMS) & source.not_applicable:
+    if promql_metric_names(expr, HISTOGRAMS) & source.not_applicable:
         return None
     values = [float(r["value"][1]) for r in result]
     if not any(math.isfinite(v) for v in values):
@@ -130,7 +131,7 @@ def test_every_dashboard_query_returns_data(scraped: tuple[Any, Any]) -> None:
     exprs = [
         (stem, title, expr)
         for stem in dashboards.DASHBOARDS
-        for title, expr in promql.all_expressions(dashboards.render(stem))
+        for title, expr in all_expressions(dashboards.render(stem))
     ]
     assert len(exprs) >= 30
     pending = {(stem, title, expr): _panel_problem(prom, source, expr) for stem, title, expr in exprs}
