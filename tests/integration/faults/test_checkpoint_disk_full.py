@@ -10,6 +10,7 @@ limit; Python ignores SIGXFSZ), so the test runs everywhere and never skips.
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import subprocess
@@ -55,10 +56,14 @@ def test_checkpoint_write_failing_part_way_keeps_the_previous_one(small_disk, st
     rc = train.wait()
     err = train.stderr()
     assert rc == 1, err[-3000:]
-    lines = [ln for ln in err.splitlines() if ln.startswith("apex-pong: error")]
+    lines = [ln for ln in err.splitlines() if ln.startswith(("apex-pong: error", "apex-pong train: error"))]
     assert len(lines) == 1 and "checkpoint.pt" in lines[0], err[-3000:]
     assert "Traceback" not in err
     assert ("No space left" if small_disk is not None else "too large") in lines[0]
     payload = load_checkpoint(run_dir)  # the previous checkpoint, whole
     assert payload["counters"]["env_steps"] >= c["env_steps"]
     assert not [p.name for p in run_dir.iterdir() if p.name.endswith(".tmp")]
+    # The run says how it ended: failed, and why (the failed checkpoint's temporary file was
+    # removed, which leaves room for the summary).
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "failed" and "checkpoint.pt" in summary["error"], summary
