@@ -209,10 +209,15 @@ def main(argv: list[str] | None = None) -> int:
         "--train-arg", action="append", default=[], metavar="ARG",
         help="one more argument for apex-pong train (repeat it; e.g. --train-arg=--envs=4)",
     )  # fmt: skip
+    parser.add_argument("--replot", metavar="JSON", help="only draw the plot of an earlier report (--plot)")
     parser.add_argument(
         "--keep", action="store_true", help="keep the run's directory and Ray's logs (printed at the end)"
     )
     args = parser.parse_args(argv)
+    if args.replot:
+        report = json.loads(Path(args.replot).read_text())
+        _plot(report, Path(args.plot or Path(args.replot).with_suffix(".png")))
+        return 0
     if args.replay_capacity is None:
         args.replay_capacity = 50_000 if args.obs == "state" else 10_000
     here = Path(__file__).resolve().parent
@@ -346,24 +351,26 @@ def _plot(report: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax, axt) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw={"width_ratios": [3, 2]})
-    for label, p in report["processes"].items():
+    colors = plt.get_cmap("tab20").colors
+    for i, (label, p) in enumerate(report["processes"].items()):
         t = [s[0] / 60 for s in p["samples"]]
         if max((s[1] for s in p["samples"]), default=0) >= 20:  # the watchdog and such: not drawn
-            ax.plot(t, [s[1] for s in p["samples"]], label=label, lw=1)
-    tot = report["total"]["samples"]
+            ax.plot(t, [s[1] for s in p["samples"]], label=label, lw=1, color=colors[i % len(colors)])
+    # The total from the second minute on (Ray's start and the replay's filling are the ramp).
+    tot = [s for s in report["total"]["samples"] if s[0] >= 60]
     axt.plot([s[0] / 60 for s in tot], [s[1] for s in tot], color="black", lw=1.2)
     for a in (ax, axt):
         a.axvline(report["warmup_s"] / 60, color="grey", ls="--", lw=1, label="end of warm-up")
         a.set_xlabel("minutes")
     ax.set_ylabel("resident memory (MiB)")
-    axt.set_ylabel("total resident memory of the run (MiB)")
+    axt.set_ylabel("total resident memory of the run (MiB, from minute 1)")
     g = report["total"].get("growth")
     axt.set_title("total" + (f": {g * 100:+.1f}% after warm-up" if g is not None else ""), fontsize=10)
     ax.set_title(
         f"soak: 2 actors + learner, {report['obs']}, replay {report['replay_capacity']:,}, "
         f"{report['minutes']:g} min", fontsize=10,
     )  # fmt: skip
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, ncol=3, loc="center")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
