@@ -68,7 +68,7 @@ def test_servers_default_to_loopback():
 
     assert TrainConfig().metrics_host == "127.0.0.1"
     runner = (PACKAGE / "apex" / "session.py").read_text()
-    assert "include_dashboard=False" in runner and '_node_ip_address=LOOPBACK' in runner
+    assert "include_dashboard=False" in runner and "_node_ip_address=LOOPBACK" in runner
 
 
 COMPOSE_FILES = [ROOT / "docker-compose.yml", *sorted((ROOT / "deploy").rglob("*.yml"))]

@@ -262,4 +262,3 @@ def read_medium(path: str | Path) -> dict[int, float]:
             m, s = line.strip().split(",")
             out[int(m)] = float(s)
     return out
-

@@ -53,8 +53,9 @@ def random_walk_step(speed: float, z: float, sigma: float, low: float, high: flo
     return low if s < low else (high if s > high else s)
 
 
-def random_walk_step_batch(speed: np.ndarray, z: np.ndarray, sigma: float, low: float,
-                           high: float) -> np.ndarray:
+def random_walk_step_batch(
+    speed: np.ndarray, z: np.ndarray, sigma: float, low: float, high: float
+) -> np.ndarray:
     """``random_walk_step`` on arrays (same formula, same rounding)."""
     return np.minimum(np.maximum(speed + sigma * z, low), high)
 

@@ -24,8 +24,17 @@ from __future__ import annotations
 import numpy as np
 
 
-def opponent_move(paddle_y: float, ball_y: float, ball_vx: float, aim: float, reach: float,
-                  speed: float, center: float, lo: float, hi: float) -> float:
+def opponent_move(
+    paddle_y: float,
+    ball_y: float,
+    ball_vx: float,
+    aim: float,
+    reach: float,
+    speed: float,
+    center: float,
+    lo: float,
+    hi: float,
+) -> float:
     """The opponent paddle's centre after one step (floats)."""
     target = ball_y - aim * reach if ball_vx < 0.0 else center
     d = target - paddle_y
@@ -34,8 +43,17 @@ def opponent_move(paddle_y: float, ball_y: float, ball_vx: float, aim: float, re
     return lo if p < lo else (hi if p > hi else p)
 
 
-def opponent_move_batch(paddle_y: np.ndarray, ball_y: np.ndarray, ball_vx: np.ndarray, aim: np.ndarray,
-                        reach: float, speed: float, center: float, lo: float, hi: float) -> np.ndarray:
+def opponent_move_batch(
+    paddle_y: np.ndarray,
+    ball_y: np.ndarray,
+    ball_vx: np.ndarray,
+    aim: np.ndarray,
+    reach: float,
+    speed: float,
+    center: float,
+    lo: float,
+    hi: float,
+) -> np.ndarray:
     """``opponent_move`` on arrays (same formula, same rounding)."""
     target = np.where(ball_vx < 0.0, ball_y - aim * reach, center)
     d = np.minimum(np.maximum(target - paddle_y, -speed), speed)

@@ -50,8 +50,9 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
-def _number(name: str, value: Any, low: float, high: float, *, low_open: bool = False,
-            high_open: bool = False) -> float:
+def _number(
+    name: str, value: Any, low: float, high: float, *, low_open: bool = False, high_open: bool = False
+) -> float:
     """Check that ``value`` is a real number in the given interval and return it as a float."""
     lb = "(" if low_open else "["
     rb = ")" if high_open else "]"
@@ -247,8 +248,19 @@ class Geometry:
 
     def as_tuple(self) -> tuple[float, ...]:
         """The order ``physics.advance_ball`` / ``advance_balls`` unpack."""
-        return (self.y_lo, self.y_hi, self.left_contact, self.right_contact, self.x0, self.x1,
-                self.reach, self.max_angle, self.speedup, self.vmax)
+        return (
+            self.y_lo,
+            self.y_hi,
+            self.left_contact,
+            self.right_contact,
+            self.x0,
+            self.x1,
+            self.reach,
+            self.max_angle,
+            self.speedup,
+            self.vmax,
+        )
+
 
 # Standard-normal draws are taken from each game's generator in blocks of this size (one numpy
 # call per block instead of one per draw); the single and the vector env use the same block

@@ -71,9 +71,18 @@ def bounce_velocity(offset: float, speed: float, direction: float, max_angle: fl
     return direction * speed * math.cos(ang), speed * math.sin(ang)
 
 
-def advance_ball(x: float, y: float, vx: float, vy: float, inside: bool, ratio: float,
-                 left_y: float, right_y: float, g: tuple[float, ...], t: float = 1.0,
-                 ) -> tuple[float, float, float, float, bool, int, int]:
+def advance_ball(
+    x: float,
+    y: float,
+    vx: float,
+    vy: float,
+    inside: bool,
+    ratio: float,
+    left_y: float,
+    right_y: float,
+    g: tuple[float, ...],
+    t: float = 1.0,
+) -> tuple[float, float, float, float, bool, int, int]:
     """Move one ball for time ``t`` (in steps). Scalar version.
 
     Args:
@@ -156,9 +165,19 @@ EVENT_EPS = 1e-9  # margin of the free-flight test (positions are O(1), rounding
 SCALAR_EVENT_LIMIT = 48  # up to this many balls with events in a call: scalar loop, else passes
 
 
-def advance_balls(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, inside: np.ndarray,
-                  ratio: np.ndarray | float, left_y: np.ndarray, right_y: np.ndarray, g: tuple[float, ...],
-                  t: float = 1.0, scalar_limit: int = SCALAR_EVENT_LIMIT) -> tuple[np.ndarray, ...]:
+def advance_balls(
+    x: np.ndarray,
+    y: np.ndarray,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    inside: np.ndarray,
+    ratio: np.ndarray | float,
+    left_y: np.ndarray,
+    right_y: np.ndarray,
+    g: tuple[float, ...],
+    t: float = 1.0,
+    scalar_limit: int = SCALAR_EVENT_LIMIT,
+) -> tuple[np.ndarray, ...]:
     """``advance_ball`` for K balls at once (arrays of shape ``(K,)``; inputs are not modified).
 
     Returns the same seven values as ``advance_ball``, as arrays. Most balls meet nothing in a
@@ -177,8 +196,14 @@ def advance_balls(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, 
     lo_y = np.minimum(y, ny)
     hi_y = np.maximum(y, ny)
     eps = EVENT_EPS
-    near = ((lo_y <= y_lo + eps) | (hi_y >= y_hi - eps) | (lo_x <= lc + eps) | (hi_x >= rc - eps)
-            | ((lo_x <= x0 + eps) & (hi_x >= x0 - eps)) | ((lo_x <= x1 + eps) & (hi_x >= x1 - eps)))
+    near = (
+        (lo_y <= y_lo + eps)
+        | (hi_y >= y_hi - eps)
+        | (lo_x <= lc + eps)
+        | (hi_x >= rc - eps)
+        | ((lo_x <= x0 + eps) & (hi_x >= x0 - eps))
+        | ((lo_x <= x1 + eps) & (hi_x >= x1 - eps))
+    )
     outcome = np.zeros(x.shape, dtype=np.int8)
     hit = np.zeros(x.shape, dtype=np.int8)
     inside = inside.copy()
@@ -188,19 +213,37 @@ def advance_balls(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, 
     if idx.size == 0:
         return nx, ny, nvx, nvy, inside, outcome, hit
     if idx.size <= scalar_limit:
-        rows = zip(x[idx].tolist(), y[idx].tolist(), vx[idx].tolist(), vy[idx].tolist(), inside[idx].tolist(),
-                   ratio[idx].tolist(), left_y[idx].tolist(), right_y[idx].tolist())
+        rows = zip(
+            x[idx].tolist(),
+            y[idx].tolist(),
+            vx[idx].tolist(),
+            vy[idx].tolist(),
+            inside[idx].tolist(),
+            ratio[idx].tolist(),
+            left_y[idx].tolist(),
+            right_y[idx].tolist(),
+        )
         out = list(zip(*[advance_ball(*row, g, t) for row in rows]))
     else:
-        out = advance_balls_passes(x[idx], y[idx], vx[idx], vy[idx], inside[idx], ratio[idx], left_y[idx],
-                                   right_y[idx], g, t)
+        out = advance_balls_passes(
+            x[idx], y[idx], vx[idx], vy[idx], inside[idx], ratio[idx], left_y[idx], right_y[idx], g, t
+        )
     nx[idx], ny[idx], nvx[idx], nvy[idx], inside[idx], outcome[idx], hit[idx] = out
     return nx, ny, nvx, nvy, inside, outcome, hit
 
 
-def advance_balls_passes(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, inside: np.ndarray,
-                         ratio: np.ndarray, left_y: np.ndarray, right_y: np.ndarray, g: tuple[float, ...],
-                         t: float = 1.0) -> tuple[np.ndarray, ...]:
+def advance_balls_passes(
+    x: np.ndarray,
+    y: np.ndarray,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    inside: np.ndarray,
+    ratio: np.ndarray,
+    left_y: np.ndarray,
+    right_y: np.ndarray,
+    g: tuple[float, ...],
+    t: float = 1.0,
+) -> tuple[np.ndarray, ...]:
     """``advance_ball`` for K balls in vectorized event passes (no scalar code per ball).
 
     Every pass finds each ball's next event; balls whose time is used up sit still. Passes after
@@ -233,8 +276,11 @@ def advance_balls_passes(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.nd
             # layer boundaries
             pos = bvx > 0.0
             neg = bvx < 0.0
-            xb = np.where(pos, np.where(bin_, x1, np.where(bx <= x0, x0, -1.0)),
-                          np.where(bin_, x0, np.where(bx >= x1, x1, -1.0)))
+            xb = np.where(
+                pos,
+                np.where(bin_, x1, np.where(bx <= x0, x0, -1.0)),
+                np.where(bin_, x0, np.where(bx >= x1, x1, -1.0)),
+            )
             tt = (xb - bx) / bvx
             m = (pos | neg) & (xb >= 0.0) & (tt < dt)
             dt = np.where(m, tt, dt)
@@ -277,8 +323,10 @@ def advance_balls_passes(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.nd
                     right = pos[hm]
                     direction = np.where(right, -1.0, 1.0)
                     # math.cos/sin (as the scalar code) so both paths agree to the bit
-                    out = [bounce_velocity(o, s, d, max_angle) for o, s, d in
-                           zip(off[hm].tolist(), speed.tolist(), direction.tolist())]
+                    out = [
+                        bounce_velocity(o, s, d, max_angle)
+                        for o, s, d in zip(off[hm].tolist(), speed.tolist(), direction.tolist())
+                    ]
                     nvx = nvx.copy()
                     nvx[hm] = [o[0] for o in out]
                     nvy[hm] = [o[1] for o in out]

@@ -52,8 +52,9 @@ def observation_space_for(p: EnvParams) -> spaces.Box:
     return spaces.Box(low, -low, (STATE_DIM,), np.float32)
 
 
-def state_vector(bx: float, by: float, bvx: float, bvy: float, agent_y: float, opponent_y: float,
-                 g: Geometry) -> list[float]:
+def state_vector(
+    bx: float, by: float, bvx: float, bvy: float, agent_y: float, opponent_y: float, g: Geometry
+) -> list[float]:
     """The state observation's entries (see ``STATE_LAYOUT``), normalised to about [-1, 1]."""
     ky = 2.0 / g.height
     kv = 1.0 / g.vmax
@@ -169,12 +170,24 @@ class RefractivePongEnv(gym.Env):
         hit_speedup: float = DEFAULTS["hit_speedup"],
     ) -> None:
         p = make_params(
-            obs_type=obs_type, frame_stack=frame_stack, refraction_speed=refraction_speed, layer=layer,
-            medium=medium, medium_sigma=medium_sigma, points_to_win=points_to_win,
-            opponent_speed=opponent_speed, opponent_noise=opponent_noise,
-            max_episode_steps=max_episode_steps, render_mode=render_mode, aspect_ratio=aspect_ratio,
-            ball_speed=ball_speed, max_ball_speed=max_ball_speed, paddle_speed=paddle_speed,
-            paddle_height=paddle_height, max_bounce_angle=max_bounce_angle, hit_speedup=hit_speedup,
+            obs_type=obs_type,
+            frame_stack=frame_stack,
+            refraction_speed=refraction_speed,
+            layer=layer,
+            medium=medium,
+            medium_sigma=medium_sigma,
+            points_to_win=points_to_win,
+            opponent_speed=opponent_speed,
+            opponent_noise=opponent_noise,
+            max_episode_steps=max_episode_steps,
+            render_mode=render_mode,
+            aspect_ratio=aspect_ratio,
+            ball_speed=ball_speed,
+            max_ball_speed=max_ball_speed,
+            paddle_speed=paddle_speed,
+            paddle_height=paddle_height,
+            max_bounce_angle=max_bounce_angle,
+            hit_speedup=hit_speedup,
         )
         self.params = p
         self.render_mode = p.render_mode
@@ -226,8 +239,9 @@ class RefractivePongEnv(gym.Env):
 
     # -- gymnasium API ----------------------------------------------------------------------
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if seed is not None:
             self._zptr = NORMAL_BLOCK  # a new generator: drop draws from the old one
@@ -318,19 +332,30 @@ class RefractivePongEnv(gym.Env):
             else:
                 self._aimed = False
         self._steps += 1
-        truncated = (not terminated and p.max_episode_steps is not None
-                     and self._steps >= p.max_episode_steps)
+        truncated = not terminated and p.max_episode_steps is not None and self._steps >= p.max_episode_steps
         self._done = terminated or truncated
         obs = self._push_frame() if self._pixels else self._state_obs()
-        info = {"ball_pos": (self._bx, self._by), "ball_vel": (self._bvx, self._bvy),
-                "medium_speed": s, "score": self._score}
+        info = {
+            "ball_pos": (self._bx, self._by),
+            "ball_vel": (self._bvx, self._bvy),
+            "medium_speed": s,
+            "score": self._score,
+        }
         return obs, reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        return render_rgb(self.geometry, self.params.paddle_height, self._bx, self._by, self._ly,
-                          self._ry, self._speed, self._score)
+        return render_rgb(
+            self.geometry,
+            self.params.paddle_height,
+            self._bx,
+            self._by,
+            self._ly,
+            self._ry,
+            self._speed,
+            self._score,
+        )
 
     # -- internals --------------------------------------------------------------------------
 
@@ -360,8 +385,8 @@ class RefractivePongEnv(gym.Env):
         s = self.params.frame_stack
         if pos == _CHUNK_FRAMES:  # wrap: keep the last s - 1 frames, zero the rest (one memset)
             chunk = self._chunk
-            chunk[: s - 1] = chunk[_CHUNK_FRAMES - s + 1:]
-            chunk[s - 1:] = 0
+            chunk[: s - 1] = chunk[_CHUNK_FRAMES - s + 1 :]
+            chunk[s - 1 :] = 0
             pos = s - 1
         lay = self._layout
         frame = self._chunk[pos]
@@ -375,17 +400,22 @@ class RefractivePongEnv(gym.Env):
         pl = 0 if pl < 0 else (OBS_SIZE - ph if pl > OBS_SIZE - ph else pl)
         pr = int((self._ry - lay.half_h) * lay.sy)
         pr = 0 if pr < 0 else (OBS_SIZE - ph if pr > OBS_SIZE - ph else pr)
-        frame[pl:pl + ph, lay.left_col:lay.left_col + pw] = PADDLE_VALUE
-        frame[pr:pr + ph, lay.right_col:lay.right_col + pw] = PADDLE_VALUE
-        frame[r:r + bh, c:c + bw] = BALL_VALUE
+        frame[pl : pl + ph, lay.left_col : lay.left_col + pw] = PADDLE_VALUE
+        frame[pr : pr + ph, lay.right_col : lay.right_col + pw] = PADDLE_VALUE
+        frame[r : r + bh, c : c + bw] = BALL_VALUE
         self._fpos = pos
-        return self._chunk[pos - s + 1:pos + 1].copy()
+        return self._chunk[pos - s + 1 : pos + 1].copy()
 
     def _state_obs(self) -> np.ndarray:
-        return np.array(state_vector(self._bx, self._by, self._bvx, self._bvy, self._ry, self._ly,
-                                     self.geometry), dtype=np.float32)
+        return np.array(
+            state_vector(self._bx, self._by, self._bvx, self._bvy, self._ry, self._ly, self.geometry),
+            dtype=np.float32,
+        )
 
     def _info(self) -> dict[str, Any]:
-        return {"ball_pos": (self._bx, self._by), "ball_vel": (self._bvx, self._bvy),
-                "medium_speed": self._speed, "score": self._score}
-
+        return {
+            "ball_pos": (self._bx, self._by),
+            "ball_vel": (self._bvx, self._bvy),
+            "medium_speed": self._speed,
+            "score": self._score,
+        }

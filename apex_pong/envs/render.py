@@ -56,8 +56,9 @@ class PixelLayout:
         def offsets(h: int, w: int) -> np.ndarray:
             return (np.arange(h)[:, None] * size + np.arange(w)[None, :]).ravel()
 
-        return cls(sx, sy, bw, bh, pw, ph, paddle_height / 2, left_col, right_col,
-                   offsets(bh, bw), offsets(ph, pw))
+        return cls(
+            sx, sy, bw, bh, pw, ph, paddle_height / 2, left_col, right_col, offsets(bh, bw), offsets(ph, pw)
+        )
 
 
 def rect_origin(lo: float, scale: float, extent: int, size: int = OBS_SIZE) -> int:
@@ -71,20 +72,28 @@ def rect_origin_batch(lo: np.ndarray, scale: float, extent: int, size: int = OBS
     return np.minimum(np.maximum((lo * scale).astype(np.int64), 0), size - extent)
 
 
-def draw_frame(frame: np.ndarray, bx: float, by: float, left_y: float, right_y: float,
-               lay: PixelLayout) -> None:
+def draw_frame(
+    frame: np.ndarray, bx: float, by: float, left_y: float, right_y: float, lay: PixelLayout
+) -> None:
     """Draw ball and paddles into a zeroed ``(84, 84)`` uint8 frame."""
     r = rect_origin(by - BALL_RADIUS, lay.sy, lay.ball_h)
     c = rect_origin(bx - BALL_RADIUS, lay.sx, lay.ball_w)
     pl = rect_origin(left_y - lay.half_h, lay.sy, lay.paddle_h)
     pr = rect_origin(right_y - lay.half_h, lay.sy, lay.paddle_h)
-    frame[pl:pl + lay.paddle_h, lay.left_col:lay.left_col + lay.paddle_w] = PADDLE_VALUE
-    frame[pr:pr + lay.paddle_h, lay.right_col:lay.right_col + lay.paddle_w] = PADDLE_VALUE
-    frame[r:r + lay.ball_h, c:c + lay.ball_w] = BALL_VALUE
+    frame[pl : pl + lay.paddle_h, lay.left_col : lay.left_col + lay.paddle_w] = PADDLE_VALUE
+    frame[pr : pr + lay.paddle_h, lay.right_col : lay.right_col + lay.paddle_w] = PADDLE_VALUE
+    frame[r : r + lay.ball_h, c : c + lay.ball_w] = BALL_VALUE
 
 
-def draw_frames(flat: np.ndarray, base: np.ndarray, bx: np.ndarray, by: np.ndarray, left_y: np.ndarray,
-                right_y: np.ndarray, lay: PixelLayout) -> None:
+def draw_frames(
+    flat: np.ndarray,
+    base: np.ndarray,
+    bx: np.ndarray,
+    by: np.ndarray,
+    left_y: np.ndarray,
+    right_y: np.ndarray,
+    lay: PixelLayout,
+) -> None:
     """Draw K frames at once. ``flat`` is a flat uint8 view of the storage and ``base[k]`` the flat
     index of frame k's top-left pixel; the frames must be zeroed already."""
     pl = rect_origin_batch(left_y - lay.half_h, lay.sy, lay.paddle_h)
@@ -98,13 +107,26 @@ def draw_frames(flat: np.ndarray, base: np.ndarray, bx: np.ndarray, by: np.ndarr
 
 # 3x5 digit bitmaps, one string of 15 cells per digit, row by row.
 _DIGITS = [
-    "111101101101111", "010110010010111", "111001111100111", "111001111001111", "101101111001001",
-    "111100111001111", "111100111101111", "111001001001001", "111101111101111", "111101111001111",
+    "111101101101111",
+    "010110010010111",
+    "111001111100111",
+    "111001111001111",
+    "101101111001001",
+    "111100111001111",
+    "111100111101111",
+    "111001001001001",
+    "111101111101111",
+    "111101111001111",
 ]
 DIGIT_BITMAPS = np.array([[c == "1" for c in d] for d in _DIGITS], dtype=bool).reshape(10, 5, 3)
 # The letters of the label over the agent's side of the picture, in the same 3x5 cells.
-_LETTERS = {"A": "010101111101101", "G": "111100101101111", "E": "111100111100111",
-            "N": "110101101101101", "T": "111010010010010"}
+_LETTERS = {
+    "A": "010101111101101",
+    "G": "111100101101111",
+    "E": "111100111100111",
+    "N": "110101101101101",
+    "T": "111010010010010",
+}
 LETTER_BITMAPS = {k: np.array([c == "1" for c in v], dtype=bool).reshape(5, 3) for k, v in _LETTERS.items()}
 AGENT_COLOR = (110, 230, 110)  # the agent's (right) paddle, score and label
 OPPONENT_COLOR = (230, 120, 90)
@@ -119,12 +141,21 @@ def _draw_text(img: np.ndarray, text: str, top: int, left: int, cell: int, color
         bitmap = DIGIT_BITMAPS[int(ch)] if ch.isdigit() else LETTER_BITMAPS[ch]
         glyph = np.kron(bitmap, np.ones((cell, cell), dtype=bool))
         x = left + i * 4 * cell
-        region = img[top:top + glyph.shape[0], x:x + glyph.shape[1]]
-        region[glyph[:region.shape[0], :region.shape[1]]] = color
+        region = img[top : top + glyph.shape[0], x : x + glyph.shape[1]]
+        region[glyph[: region.shape[0], : region.shape[1]]] = color
 
 
-def render_rgb(g: Geometry, paddle_height: float, bx: float, by: float, left_y: float, right_y: float,
-               medium_speed: float, score: tuple[int, int], width: int = 400) -> np.ndarray:
+def render_rgb(
+    g: Geometry,
+    paddle_height: float,
+    bx: float,
+    by: float,
+    left_y: float,
+    right_y: float,
+    medium_speed: float,
+    score: tuple[int, int],
+    width: int = 400,
+) -> np.ndarray:
     """A ``(height, width, 3)`` uint8 picture of the field for people (layer shaded, score).
 
     The agent is the right paddle: it, its score and the label AGENT in the top right corner are
@@ -141,7 +172,9 @@ def render_rgb(g: Geometry, paddle_height: float, bx: float, by: float, left_y: 
     img[:, width // 2] = (60, 60, 80)  # centre line
 
     def rect(x_lo: float, x_hi: float, y_lo: float, y_hi: float, color: tuple) -> None:
-        img[max(int(y_lo * s), 0):max(int(y_hi * s), 1), max(int(x_lo * s), 0):max(int(x_hi * s), 1)] = color
+        img[max(int(y_lo * s), 0) : max(int(y_hi * s), 1), max(int(x_lo * s), 0) : max(int(x_hi * s), 1)] = (
+            color
+        )
 
     half = paddle_height / 2
     rect(PADDLE_INSET - PADDLE_THICKNESS, PADDLE_INSET, left_y - half, left_y + half, OPPONENT_COLOR)

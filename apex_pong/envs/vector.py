@@ -52,7 +52,9 @@ class RefractivePongVectorEnv(VectorEnv):
     """
 
     metadata: ClassVar[dict[str, Any]] = {
-        "render_modes": ["rgb_array"], "render_fps": 30, "autoreset_mode": AutoresetMode.SAME_STEP,
+        "render_modes": ["rgb_array"],
+        "render_fps": 30,
+        "autoreset_mode": AutoresetMode.SAME_STEP,
     }
 
     def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
@@ -118,8 +120,9 @@ class RefractivePongVectorEnv(VectorEnv):
 
     # -- gymnasium API ----------------------------------------------------------------------
 
-    def reset(self, *, seed: int | Sequence[int | None] | None = None,
-              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         k = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * k
@@ -157,8 +160,17 @@ class RefractivePongVectorEnv(VectorEnv):
         g = self.geometry
         # 1. paddles
         ry = agent_move_batch(self._ry, self._dy[a], g.paddle_lo, g.paddle_hi)
-        ly = opponent_move_batch(self._ly, self._by, self._bvx, self._aim, g.reach, p.opponent_speed,
-                                 self._center, g.paddle_lo, g.paddle_hi)
+        ly = opponent_move_batch(
+            self._ly,
+            self._by,
+            self._bvx,
+            self._aim,
+            g.reach,
+            p.opponent_speed,
+            self._center,
+            g.paddle_lo,
+            g.paddle_hi,
+        )
         # 2. medium
         bvx, bvy, inside = self._bvx, self._bvy, self._inside
         s = self._speed
@@ -176,8 +188,9 @@ class RefractivePongVectorEnv(VectorEnv):
                 bvy = bvy * f
             s = self._speed = s_new
         # 3. balls
-        bx, by, bvx, bvy, inside, outcome, _ = advance_balls(self._bx, self._by, bvx, bvy, inside, s,
-                                                              ly, ry, self._g)
+        bx, by, bvx, bvy, inside, outcome, _ = advance_balls(
+            self._bx, self._by, bvx, bvy, inside, s, ly, ry, self._g
+        )
         self._bx, self._by, self._bvx, self._bvy, self._inside = bx, by, bvx, bvy, inside
         self._ly, self._ry = ly, ry
         # 4. points, episode end, serves
@@ -238,10 +251,18 @@ class RefractivePongVectorEnv(VectorEnv):
         if self.render_mode != "rgb_array":
             return None
         return tuple(
-            render_rgb(self.geometry, self.params.paddle_height, float(self._bx[i]), float(self._by[i]),
-                       float(self._ly[i]), float(self._ry[i]), float(self._speed[i]),
-                       (int(self._score[i, 0]), int(self._score[i, 1])))
-            for i in range(self.num_envs))
+            render_rgb(
+                self.geometry,
+                self.params.paddle_height,
+                float(self._bx[i]),
+                float(self._by[i]),
+                float(self._ly[i]),
+                float(self._ry[i]),
+                float(self._speed[i]),
+                (int(self._score[i, 0]), int(self._score[i, 1])),
+            )
+            for i in range(self.num_envs)
+        )
 
     # -- internals --------------------------------------------------------------------------
 
@@ -277,8 +298,15 @@ class RefractivePongVectorEnv(VectorEnv):
         """Stacks of ``rows`` become their first frame repeated ``frame_stack`` times."""
         obs[rows] = 0
         flat = obs.reshape(-1)
-        draw_frames(flat, self._base[rows], self._bx[rows], self._by[rows], self._ly[rows],
-                    self._ry[rows], self._layout)
+        draw_frames(
+            flat,
+            self._base[rows],
+            self._bx[rows],
+            self._by[rows],
+            self._ly[rows],
+            self._ry[rows],
+            self._layout,
+        )
         obs[rows, :-1] = obs[rows, -1:]
 
     def _state_obs(self) -> np.ndarray:
@@ -301,6 +329,8 @@ class RefractivePongVectorEnv(VectorEnv):
             "ball_vel": np.stack([self._bvx, self._bvy], axis=1),
             "medium_speed": self._speed.copy(),
             "score": self._score.copy(),
-            "_ball_pos": np.ones(k, dtype=bool), "_ball_vel": np.ones(k, dtype=bool),
-            "_medium_speed": np.ones(k, dtype=bool), "_score": np.ones(k, dtype=bool),
+            "_ball_pos": np.ones(k, dtype=bool),
+            "_ball_vel": np.ones(k, dtype=bool),
+            "_medium_speed": np.ones(k, dtype=bool),
+            "_score": np.ones(k, dtype=bool),
         }

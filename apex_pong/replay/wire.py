@@ -42,9 +42,7 @@ _KINDS = frozenset("biuf")  # bool, signed, unsigned, float: nothing that needs 
 
 def _check_dtype(name: str, dtype: np.dtype) -> None:
     if dtype.kind not in _KINDS or dtype.hasobject:
-        raise ValueError(
-            f"batch[{name!r}] has dtype {dtype.str!r}; allowed: bool, integer or float arrays"
-        )
+        raise ValueError(f"batch[{name!r}] has dtype {dtype.str!r}; allowed: bool, integer or float arrays")
 
 
 def pack_batch(batch: Mapping[str, Any]) -> bytes:

@@ -287,7 +287,11 @@ class Progress:
 
         width = shutil.get_terminal_size((100, 24)).columns - 1
         return tqdm.format_meter(
-            self.env_steps, self.total or None, now - self._start, ncols=width, prefix=self.desc,
+            self.env_steps,
+            self.total or None,
+            now - self._start,
+            ncols=width,
+            prefix=self.desc,
             bar_format=self.bar_format(width, now),
         )
 

@@ -1,6 +1,6 @@
 # Recording rules and alerts for apex-pong. Names follow level:metric:operation.
 # The dashboards use the recording rules in their headline stats; tests check that every name a
-# dashboard queries is either exported by apex_pong.telemetry.metrics or recorded here.
+# dashboard queries is either exported by apex_pong.telemetry (metric_specs.py) or recorded here.
 groups:
   - name: apex-pong-recording
     rules:

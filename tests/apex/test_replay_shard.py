@@ -99,7 +99,6 @@ def test_packed_and_dict_batches_store_the_same_transitions(small_cfg):
     assert packed.stats()["inserts"] == 40
 
 
-
 def test_a_failing_add_is_counted_not_raised_and_the_shard_goes_on(small_cfg):
     """Fire-and-forget adds: nobody reads most answers, so the shard counts its failures."""
     rng = np.random.default_rng(0)

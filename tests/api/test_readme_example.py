@@ -21,8 +21,11 @@ def readme_python_example() -> str:
 @pytest.mark.slow  # 5,000 env steps of training: 1-2 minutes on the loaded 2-core machine
 def test_the_readme_example_trains_loads_and_plays_a_game(tmp_path, monkeypatch, capsys):
     code = readme_python_example()
-    for needed in ("from apex_pong import TrainConfig, load_policy, train", "policy.act(obs)",
-                   'gym.make("apex_pong/RefractivePong-v0", obs_type="state")'):
+    for needed in (
+        "from apex_pong import TrainConfig, load_policy, train",
+        "policy.act(obs)",
+        'gym.make("apex_pong/RefractivePong-v0", obs_type="state")',
+    ):
         assert needed in code
     monkeypatch.chdir(tmp_path)  # its run directory goes under ./runs
     namespace: dict = {"__name__": "__readme__"}

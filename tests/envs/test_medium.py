@@ -11,8 +11,14 @@ from apex_pong.envs.medium import random_walk_step, random_walk_step_batch
 
 @pytest.mark.parametrize(("rs", "sigma"), [(1.0, 0.01), (0.5, 0.005), (2.0, 0.02)])
 def test_env_random_walk_bounds_and_step_std(rs, sigma):
-    env = RefractivePongEnv(obs_type="state", refraction_speed=rs, medium="random_walk", medium_sigma=sigma,
-                            max_episode_steps=None, points_to_win=1000)
+    env = RefractivePongEnv(
+        obs_type="state",
+        refraction_speed=rs,
+        medium="random_walk",
+        medium_sigma=sigma,
+        max_episode_steps=None,
+        points_to_win=1000,
+    )
     env.reset(seed=0)
     speeds = [env.step(0)[4]["medium_speed"] for _ in range(4000)]
     s = np.array(speeds)

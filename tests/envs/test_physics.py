@@ -46,8 +46,9 @@ def test_normal_incidence_keeps_direction_and_scales_speed(ratio):
 def test_oblique_entry_obeys_snell(ratio, deg):
     vx, vy = _velocity(0.02, deg)
     # from x = 0.39 the boundary is reached in 0.5 steps; stop 0.1 steps later
-    _x, _y, vx2, vy2, inside, _, _ = advance_ball(0.39, 0.3, vx, vy, False, ratio, FAR, FAR, G,
-                                                t=0.01 / vx + 0.1)
+    _x, _y, vx2, vy2, inside, _, _ = advance_ball(
+        0.39, 0.3, vx, vy, False, ratio, FAR, FAR, G, t=0.01 / vx + 0.1
+    )
     assert inside
     speed2 = math.hypot(vx2, vy2)
     assert speed2 == pytest.approx(0.02 * ratio, rel=1e-12)
@@ -60,8 +61,9 @@ def test_oblique_entry_obeys_snell(ratio, deg):
 def test_oblique_exit_obeys_snell(ratio, deg):
     """Inside the layer (speed ratio ``ratio``), leaving through x1 the ratio is 1 / ratio."""
     vx, vy = _velocity(0.02 * ratio, deg)
-    _x, _y, vx2, vy2, inside, _, _ = advance_ball(0.59, 0.3, vx, vy, True, ratio, FAR, FAR, G,
-                                                t=0.01 / vx + 0.1)
+    _x, _y, vx2, vy2, inside, _, _ = advance_ball(
+        0.59, 0.3, vx, vy, True, ratio, FAR, FAR, G, t=0.01 / vx + 0.1
+    )
     assert not inside
     speed2 = math.hypot(vx2, vy2)
     assert speed2 == pytest.approx(0.02, rel=1e-12)
@@ -77,8 +79,9 @@ def test_total_internal_reflection(start_inside, ratio, deg):
     speed = 0.02 * (ratio if start_inside else 1.0)
     vx, vy = _velocity(speed, deg)
     x_start = 0.59 if start_inside else 0.39
-    x, _y, vx2, vy2, inside, _, _ = advance_ball(x_start, 0.3, vx, vy, start_inside, ratio, FAR, FAR, G,
-                                                t=0.01 / vx + 0.1)
+    x, _y, vx2, vy2, inside, _, _ = advance_ball(
+        x_start, 0.3, vx, vy, start_inside, ratio, FAR, FAR, G, t=0.01 / vx + 0.1
+    )
     assert inside == start_inside
     assert vx2 == -vx and vy2 == vy
     assert x == pytest.approx((0.6 if start_inside else 0.4) - 0.1 * vx, rel=1e-9)
@@ -123,13 +126,15 @@ def test_paddle_hit_sets_angle_from_offset():
     for offset, side in [(0.0, "right"), (0.5, "right"), (-0.999, "right"), (0.25, "left")]:
         if side == "right":
             py = 0.4 - offset * g.reach
-            _, _, vx, vy, _, _, hit = advance_ball(g.right_contact - 0.01, 0.4, 0.02, 0.0, False, 1.0,
-                                                   FAR, py, G, t=0.5 + 1e-9)
+            _, _, vx, vy, _, _, hit = advance_ball(
+                g.right_contact - 0.01, 0.4, 0.02, 0.0, False, 1.0, FAR, py, G, t=0.5 + 1e-9
+            )
             assert hit == HIT_AGENT and vx < 0
         else:
             py = 0.4 - offset * g.reach
-            _, _, vx, vy, _, _, hit = advance_ball(g.left_contact + 0.01, 0.4, -0.02, 0.0, False, 1.0,
-                                                   py, FAR, G, t=0.5 + 1e-9)
+            _, _, vx, vy, _, _, hit = advance_ball(
+                g.left_contact + 0.01, 0.4, -0.02, 0.0, False, 1.0, py, FAR, G, t=0.5 + 1e-9
+            )
             assert hit == HIT_OPPONENT and vx > 0
         speed = math.hypot(vx, vy)
         assert speed == pytest.approx(min(0.02 * g.speedup, g.vmax))
@@ -138,8 +143,9 @@ def test_paddle_hit_sets_angle_from_offset():
 
 def test_speed_is_capped_after_many_hits():
     g = GEO
-    _x, _y, vx, vy, _, _, hit = advance_ball(g.right_contact - 0.01, 0.4, g.vmax, 0.0, False, 1.0, FAR, 0.4,
-                                           G, t=0.01 / g.vmax + 0.1)
+    _x, _y, vx, vy, _, _, hit = advance_ball(
+        g.right_contact - 0.01, 0.4, g.vmax, 0.0, False, 1.0, FAR, 0.4, G, t=0.01 / g.vmax + 0.1
+    )
     assert hit == HIT_AGENT and math.hypot(vx, vy) == pytest.approx(g.vmax)
 
 
@@ -173,8 +179,16 @@ def test_batched_physics_equals_scalar_bit_for_bit(batched_fn):
     ry = rng.uniform(GEO.paddle_lo, GEO.paddle_hi, n)
     for t in (1.0, 7.5):
         batched = batched_fn(x, y, vx, vy, inside, ratio, ly, ry, G, t=t)
-        rows = zip(x.tolist(), y.tolist(), vx.tolist(), vy.tolist(), inside.tolist(), ratio.tolist(),
-                   ly.tolist(), ry.tolist())
+        rows = zip(
+            x.tolist(),
+            y.tolist(),
+            vx.tolist(),
+            vy.tolist(),
+            inside.tolist(),
+            ratio.tolist(),
+            ly.tolist(),
+            ry.tolist(),
+        )
         scalar = [advance_ball(*args, G, t=t) for args in rows]
         for j, column in enumerate(zip(*scalar)):
             assert np.array_equal(batched[j], np.array(column, dtype=batched[j].dtype)), j

@@ -42,7 +42,10 @@ def require_binary(name: str) -> str:
 
 
 _PACKAGES = {
-    "prometheus": "prometheus", "promtool": "prometheus", "redis-server": "redis-server", "ss": "iproute2",
+    "prometheus": "prometheus",
+    "promtool": "prometheus",
+    "redis-server": "redis-server",
+    "ss": "iproute2",
 }
 
 
@@ -179,8 +182,23 @@ def redis_server(tmp_path: Path) -> Iterator[Service]:
     log = workdir / "redis.log"
     with log.open("wb") as log_file:
         proc = subprocess.Popen(
-            [binary, "--bind", LOOPBACK, "--port", str(port), "--save", "", "--appendonly", "no",
-             "--dir", str(workdir), "--daemonize", "no", "--protected-mode", "yes"],
+            [
+                binary,
+                "--bind",
+                LOOPBACK,
+                "--port",
+                str(port),
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+                "--dir",
+                str(workdir),
+                "--daemonize",
+                "no",
+                "--protected-mode",
+                "yes",
+            ],
             stdout=log_file,
             stderr=subprocess.STDOUT,
         )
@@ -261,7 +279,10 @@ def metrics_source(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Metrics
     try:
         wait_until(serving, 120, "the training run's exporter")
         yield MetricsSource(
-            f"{LOOPBACK}:{port}", run=run_dir.name, algo="noisy", pid=proc.pid,
+            f"{LOOPBACK}:{port}",
+            run=run_dir.name,
+            algo="noisy",
+            pid=proc.pid,
         )
     finally:
         if proc.poll() is None:

@@ -120,7 +120,7 @@ def _print_diagnostics(env: dict, dest: Path) -> None:
     (copied out of the containers, stopped ones too), so a dead head says why it died."""
     ids = _docker(env, "ps", "-a", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}").split()
     for cid in ids:
-        fmt = '{{.Name}} {{.State.Status}} exit={{.State.ExitCode}} oom={{.State.OOMKilled}} {{.State.Error}}'
+        fmt = "{{.Name}} {{.State.Status}} exit={{.State.ExitCode}} oom={{.State.OOMKilled}} {{.State.Error}}"
         print("=== container", _docker(env, "inspect", "-f", fmt, cid).strip(), file=sys.stderr)
         logs = subprocess.run(["docker", "logs", "--tail", "60", cid], env=env, capture_output=True,
                               text=True, timeout=60)  # fmt: skip

@@ -50,8 +50,14 @@ def test_episode_stream_pages_and_is_trimmed(redis_url: str) -> None:
     store = RedisStore(redis_url, "e", max_episodes=10)
     rows = [
         {
-            "episode": i + 1, "actor": i % 2, "reward": float(i % 7 - 3), "length": 100 + i,
-            "env_steps": 1000 * i, "learner_updates": 10 * i, "medium_speed": 1.0, "medium_step": 50 * i,
+            "episode": i + 1,
+            "actor": i % 2,
+            "reward": float(i % 7 - 3),
+            "length": 100 + i,
+            "env_steps": 1000 * i,
+            "learner_updates": 10 * i,
+            "medium_speed": 1.0,
+            "medium_step": 50 * i,
             "wall_time_s": 0.5 * i,
         }
         for i in range(5)
@@ -75,9 +81,25 @@ def test_unreachable_or_malformed_urls_are_value_errors() -> None:
 def test_cli_with_unreachable_redis_exits_2_with_one_line_and_writes_nothing(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     out = subprocess.run(
-        [sys.executable, "-m", "apex_pong.cli", "train", "--num-actors", "0", "--env-steps", "100",
-         "--redis-url", "redis://127.0.0.1:1/0", "--run-dir", str(run_dir), "--metrics-port", "0"],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "apex_pong.cli",
+            "train",
+            "--num-actors",
+            "0",
+            "--env-steps",
+            "100",
+            "--redis-url",
+            "redis://127.0.0.1:1/0",
+            "--run-dir",
+            str(run_dir),
+            "--metrics-port",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert out.returncode == 2, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and "could not be reached" in out.stderr
@@ -86,10 +108,22 @@ def test_cli_with_unreachable_redis_exits_2_with_one_line_and_writes_nothing(tmp
 
 def test_sequential_run_keeps_weights_and_episodes_in_redis(redis_url: str, tmp_path: Path) -> None:
     cfg = TrainConfig(
-        algo="dqn", obs="state", envs=4, env_steps=9_000, points_to_win=2, hidden=[32, 32], batch_size=32,
-        learning_starts=500, samples_per_insert=16.0, eval_interval=0, eval_episodes=1,
+        algo="dqn",
+        obs="state",
+        envs=4,
+        env_steps=9_000,
+        points_to_win=2,
+        hidden=[32, 32],
+        batch_size=32,
+        learning_starts=500,
+        samples_per_insert=16.0,
+        eval_interval=0,
+        eval_episodes=1,
         checkpoint_interval=4_000,
-        metrics_port=0, progress=False, run_dir=str(tmp_path / "run"), redis_url=redis_url,
+        metrics_port=0,
+        progress=False,
+        run_dir=str(tmp_path / "run"),
+        redis_url=redis_url,
     ).validate()
     run = prepare_run(cfg)
     summary = run_training(run)
@@ -125,7 +159,10 @@ def test_compose_train_entrypoint_passes_the_redis_url(redis_url: str, tmp_path:
         "APEX_TRAIN_ARGS": "--obs state --envs 2 --points-to-win 1 --learning-starts 200 --eval-episodes 0",
     }
     out = subprocess.run(
-        ["bash", str(root / "deploy" / "entrypoints" / "train.sh")], env=env, capture_output=True, text=True,
+        ["bash", str(root / "deploy" / "entrypoints" / "train.sh")],
+        env=env,
+        capture_output=True,
+        text=True,
         timeout=300,
     )
     assert out.returncode == 0, out.stderr[-3000:]

@@ -140,8 +140,7 @@ def test_update_on_the_frames_batch_equals_the_update_on_full_stacks(sends, nois
     full = {k: v for k, v in compact.items() if k not in frame_keys}
     full.update(obs=obs, next_obs=next_obs)
     cores = [
-        DQNLearnerCore((S, 84, 84), 3, noisy=noisy, dueling=True, device="cpu", seed=2)
-        for _ in range(2)
+        DQNLearnerCore((S, 84, 84), 3, noisy=noisy, dueling=True, device="cpu", seed=2) for _ in range(2)
     ]
     r_full = cores[0].update(full)
     r_compact = cores[1].update(compact)

@@ -23,7 +23,11 @@ def _adder_batches(obs: str) -> list[dict[str, np.ndarray]]:
         next_obs = rng.integers(0, 255, (k, *shape)).astype(dtype)
         done = terminated | truncated
         batch = adder.add(
-            rng.integers(0, 3, k), rng.standard_normal(k), terminated, truncated, next_obs,
+            rng.integers(0, 3, k),
+            rng.standard_normal(k),
+            terminated,
+            truncated,
+            next_obs,
             next_obs if done.any() else None,
         )
         if batch is not None:

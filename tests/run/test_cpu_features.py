@@ -83,9 +83,7 @@ def test_bf16_on_a_cpu_without_it_warns_once(tmp_path, capsys, monkeypatch, devi
     assert "--precision fp32" in lines[0]
 
 
-@pytest.mark.parametrize(
-    ("precision", "native"), [("fp32", False), ("bf16", True), ("bf16", None)]
-)
+@pytest.mark.parametrize(("precision", "native"), [("fp32", False), ("bf16", True), ("bf16", None)])
 def test_no_warning_where_bf16_is_fine_or_unknown(tmp_path, capsys, monkeypatch, precision, native):
     monkeypatch.setattr(cpu_features, "native_bf16", lambda *a, **k: native)
     err = _train(tmp_path, capsys, "--precision", precision, "--device", "cpu")

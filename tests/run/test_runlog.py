@@ -112,7 +112,7 @@ def test_sequential_run_writes_metrics_evals_and_tensorboard_and_resume_appends(
     assert rows2[: len(rows)] == rows
     steps2 = [int(r["env_steps"]) for r in rows2]
     assert steps2 == sorted(steps2) and steps2[-1] >= 700
-    assert all(r["env_steps_per_s"] > 0 for r in rows2[len(rows):])
+    assert all(r["env_steps_per_s"] > 0 for r in rows2[len(rows) :])
     assert [int(e["env_steps"]) for e in read_csv(run_dir / "evals.csv")] == [200, 400, 600, 800]
     walls = [r["wall_time_s"] for r in rows2]
     assert walls == sorted(walls)

@@ -77,7 +77,9 @@ def test_env_kwargs_follow_preset_and_override():
     assert TrainConfig(env_preset="changing").env_kwargs()["medium"] == "random_walk"
 
 
-@pytest.mark.parametrize("url", ["redis://127.0.0.1:6379/0", "rediss://cache:6380/1", "unix:///tmp/redis.sock"])
+@pytest.mark.parametrize(
+    "url", ["redis://127.0.0.1:6379/0", "rediss://cache:6380/1", "unix:///tmp/redis.sock"]
+)
 def test_redis_urls_that_validate(url):
     assert TrainConfig(redis_url=url).validate().redis_url == url
 
