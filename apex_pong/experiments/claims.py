@@ -2,9 +2,9 @@
 
 Each claim compares two algorithms' means over seeds with their 95% bootstrap intervals from
 ``DIR/figN/summary.csv``. A claim is *reproduced* when the intervals are apart in the paper's
-direction, *not reproduced* when they are apart the other way, and *not resolved* when they
-overlap, when an experiment or an algorithm is missing, or when a level was reached by only some
-seeds. For "episodes to +10" a seed that never got there counts as slower than every seed that
+direction, *not reproduced* when they are apart the other way, *not resolved* when they overlap
+or when a level was reached by only some seeds, and *not run* when its experiment, or one of the
+algorithms it compares, has no runs in ``DIR``. For "episodes to +10" a seed that never got there counts as slower than every seed that
 did: all seeds of one algorithm reaching it while none of the other's did decides the claim.
 """
 
@@ -18,6 +18,7 @@ from typing import Any
 from apex_pong.experiments.paper import ALGORITHMS, EXPERIMENTS, algorithm_key
 
 REPRODUCED, NOT_REPRODUCED, NOT_RESOLVED = "reproduced", "not reproduced", "not resolved"
+NOT_RUN = "not run"
 
 
 def _read(path: Path) -> dict[str, dict[str, str]]:
@@ -56,7 +57,7 @@ def _fmt(s: dict[str, Any] | None, digits: int = 1) -> str:
 def compare(a: dict[str, Any] | None, b: dict[str, Any] | None, better: str) -> str:
     """Is ``a`` better than ``b`` (``better``: "higher" or "lower")? A verdict word."""
     if a is None or b is None or a["of"] == 0 or b["of"] == 0:
-        return NOT_RESOLVED
+        return NOT_RUN
     if better == "lower":  # reach metrics: a seed that never reached is the slowest
         if a["n"] == a["of"] and b["n"] == 0:
             return REPRODUCED
@@ -149,7 +150,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
     best = _stat(fig5.get("noisy-apex"), "final_avg_reward")
     verdicts = [compare(best, _stat(fig5[k], "final_avg_reward"), "higher") for k in others]
     if not others or best is None:
-        verdict = NOT_RESOLVED
+        verdict = NOT_RUN
     elif all(v == REPRODUCED for v in verdicts):
         verdict = REPRODUCED
     elif any(v == NOT_REPRODUCED for v in verdicts):
@@ -202,7 +203,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
         measured = "; ".join(parts)
         forgetting = "; ".join(f"{_label(k)} {_fmt(_stat(r, 'forgetting'))}" for k, r in fig7.items())
     else:
-        verdict, measured, forgetting = NOT_RESOLVED, "not run", "not run"
+        verdict, measured, forgetting = NOT_RUN, "not run", "not run"
     rows.append(
         {
             "claim": "fig7: fine-tuning converges in 15 to 30 episodes",
@@ -216,7 +217,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
             "claim": "fig7: forgetting of the baseline after fine-tuning",
             "paper": "asked in the abstract, not measured",
             "measured": f"greedy baseline score lost (before - after): {forgetting}",
-            "verdict": "measured",
+            "verdict": "measured" if fig7 else NOT_RUN,
         }
     )
     return rows

@@ -245,7 +245,14 @@ def _summary(path, rows):
 
 
 def test_claims_read_the_summaries_and_judge_by_the_intervals(tmp_path, capsys):
-    from apex_pong.experiments.claims import NOT_REPRODUCED, NOT_RESOLVED, REPRODUCED, claim_rows, compare
+    from apex_pong.experiments.claims import (
+        NOT_REPRODUCED,
+        NOT_RESOLVED,
+        NOT_RUN,
+        REPRODUCED,
+        claim_rows,
+        compare,
+    )
 
     nan = float("nan")
     _summary(
@@ -275,7 +282,10 @@ def test_claims_read_the_summaries_and_judge_by_the_intervals(tmp_path, capsys):
     assert (
         rows["fig4: distributed noisy reaches a higher final reward than noisy"]["verdict"] == NOT_REPRODUCED
     )
-    assert rows["fig6 (changing medium): noisy-net beats DQN"]["verdict"] == NOT_RESOLVED  # not run
+    # Experiments that were not run say so, in every row of theirs (forgetting included).
+    for claim, row in rows.items():
+        if not claim.startswith("fig4"):
+            assert row["verdict"] == NOT_RUN, (claim, row)
     assert "never (0/3 seeds)" in rows["fig4: noisy-net converges faster than DQN"]["measured"]
     # Some seeds of one side reached it, later than all of the other side's seeds did.
     partial = {"mean": 54.0, "lo": float("nan"), "hi": float("nan"), "n": 1, "of": 3}
