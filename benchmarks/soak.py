@@ -9,10 +9,10 @@ It starts ``apex-pong train --num-actors 2`` (a budget it never reaches) in a se
 and with a Ray temp dir of its own (``APEX_PONG_RAY_TEMP_DIR``), and every ``--interval``
 seconds reads from /proc every process of the run: the driver and all its descendants (Ray's
 GCS server, raylet, dashboard, dashboard and runtime-env agents, log monitor, autoscaler
-monitor, the workers: ``ray::ApexActor``, ``ray::ApexLearner``, ``ray::ReplayShardActor``, idle
-ones; the run's Ray watchdog), and any process left in the run's session (an agent re-parented
-to init). For each it records the resident set size (``VmRSS``; also ``RssAnon`` and
-``RssShmem``), and from the run's ``metrics.csv`` the env steps and the replay's size then.
+monitor, the workers: ``ray::ApexActor``, ``ray::ApexLearner``, ``ray::ReplayShardActor``,
+``ray::EvaluatorCore``, idle ones; the run's Ray watchdog), and any process left in the run's
+session (an agent re-parented to init). For each it records the resident set size (``VmRSS``;
+also ``RssAnon``), and from the run's ``metrics.csv`` the env steps and the replay's size then.
 After ``--minutes`` it stops the run with SIGINT (the clean stop: checkpoint and summary
 written) and writes a JSON report and a plot.
 
@@ -44,6 +44,7 @@ ROLES = (
     ("ray::ApexActor", "actor"),
     ("ray::ApexLearner", "learner"),
     ("ray::ReplayShardActor", "replay"),
+    ("ray::EvaluatorCore", "evaluator"),
     ("ray::DashboardAgent", "dashboard-agent"),
     ("ray::RuntimeEnvAgent", "runtime-env-agent"),
     ("ray::IDLE", "idle-worker"),
