@@ -4,8 +4,11 @@ Each claim compares two algorithms' means over seeds with their 95% bootstrap in
 ``DIR/figN/summary.csv``. A claim is *reproduced* when the intervals are apart in the paper's
 direction, *not reproduced* when they are apart the other way, *not resolved* when they overlap
 or when a level was reached by only some seeds, and *not run* when its experiment, or one of the
-algorithms it compares, has no runs in ``DIR``. For "episodes to +10" a seed that never got there counts as slower than every seed that
-did: all seeds of one algorithm reaching it while none of the other's did decides the claim.
+algorithms it compares, has no runs in ``DIR``. For "episodes to +10" a seed that never got
+there counts as slower than every seed that did: all seeds of one algorithm reaching it while
+none of the other's did decides the claim. Each row names the measure its verdict uses
+(``measure``): the training average plays with exploration (a distributed run's actors up to
+epsilon 0.4), the greedy evaluation without.
 """
 
 from __future__ import annotations
@@ -18,6 +21,13 @@ from typing import Any
 from apex_pong.experiments.paper import ALGORITHMS, EXPERIMENTS, algorithm_key
 
 REPRODUCED, NOT_REPRODUCED, NOT_RESOLVED = "reproduced", "not reproduced", "not resolved"
+#: What each summary metric a claim is judged by measures (the ``measure`` column).
+MEASURES = {
+    "episodes_to_target": "training games to a 10-game average of +10 (with exploration)",
+    "final_avg_reward": "final training average (with exploration)",
+    "episodes_to_90pct": "fine-tuning games to 90% of the pre-shift greedy score",
+    "forgetting": "greedy baseline score before minus after fine-tuning",
+}
 NOT_RUN = "not run"
 
 
@@ -102,6 +112,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
         rows.append(
             {
                 "claim": claim,
+                "measure": MEASURES[key],
                 "paper": paper,
                 "measured": f"{_label(a)} {_fmt(sa, digits)} vs {_label(b)} {_fmt(sb, digits)}",
                 "verdict": compare(sa, sb, better),
@@ -160,6 +171,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
     rows.append(
         {
             "claim": "fig5 (half speed): the distributed noisy-net does best",
+            "measure": MEASURES["final_avg_reward"],
             "paper": "only distributed noisy shows a breakout",
             "measured": ", ".join(
                 f"{_label(k)} {_fmt(_stat(fig5.get(k), 'final_avg_reward'))}" for k in ("noisy-apex", *others)
@@ -207,6 +219,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
     rows.append(
         {
             "claim": "fig7: fine-tuning converges in 15 to 30 episodes",
+            "measure": MEASURES["episodes_to_90pct"],
             "paper": "about 15 to 30 episodes",
             "measured": f"episodes to 90% of the pre-shift score: {measured}",
             "verdict": verdict,
@@ -215,6 +228,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
     rows.append(
         {
             "claim": "fig7: forgetting of the baseline after fine-tuning",
+            "measure": MEASURES["forgetting"],
             "paper": "asked in the abstract, not measured",
             "measured": f"greedy baseline score lost (before - after): {forgetting}",
             "verdict": "measured" if fig7 else NOT_RUN,
@@ -224,9 +238,12 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
 
 
 def claims_markdown(out: str | Path) -> str:
-    lines = ["| claim | paper | measured: mean [95% CI] over seeds | verdict |", "|---|---|---|---|"]
+    lines = [
+        "| claim | paper | measure | measured: mean [95% CI] over seeds | verdict |",
+        "|---|---|---|---|---|",
+    ]
     for r in claim_rows(out):
-        lines.append(f"| {r['claim']} | {r['paper']} | {r['measured']} | {r['verdict']} |")
+        lines.append(f"| {r['claim']} | {r['paper']} | {r['measure']} | {r['measured']} | {r['verdict']} |")
     return "\n".join(lines) + "\n"
 
 

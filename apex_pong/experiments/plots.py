@@ -1,4 +1,5 @@
-"""Figures drawn like the paper's: reward per episode on top, time steps per episode below.
+"""Figures drawn like the paper's: reward per episode on top, time steps per episode below, and
+under them the greedy evaluations over env steps.
 
 Each algorithm's curve is a trailing moving average over episodes (10, or 100 for figure 6; the
 first episodes average what there is so far). With several seeds the line is the mean over seeds
@@ -7,8 +8,16 @@ the lowest to the highest seed. A dashed horizontal line marks each algorithm's 
 (the mean over seeds of the last ``window`` episodes' rewards) and the legend gives its value
 beside the name, as in the paper.
 
-Every line carries a ``gid`` (``reward:<label>``, ``length:<label>``, ``final:<label>``) so that
-tests and scripts can read back exactly what was drawn. matplotlib runs on its Agg backend.
+The training average of a distributed run mixes in its exploring games (per-actor epsilons up to
+0.4), which the paper's sequential curves do not have; the third panel draws what every algorithm
+plays without exploring: each run's greedy evaluations (``evals.csv``: the mean reward of its
+``eval_episodes`` games, at the env steps of the weights evaluated), the mean over seeds at the
+env steps they share (each seed's curve interpolated there) and the band from the lowest to the
+highest seed.
+
+Every line carries a ``gid`` (``reward:<label>``, ``length:<label>``, ``final:<label>``,
+``greedy:<label>``) so that tests and scripts can read back exactly what was drawn. matplotlib
+runs on its Agg backend.
 """
 
 from __future__ import annotations
@@ -34,6 +43,32 @@ def _pyplot():
 
 #: label -> one (rewards, lengths) pair per seed, each in episode order.
 Groups = dict[str, list[tuple[Sequence[float], Sequence[float]]]]
+#: label -> one (env_steps, mean greedy reward) pair per seed, each in env-step order.
+EvalGroups = dict[str, list[tuple[Sequence[float], Sequence[float]]]]
+
+
+def greedy_curves(evals: EvalGroups) -> dict[str, dict[str, Any]]:
+    """Per label: the env steps every seed's evaluations span (the first seed's points there),
+    the mean over seeds there, and the lowest and highest seed."""
+    out: dict[str, dict[str, Any]] = {}
+    for label, seeds in evals.items():
+        seeds = [(np.asarray(x, float), np.asarray(y, float)) for x, y in seeds if len(x)]
+        if not seeds:
+            continue
+        lo, hi = max(x[0] for x, _ in seeds), min(x[-1] for x, _ in seeds)
+        grid = next(x for x, _ in seeds)
+        grid = grid[(grid >= lo) & (grid <= hi)]
+        if not len(grid):
+            continue
+        ys = np.stack([np.interp(grid, x, y) for x, y in seeds])
+        out[label] = {
+            "env_steps": grid,
+            "mean": ys.mean(axis=0),
+            "low": ys.min(axis=0),
+            "high": ys.max(axis=0),
+            "seeds": len(seeds),
+        }
+    return out
 
 
 def curves(groups: Groups, window: int) -> dict[str, dict[str, Any]]:
@@ -61,11 +96,23 @@ def curves(groups: Groups, window: int) -> dict[str, dict[str, Any]]:
     return out
 
 
-def draw_episodes(groups: Groups, window: int, title: str, path: str | Path | None = None):
-    """Draw the two-panel figure; saves it as PNG at ``path`` when given; returns the Figure."""
+def draw_episodes(
+    groups: Groups,
+    window: int,
+    title: str,
+    path: str | Path | None = None,
+    evals: EvalGroups | None = None,
+):
+    """Draw the figure (two panels over episodes, and the greedy panel over env steps when
+    ``evals`` holds any); saves it as PNG at ``path`` when given; returns the Figure."""
     plt = _pyplot()
     data = curves(groups, window)
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    greedy = greedy_curves(evals or {})
+    if greedy:
+        fig, (top, bottom, third) = plt.subplots(3, 1, figsize=(9, 10), height_ratios=(1, 1, 1))
+        bottom.sharex(top)
+    else:
+        fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (label, c) in enumerate(data.items()):
         color = colors[i % len(colors)]
@@ -86,7 +133,19 @@ def draw_episodes(groups: Groups, window: int, title: str, path: str | Path | No
     bottom.set_xlabel("episode")
     if data:
         top.legend(loc="lower right", fontsize=8, title="final average", title_fontsize=8)
-    for ax in (top, bottom):
+    axes = [top, bottom]
+    if greedy:
+        labels = list(data) + [k for k in greedy if k not in data]
+        for label, g in greedy.items():
+            color = colors[labels.index(label) % len(colors)]
+            third.plot(g["env_steps"], g["mean"], color=color, marker=".", gid=f"greedy:{label}", label=label)
+            if g["seeds"] > 1:
+                third.fill_between(g["env_steps"], g["low"], g["high"], color=color, alpha=0.2, lw=0)
+        third.set_ylabel("greedy evaluation\n(mean reward, no exploration)", fontsize=9)
+        third.set_xlabel("env steps")
+        third.legend(loc="lower right", fontsize=8)
+        axes.append(third)
+    for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
     if path is not None:
@@ -227,9 +286,21 @@ def groups_from_results(rows: list[dict[str, Any]], label_of_key: dict[str, str]
     return groups
 
 
-def groups_from_run_dirs(run_dirs: Sequence[str | Path]) -> Groups:
-    """Run directories grouped by the paper's name of their algorithm (runs alike are seeds);
-    the medium is added to the name when the runs do not all share one."""
+def evals_of(run_dir: str | Path) -> tuple[list[float], list[float]]:
+    """A run's greedy evaluations (``evals.csv``): env steps and mean rewards, in order (empty
+    lists for a run without that file)."""
+    from apex_pong.run.runlog import read_csv
+
+    path = Path(run_dir) / "evals.csv"
+    if not path.is_file():
+        return [], []
+    rows = sorted((r for r in read_csv(path) if r.get("env_steps") is not None), key=lambda r: r["env_steps"])
+    return [float(r["env_steps"]) for r in rows], [float(r["mean_reward"]) for r in rows]
+
+
+def labelled_runs(run_dirs: Sequence[str | Path]) -> list[tuple[str, Path, list[dict[str, Any]]]]:
+    """``(label, folder, episode rows)`` of each run directory: the paper's name of its algorithm,
+    with the medium added when the runs do not all share one. ValueError for an unreadable run."""
     from apex_pong.config import load_toml
     from apex_pong.experiments.paper import label_of
     from apex_pong.run.rundir import read_episodes
@@ -246,15 +317,31 @@ def groups_from_run_dirs(run_dirs: Sequence[str | Path]) -> Groups:
             raise ValueError(f"run directory {str(d)!r}: episodes.csv lacks the column {exc}") from None
         except ValueError as exc:
             raise ValueError(f"run directory {str(d)!r}: {str(exc).splitlines()[0]}") from None
-        found.append((cfg, rows))
-    presets = {cfg.get("env_preset", "baseline") for cfg, _ in found}
-    groups: Groups = {}
-    for cfg, rows in found:
+        found.append((cfg, d, rows))
+    presets = {cfg.get("env_preset", "baseline") for cfg, _, _ in found}
+    out = []
+    for cfg, d, rows in found:
         label = label_of(cfg.get("algo", "dqn"), int(cfg.get("num_actors", 0)))
         if len(presets) > 1:
             label = f"{label} ({cfg.get('env_preset', 'baseline')})"
+        out.append((label, d, rows))
+    return out
+
+
+def groups_from_run_dirs(run_dirs: Sequence[str | Path]) -> Groups:
+    """Run directories grouped by :func:`labelled_runs`'s label (runs alike are seeds)."""
+    groups: Groups = {}
+    for label, _, rows in labelled_runs(run_dirs):
         groups.setdefault(label, []).append(([r["reward"] for r in rows], [r["length"] for r in rows]))
     return groups
+
+
+def evals_from_run_dirs(run_dirs: Sequence[str | Path]) -> EvalGroups:
+    """The runs' greedy evaluations grouped as :func:`groups_from_run_dirs` groups their games."""
+    evals: EvalGroups = {}
+    for label, d, _ in labelled_runs(run_dirs):
+        evals.setdefault(label, []).append(evals_of(d))
+    return evals
 
 
 def plot_runs(
@@ -277,6 +364,9 @@ def plot_runs(
         raise ValueError(f"--out={str(out)!r} has an unsupported suffix; allowed: .png")
     path = check_writable_output(out, force, "--out")
     groups = groups_from_run_dirs(run_dirs)
-    fig = draw_episodes(groups, window, title or f"{len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''}")
+    evals = evals_from_run_dirs(run_dirs)
+    fig = draw_episodes(
+        groups, window, title or f"{len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''}", evals=evals
+    )
     save(fig, path, force=force)
     return path

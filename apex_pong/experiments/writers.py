@@ -137,7 +137,11 @@ def write_outputs(
     else:
         shown = [r for r in rows if r.get("phase", "train") != "pretrain"]
         groups = plots.groups_from_results(shown, {k: a.label for k, a in ALGORITHMS.items()})
-        fig = plots.draw_episodes(groups, exp.figure.window, figure_title(exp))
+        evals: plots.EvalGroups = {}
+        for spec in specs:  # the same runs, in the same order, as their games above
+            if spec.phase != "pretrain":
+                evals.setdefault(ALGORITHMS[spec.algorithm].label, []).append(plots.evals_of(spec.path))
+        fig = plots.draw_episodes(groups, exp.figure.window, figure_title(exp), evals=evals)
     drawn = plots.lines_of(fig)
     plots.save(fig, folder / "figure.png")
     runs_wall = sum(float((load_summary(s.path) or {}).get("wall_time_s") or 0.0) for s in specs)

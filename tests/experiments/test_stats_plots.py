@@ -156,3 +156,47 @@ def test_scaling_figure_axes_do_not_magnify_small_differences():
     assert fig.axes[1].get_ylim()[0] == 0
     lo, hi = fig.axes[2].get_ylim()
     assert hi - lo >= 4 and lo <= 19.9 and hi >= 20.0
+
+
+def test_every_figure_draws_the_greedy_evaluations_over_env_steps(tmp_path):
+    """The third panel: each algorithm's greedy evaluations, the mean over seeds at the env steps
+    every seed spans (a seed evaluated at other steps is interpolated there)."""
+    seeds = [([1.0] * 20, [100.0] * 20)] * 2
+    evals = {
+        "Distributed": [([1000, 2000, 3000], [-10.0, 0.0, 10.0]), ([1500, 2500, 3500], [-5.0, 5.0, 15.0])],
+        "DQN": [([1000, 2000], [-20.0, -2.0])],
+    }
+    fig = plots.draw_episodes(
+        {"Distributed": seeds, "DQN": seeds[:1]}, 5, "t", tmp_path / "f.png", evals=evals
+    )
+    lines = plots.lines_of(fig)
+    x, y = lines["greedy:Distributed"]
+    assert list(x) == [2000.0, 3000.0]  # the first seed's steps within what both seeds span
+    assert list(y) == pytest.approx([(0.0 + 0.0) / 2, (10.0 + 10.0) / 2])  # seed 2 at 2000: 0, at 3000: 10
+    assert list(lines["greedy:DQN"][1]) == [-20.0, -2.0]
+    assert len(fig.axes) == 3 and "env steps" in fig.axes[2].get_xlabel()
+    # Without evaluations the figure keeps its two panels.
+    assert len(plots.draw_episodes({"DQN": seeds[:1]}, 5, "t").axes) == 2
+
+
+def test_plot_runs_draws_each_runs_evals(tmp_path):
+    from apex_pong.config import TrainConfig, dump_toml
+
+    runs = []
+    for seed in (0, 1):
+        d = tmp_path / f"run{seed}"
+        d.mkdir()
+        (d / "config.toml").write_text(dump_toml(TrainConfig(seed=seed)))
+        (d / "episodes.csv").write_text(
+            "episode,actor,reward,length,env_steps,learner_updates,medium_speed,medium_step,wall_time_s\n"
+            + "".join(f"{i},0,{i},100,{i * 100},0,1,0,{i}\n" for i in range(1, 6))
+        )
+        (d / "evals.csv").write_text(
+            "env_steps,wall_time_s,learner_updates,episodes,mean_reward,std_reward,min_reward,max_reward\n"
+            f"100,1,0,5,{-10 + seed},0,0,0\n500,5,0,5,{10 + seed},0,0,0\n"
+        )
+        runs.append(d)
+    out = plots.plot_runs(runs, tmp_path / "runs.png", window=2)
+    assert out.is_file()
+    fig = plots.draw_episodes(plots.groups_from_run_dirs(runs), 2, "t", evals=plots.evals_from_run_dirs(runs))
+    assert list(plots.lines_of(fig)["greedy:DQN"][1]) == pytest.approx([-9.5, 10.5])
