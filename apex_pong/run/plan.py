@@ -153,8 +153,11 @@ def plan_run(
                 f"run {str(run.path)!r} is already at its budget ({done} of env_steps={cfg.env_steps}); "
                 f"allowed: --env-steps larger than {done} to continue it"
             )
+        records = dict(run.records)
+        # A run made by a version without identities gets one now: its next checkpoints name it.
+        records.setdefault(IDENTITY_TABLE, {"id": uuid.uuid4().hex})
         plan = RunPlan(
-            cfg, run.path, resume=payload, records=dict(run.records),
+            cfg, run.path, resume=payload, records=records,
             checkpoint_mtime=run.checkpoint_path.stat().st_mtime_ns,
         )  # fmt: skip
     else:

@@ -298,3 +298,18 @@ def test_a_killed_run_can_be_resumed_at_once(tmp_path):
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_a_run_of_a_version_without_identities_resumes_and_gets_one(run_a, capsys):
+    payload = load_checkpoint(run_a)
+    payload.pop("identity")
+    payload.pop("format")
+    save_checkpoint(run_a / "checkpoint.pt", payload)
+    text = (run_a / "config.toml").read_text()
+    (run_a / "config.toml").write_text(text[: text.index("[identity]")])
+    code, _, err = run_cli(capsys, "train", "--resume", str(run_a), "--env-steps", "600")
+    assert code == 0, err
+    ident = load_checkpoint(run_a)["identity"]
+    assert ident["run_id"] and f'id = "{ident["run_id"]}"' in (run_a / "config.toml").read_text()
+    code, _, err = run_cli(capsys, "train", "--resume", str(run_a), "--env-steps", "800")
+    assert code == 0, err
