@@ -46,8 +46,9 @@ import numpy as np
 from apex_pong.apex.placement import learner_gpus, learner_node
 from apex_pong.apex.ray_private import actor_state
 from apex_pong.apex.session import start_ray, stop_ray
-from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor, first_line
+from apex_pong.apex.supervision import ActorSlot, RunFailed, Supervisor
 from apex_pong.apex.watch import LearnerWatch, ShardWatch
+from apex_pong.run.errors import one_line
 from apex_pong.run.lifecycle import RunLifecycle
 from apex_pong.run.records import StopFlag
 
@@ -152,7 +153,7 @@ class _Runner:
         try:
             ray.get(refs, timeout=SNAPSHOT_TIMEOUT_S)
         except Exception as exc:
-            raise RunFailed(f"replay snapshot failed: {first_line(exc)}") from None
+            raise RunFailed(f"replay snapshot failed: {one_line(exc)}") from None
 
     def _checkpoint(self, replay: bool = True) -> None:
         if self.learner_state is None:
@@ -222,7 +223,7 @@ class _Runner:
         try:
             result = ray.get(ref)
         except Exception as exc:  # a failed evaluation is reported, the run goes on
-            self._say(f"apex-pong: warning: evaluation failed: {first_line(exc)}")
+            self._say(f"apex-pong: warning: evaluation failed: {one_line(exc)}")
             return
         result["snapshot_wall_time_s"] = self._eval_snapshot_wall
         self.last_eval = result
@@ -313,7 +314,7 @@ class _Runner:
                 ray.get(handle.ping.remote(), timeout=30)
             except Exception as exc:
                 if handle is self.learner or actor_state(handle) in ("DEAD", None):
-                    raise RunFailed(f"{name} died: {first_line(exc)}") from None
+                    raise RunFailed(f"{name} died: {one_line(exc)}") from None
 
     def _poll(self, force: bool = False) -> None:
         import ray
@@ -332,7 +333,7 @@ class _Runner:
         try:
             learner_stats = ray.get(refs[0], timeout=10)
         except Exception as exc:
-            raise RunFailed(f"learner died: {first_line(exc)}") from None
+            raise RunFailed(f"learner died: {one_line(exc)}") from None
         shard_stats = []
         for s, ref in enumerate(refs[1:]):
             try:
@@ -462,7 +463,7 @@ class _Runner:
                     if cfg.checkpoint_replay:  # before the shards go: the final checkpoint's replay
                         self._save_replay()
                 except RayError as exc:  # any Ray call of the run's: one line, the run ends
-                    raise RunFailed(f"Ray: {first_line(exc)}") from None
+                    raise RunFailed(f"Ray: {one_line(exc)}") from None
             except RunFailed as exc:
                 self.error = str(exc)
                 stopped = True

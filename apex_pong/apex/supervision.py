@@ -26,23 +26,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["MAX_FAILURES_IN_A_ROW", "ActorSlot", "RunFailed", "Supervisor", "first_line", "start_failure"]
+from apex_pong.run.errors import one_line
+
+__all__ = ["MAX_FAILURES_IN_A_ROW", "ActorSlot", "RunFailed", "Supervisor", "start_failure"]
 
 MAX_FAILURES_IN_A_ROW = 20  # an actor that never finishes a chunk again is given up on
 
 
 class RunFailed(Exception):
     """A replay shard or the learner failed: the run ends (checkpoint and summary still written)."""
-
-
-def first_line(exc: BaseException) -> str:
-    """The informative line of an exception's text (a RayTaskError's starts with a header)."""
-    text = str(exc).strip()
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    for line in reversed(lines):
-        if not line.startswith(("File ", "Traceback", "^", "~")):
-            return line[:300]
-    return type(exc).__name__
 
 
 _STARTED = {"ApexLearner": "the learner", "ReplayShardActor": "a replay shard"}
@@ -54,7 +46,7 @@ def start_failure(exc: BaseException) -> str:
     (the last line of the traceback Ray carries), not the header alone."""
     m = re.search(r"ray::(?:\S*:)?(\w+)\.__init__\(\)", str(exc))
     who = _STARTED.get(m.group(1), m.group(1)) if m else "the learner or a replay shard"
-    return f"{who} did not start: {first_line(exc)}"
+    return f"{who} did not start: {one_line(exc)}"
 
 
 @dataclass
@@ -210,7 +202,7 @@ class Supervisor:
             res = ray.get(ref)
         except ray.exceptions.RayTaskError as exc:  # raised inside the actor: it is alive
             self.check_infrastructure()
-            raise RunFailed(f"actor {slot.actor_id} failed: {first_line(exc)}") from None
+            raise RunFailed(f"actor {slot.actor_id} failed: {one_line(exc)}") from None
         except ray.exceptions.RayActorError as exc:
             self._on_death(slot, exc)
             return None
@@ -225,7 +217,7 @@ class Supervisor:
             slot.restarts += 1
             self.actor_restarts += 1
             self.on_restart(slot.actor_id)
-            self.write(f"apex-pong: actor {slot.actor_id} died ({first_line(exc)}); Ray restarts it")
+            self.write(f"apex-pong: actor {slot.actor_id} died ({one_line(exc)}); Ray restarts it")
         if slot.failures_in_a_row >= MAX_FAILURES_IN_A_ROW:
             slot.alive = False
             self.write(f"apex-pong: warning: actor {slot.actor_id} keeps failing; going on without it")

@@ -9,7 +9,8 @@ from collections.abc import Callable
 from typing import Any
 
 from apex_pong.apex.ray_private import actor_state
-from apex_pong.apex.supervision import RunFailed, first_line
+from apex_pong.apex.supervision import RunFailed
+from apex_pong.run.errors import one_line
 
 __all__ = [
     "LEARNER_SUMMARY_KEYS",
@@ -55,13 +56,13 @@ class ShardWatch:
         snapshot) is reported once and waited for (the learner samples the other shards, or
         pauses); a dead one, or one not back within SHARD_RESTART_TIMEOUT_S, ends the run."""
         if actor_state(handle) == "DEAD":
-            raise RunFailed(f"replay shard {s} died: {first_line(exc)}")
+            raise RunFailed(f"replay shard {s} died: {one_line(exc)}")
         now = time.perf_counter()
         if s not in self.down:
             self.down[s] = now
             self.restarts += 1
             self.say(
-                f"apex-pong: replay shard {s} died ({first_line(exc)}); the learner pauses on it "
+                f"apex-pong: replay shard {s} died ({one_line(exc)}); the learner pauses on it "
                 "while Ray restarts it (empty: the transitions it held are lost)"
             )
         elif now - self.down[s] > SHARD_RESTART_TIMEOUT_S:

@@ -24,6 +24,7 @@ from apex_pong import __version__
 from apex_pong.cli import bench, cluster, experiment, export, plot, train
 from apex_pong.cli import eval as evaluate
 from apex_pong.cli.common import CliError, CommandFailed, Formatter, Interrupted, OneLineParser
+from apex_pong.run.errors import one_line
 
 __all__ = ["build_parser", "main"]
 
@@ -61,17 +62,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.run(args))
     except CliError as exc:
-        return _report(prog, f"error: {_first_line(exc)}", 2)
+        return _report(prog, f"error: {one_line(exc)}", 2)
     except CommandFailed as exc:
-        return _report(prog, f"error: {_first_line(exc)}", 1)
+        return _report(prog, f"error: {one_line(exc)}", 1)
     except Interrupted as exc:
-        return _report(prog, _first_line(exc), 130)
+        return _report(prog, one_line(exc), 130)
     except KeyboardInterrupt:
         return _report(prog, "interrupted", 130)
-
-
-def _first_line(exc: BaseException) -> str:
-    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 def _report(prog: str, line: str, status: int) -> int:

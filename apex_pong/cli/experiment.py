@@ -170,9 +170,10 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise CliError(str(exc)) from None
         return 0
-    from apex_pong.experiments.executor import ExperimentFailed, ExperimentInterrupted, first_line
+    from apex_pong.experiments.executor import ExperimentFailed, ExperimentInterrupted
     from apex_pong.experiments.planner import make_experiment
     from apex_pong.experiments.runner import run_experiment
+    from apex_pong.run.errors import one_line
 
     kw = {
         "seeds": args.seeds,
@@ -211,9 +212,9 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted; {resume}") from None
     except ExperimentFailed as exc:
-        raise CommandFailed(first_line(exc)) from None
+        raise CommandFailed(one_line(exc)) from None
     except Exception as exc:  # writing the tables or the figure: one line, not a traceback
         kind = "" if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: "
-        raise CommandFailed(f"{kind}{first_line(exc)}") from None
+        raise CommandFailed(f"{kind}{one_line(exc)}") from None
     print(result["folder"])
     return 0

@@ -12,6 +12,7 @@ from typing import Any
 from apex_pong.experiments.planner import Experiment
 from apex_pong.experiments.reuse import extended_env_steps, is_finished, load_summary, run_state
 from apex_pong.experiments.runspec import RunSpec
+from apex_pong.run.errors import one_line
 
 
 class ExperimentInterrupted(Exception):
@@ -71,16 +72,7 @@ def execute_reported(spec: RunSpec, log: Callable[[str], None]) -> dict[str, Any
         raise
     except Exception as exc:
         kind = "" if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: "
-        raise ExperimentFailed(f"{spec.path}: {kind}{first_line(exc)}") from None
-
-
-def first_line(exc: BaseException) -> str:
-    """The first line of an error's text (its type's name when it has none); an OSError with its
-    file name, which ``str`` gives only for some."""
-    text = str(exc).strip()
-    if isinstance(exc, OSError) and exc.strerror and exc.filename:
-        text = f"{exc.strerror}: {exc.filename}"
-    return text.splitlines()[0] if text else type(exc).__name__
+        raise ExperimentFailed(f"{spec.path}: {kind}{one_line(exc)}") from None
 
 
 def _fmt(x: Any) -> str:

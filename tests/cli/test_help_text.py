@@ -99,7 +99,9 @@ def test_plot_title_defaults_to_what_its_help_says(monkeypatch, capsys, tmp_path
     assert "(default: the number of runs, e.g. '3 runs')" in " ".join(_help(capsys, ["plot"]).split())
     titles = []
     draw = plots.draw_episodes
-    monkeypatch.setattr(plots, "draw_episodes", lambda g, w, title: titles.append(title) or draw(g, w, title))
+    monkeypatch.setattr(
+        plots, "draw_episodes", lambda g, w, title, **kw: titles.append(title) or draw(g, w, title)
+    )
     assert main(["plot", str(finished_run), str(finished_run), "--out", str(tmp_path / "p.png")]) == 0
     assert main(["plot", str(finished_run), "--out", str(tmp_path / "q.png")]) == 0
     assert titles == ["2 runs", "1 run"]
