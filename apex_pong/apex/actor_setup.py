@@ -7,7 +7,12 @@ import numpy as np
 from apex_pong.agents.exploration import apex_epsilons
 from apex_pong.config import TrainConfig
 
-__all__ = ["actor_epsilons", "actor_policy_class", "actor_seed"]
+__all__ = ["actor_epsilons", "actor_policy_class", "actor_seed", "mean_epsilon"]
+
+
+def mean_epsilon(cfg: TrainConfig) -> float:
+    """The mean epsilon over every game of every actor (0 for noisy nets): ``metrics.csv``'s."""
+    return float(np.mean([actor_epsilons(cfg, i, cfg.num_actors).mean() for i in range(cfg.num_actors)]))
 
 
 def actor_epsilons(cfg: TrainConfig, actor_id: int, num_actors: int) -> np.ndarray:

@@ -41,8 +41,7 @@ import math
 import time
 from typing import Any
 
-import numpy as np
-
+from apex_pong.apex.actor_setup import mean_epsilon
 from apex_pong.apex.placement import learner_gpus, learner_node
 from apex_pong.apex.ray_private import actor_state
 from apex_pong.apex.session import start_ray, stop_ray
@@ -57,7 +56,6 @@ __all__ = ["train_distributed"]
 CHUNK_STEPS = 2000  # env steps per run_chunk call: ~0.1-1 s of an actor's time
 POLL_S = 0.5
 EVAL_TIMEOUT_S = 600.0  # the evaluator's greedy games (pixels on a busy CPU: minutes)
-SNAPSHOT_TIMEOUT_S = 300.0  # every shard's replay written beside a checkpoint (pixels: ~1 s a GB)
 
 
 # ---------------------------------------------------------------------- the run
@@ -106,7 +104,7 @@ class _Runner:
     def _build(self) -> None:
         from apex_pong.apex.topology import build_topology
 
-        top = build_topology(self.life, self._shard_snapshot, self.trace_medium)
+        top = build_topology(self.life, self.trace_medium)
         self.topology = top
         self.obs_shape, self.num_actions = top.obs_shape, top.num_actions
         self.learner_state = top.learner_state
@@ -134,24 +132,10 @@ class _Runner:
         except Exception:
             return False
 
-    def _shard_snapshot(self, s: int) -> str | None:
-        """The file shard ``s`` starts from, and that Ray's restart of it reads again: with
-        ``checkpoint_replay`` its snapshot (a resume's must be the checkpoint's; a new run's does
-        not exist until the first checkpoint), else none: it starts empty."""
-        if not self.cfg.checkpoint_replay:
-            return None
-        if self.life.resume is not None:
-            self.life.replay_to_restore(s)  # a snapshot that is not the checkpoint's is set aside
-        return str(self.life.replay_path(s))
-
     def _save_replay(self) -> None:
         """Every shard's buffer beside the checkpoint about to be written (``checkpoint_replay``)."""
-        import ray
-
-        tag = self.life.replay_tag(self.env_steps)
-        refs = [h.save_snapshot.remote(str(self.life.replay_path(s)), tag) for s, h in enumerate(self.shards)]
         try:
-            ray.get(refs, timeout=SNAPSHOT_TIMEOUT_S)
+            self.topology.save_replay(self.life, self.env_steps)
         except Exception as exc:
             raise RunFailed(f"replay snapshot failed: {one_line(exc)}") from None
 
@@ -359,19 +343,9 @@ class _Runner:
                 self.env_steps, self.wall(), self.learner_updates, loss=learner_stats.get("loss"),
                 q_mean=learner_stats.get("q_mean"), grad_norm=learner_stats.get("grad_norm"),
                 noisy_sigma=learner_stats.get("noisy_sigma"), replay_size=self.replay_totals["size"],
-                epsilon=self._mean_epsilon(),
+                epsilon=mean_epsilon(self.cfg),
             )  # fmt: skip
         self.progress.update(self.env_steps, self.learner_updates, self.run_dir.avg_reward_10)
-
-    def _mean_epsilon(self) -> float:
-        """The actors' mean exploration epsilon (fixed per actor in Ape-X; 0 for noisy nets)."""
-        if self.cfg.algo == "noisy":
-            return 0.0
-        from apex_pong.agents import apex_epsilons
-
-        cfg = self.cfg
-        games = cfg.num_actors * cfg.envs  # Ape-X's epsilons spread over every game of every actor
-        return float(np.mean(apex_epsilons(games, cfg.apex_epsilon_base, cfg.apex_epsilon_alpha)))
 
     # ------------------------------------------------------------------ main loop
     def _drive(self, flag: Any) -> bool:
@@ -501,18 +475,9 @@ class _Runner:
             slot.open = 0
 
     def _teardown(self) -> None:
-        """Kill this run's actors, learner and shards (a joined cluster outlives the run)."""
-        import ray
-
-        handles = [s.handle for s in self.slots] + [
-            getattr(self, "learner", None),
-            getattr(self, "evaluator", None),
-            *getattr(self, "shards", []),
-        ]
-        for handle in handles:
-            if handle is not None:
-                with contextlib.suppress(Exception):  # already dead
-                    ray.kill(handle, no_restart=True)
+        """Kill this run's actors, learner, evaluator and shards (a joined cluster outlives the run)."""
+        if getattr(self, "topology", None) is not None:
+            self.topology.kill()
 
     def fields(self) -> dict[str, Any]:
         """What this trainer puts in the summary (also of a run that failed part way)."""

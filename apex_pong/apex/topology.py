@@ -4,7 +4,6 @@ nodes, :func:`~apex_pong.apex.placement.actor_share`), all named after the run."
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,6 +13,7 @@ from apex_pong.run.lifecycle import RunLifecycle
 __all__ = ["Topology", "actor_name", "build_topology"]
 
 START_TIMEOUT_S = 300.0  # the shards, the learner and the evaluator answer their first ping
+SNAPSHOT_TIMEOUT_S = 300.0  # every shard's replay written beside a checkpoint (pixels: ~1 s a GB)
 
 
 def actor_name(run_name: str, actor_id: int) -> str:
@@ -36,6 +36,25 @@ class Topology:
     learner_node: dict[str, Any]
     cpu_plan: dict[str, Any] | None
 
+    def save_replay(self, life: RunLifecycle, env_steps: int) -> None:
+        """Every shard's buffer to its file beside the checkpoint about to be written, tagged with
+        the run and ``env_steps`` (``checkpoint_replay``); raises what a shard raised."""
+        import ray
+
+        tag = life.replay_tag(env_steps)
+        refs = [h.save_snapshot.remote(str(life.replay_path(s)), tag) for s, h in enumerate(self.shards)]
+        ray.get(refs, timeout=SNAPSHOT_TIMEOUT_S)
+
+    def kill(self) -> None:
+        """Kill every actor of the run (already dead ones are skipped): Ray does not restart them."""
+        import contextlib
+
+        import ray
+
+        for handle in [*self.actors, self.learner, self.evaluator, *self.shards]:
+            with contextlib.suppress(Exception):
+                ray.kill(handle, no_restart=True)
+
     def wait_started(self) -> None:
         """Until the shards, the learner and the evaluator answer; RunFailed names the one that
         did not start and why (its constructor's error)."""
@@ -50,12 +69,20 @@ class Topology:
             raise RunFailed(start_failure(exc)) from None
 
 
-def build_topology(
-    life: RunLifecycle, shard_snapshot: Callable[[int], str | None], trace_medium: bool = False
-) -> Topology:
-    """Make the run's actors (see the module docstring). ``shard_snapshot(s)``: the replay file
-    shard ``s`` starts from (and a restart of it reads again), or None. A plan in which an actor
-    cannot be placed is a ValueError before any actor is made."""
+def shard_snapshot(life: RunLifecycle, s: int) -> str | None:
+    """The file shard ``s`` starts from, and that Ray's restart of it reads again: with
+    ``checkpoint_replay`` its snapshot (a resume's must be the checkpoint's; a new run's does not
+    exist until the first checkpoint), else none: it starts empty."""
+    if not life.cfg.checkpoint_replay:
+        return None
+    if life.resume is not None:
+        life.replay_to_restore(s)  # a snapshot that is not the checkpoint's is set aside
+    return str(life.replay_path(s))
+
+
+def build_topology(life: RunLifecycle, trace_medium: bool = False) -> Topology:
+    """Make the run's actors (see the module docstring). A plan in which an actor cannot be
+    placed is a ValueError before any actor is made."""
     import ray
 
     from apex_pong.agents.build import make_learner, network_spec
@@ -95,7 +122,7 @@ def build_topology(
     shards = [
         replay_shard_actor(node_id)
         .options(name=name)
-        .remote(cfg_dict, obs_shape, s, others, snapshot=shard_snapshot(s))
+        .remote(cfg_dict, obs_shape, s, others, snapshot=shard_snapshot(life, s))
         for s, name in enumerate(shard_names)
     ]
     learner = (
