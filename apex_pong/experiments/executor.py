@@ -35,8 +35,14 @@ def execute(spec: RunSpec, log: Callable[[str], None]) -> dict[str, Any]:
         log(f"{what}: finished, skipped ({spec.path})")
         return load_summary(spec.path) or {}
     if state == "stale":
+        from apex_pong.run.lock import RunLock
+
         log(f"{what}: cut off before its first checkpoint, starting over ({spec.path})")
-        shutil.rmtree(spec.path)
+        try:
+            with RunLock(spec.path):  # not a run another process is training right now
+                shutil.rmtree(spec.path)
+        except ValueError as exc:
+            raise ExperimentFailed(f"{what}: {exc}") from None
     while True:
         if state in ("new", "stale"):
             log(f"{what}: training {spec.env_steps} env steps ({spec.path})")

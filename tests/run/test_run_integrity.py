@@ -313,3 +313,21 @@ def test_a_run_of_a_version_without_identities_resumes_and_gets_one(run_a, capsy
     assert ident["run_id"] and f'id = "{ident["run_id"]}"' in (run_a / "config.toml").read_text()
     code, _, err = run_cli(capsys, "train", "--resume", str(run_a), "--env-steps", "800")
     assert code == 0, err
+
+
+def test_an_experiment_never_removes_a_run_another_process_is_training(tmp_path):
+    """A run cut off before its first checkpoint is trained again from the start by a later
+    experiment invocation, which removes its folder first: never while another process holds it."""
+    from apex_pong.experiments.executor import ExperimentFailed, execute
+    from apex_pong.experiments.runspec import RunSpec
+
+    run = tmp_path / "dqn__seed0"
+    run.mkdir()
+    (run / "config.toml").write_text("")
+    (run / "episodes.csv").write_text("episode\n")  # files, no checkpoint: "stale"
+    spec = RunSpec("dqn", 0, 0, run, {"run_dir": str(run), "env_steps": 400}, label="DQN")
+    before = checksums(run)
+    # Another process trains it (flock is per open file, so this holds it even in one process).
+    with RunLock(run), pytest.raises(ExperimentFailed, match="in use by process"):
+        execute(spec, lambda line: None)
+    assert checksums(run) == before
