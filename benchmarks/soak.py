@@ -11,8 +11,9 @@ seconds reads from /proc every process of the run: the driver and all its descen
 GCS server, raylet, dashboard, dashboard and runtime-env agents, log monitor, autoscaler
 monitor, the workers: ``ray::ApexActor``, ``ray::ApexLearner``, ``ray::ReplayShardActor``,
 ``ray::EvaluatorCore``, idle ones; the run's Ray watchdog), and any process left in the run's
-session (an agent re-parented to init). For each it records the resident set size (``VmRSS``;
-also ``RssAnon``), and from the run's ``metrics.csv`` the env steps and the replay's size then.
+session (an agent re-parented to init). For each it records the resident set size (``VmRSS``,
+and its parts ``RssAnon``, ``RssFile``, ``RssShmem``), and from the run's ``metrics.csv`` the
+env steps and the replay's size then.
 After ``--minutes`` it stops the run with SIGINT (the clean stop: checkpoint and summary
 written) and writes a JSON report and a plot.
 
@@ -50,6 +51,7 @@ ROLES = (
     ("ray::IDLE", "idle-worker"),
     ("ray::", "worker"),
 )
+PARTS = ("anon", "file", "shmem")  # RssAnon, RssFile, RssShmem: the parts of VmRSS
 GENERIC = ("worker", "idle-worker")  # a worker's role until it hosts one of the run's actors
 SCRIPTS = (  # a part of one of the first arguments -> role
     ("gcs_server", "gcs"),
@@ -74,8 +76,8 @@ def _stat(pid: int) -> tuple[int, int] | None:
 
 
 def _memory(pid: int) -> dict[str, float] | None:
-    """VmRSS, RssAnon and RssShmem of ``pid`` in MiB (None when it is gone or a zombie)."""
-    fields = {"VmRSS:": "rss", "RssAnon:": "anon", "RssShmem:": "shmem"}
+    """VmRSS and its parts (RssAnon, RssFile, RssShmem) of ``pid`` in MiB (None: gone, a zombie)."""
+    fields = {"VmRSS:": "rss", "RssAnon:": "anon", "RssFile:": "file", "RssShmem:": "shmem"}
     out: dict[str, float] = {}
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -156,7 +158,7 @@ def growth(series: list[tuple[float, float]], warmup_s: float, total_s: float) -
     if not after or not end:
         return None
     base, last = statistics.median(after), statistics.median(end)
-    out = {"after_warmup_mb": base, "end_mb": last, "growth": last / base - 1.0}
+    out = {"after_warmup_mb": base, "end_mb": last, "growth": last / base - 1.0 if base > 0 else 0.0}
     tail = [(t, mb) for t, mb in series if t >= warmup_s]
     if len(tail) >= 3 and tail[-1][0] > tail[0][0]:
         out["mib_per_hour"] = (
@@ -210,18 +212,33 @@ def main(argv: list[str] | None = None) -> int:
         "--train-arg", action="append", default=[], metavar="ARG",
         help="one more argument for apex-pong train (repeat it; e.g. --train-arg=--envs=4)",
     )  # fmt: skip
-    parser.add_argument("--replot", metavar="JSON", help="only draw the plot of an earlier report (--plot)")
+    parser.add_argument(
+        "--replot",
+        metavar="JSON",
+        help="only draw an earlier report's plot (--plot; default img/<its name>.png)",
+    )
+    parser.add_argument(
+        "--report-from", metavar="JSON",
+        help="judge an earlier report's samples again with this --warmup and --max-growth (to --out)",
+    )  # fmt: skip
     parser.add_argument(
         "--keep", action="store_true", help="keep the run's directory and Ray's logs (printed at the end)"
     )
     args = parser.parse_args(argv)
+    here = Path(__file__).resolve().parent
     if args.replot:
         report = json.loads(Path(args.replot).read_text())
-        _plot(report, Path(args.plot or Path(args.replot).with_suffix(".png")))
+        _plot(report, Path(args.plot or here / "img" / (Path(args.replot).stem + ".png")))
         return 0
+    if args.report_from:  # the same samples, judged with this --warmup and --max-growth
+        report = json.loads(Path(args.report_from).read_text())
+        report.update(warmup_s=args.warmup * float(report["minutes"]) * 60.0, max_growth=args.max_growth)
+        report["reanalysed_from"] = args.report_from
+        report["command_reanalysis"] = " ".join(["python", "benchmarks/soak.py", *(argv or sys.argv[1:])])
+        out = Path(args.out or args.report_from)
+        return _finish(analyse(report), out, Path(args.plot or here / "img" / (out.stem + ".png")))
     if args.replay_capacity is None:
         args.replay_capacity = 50_000 if args.obs == "state" else 10_000
-    here = Path(__file__).resolve().parent
     out = Path(args.out or here / "results" / f"soak-{args.obs}.json")
     plot = Path(args.plot or here / "img" / f"soak-{args.obs}.png")
     total_s = args.minutes * 60.0
@@ -240,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     with err_path.open("wb") as err:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env, start_new_session=True)
     series: dict[int, list[tuple[float, float]]] = {}
-    anon: dict[int, list[tuple[float, float]]] = {}
+    parts: dict[str, dict[int, list[tuple[float, float]]]] = {part: {} for part in PARTS}
     roles: dict[int, str] = {}
     titles: dict[int, str] = {}  # pid -> its command line when its role was last set
     totals: list[tuple[float, float]] = []
@@ -260,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
                     titles[pid] = " ".join(args_)[:160]
                 roles[pid] = role
                 series.setdefault(pid, []).append((now, mem["rss"]))
-                anon.setdefault(pid, []).append((now, mem.get("anon", 0.0)))
+                for part in PARTS:
+                    parts[part].setdefault(pid, []).append((now, mem.get(part, 0.0)))
             totals.append((now, sum(mem["rss"] for _, mem, _ in seen.values())))
             row = _last_metrics_row(run_dir / "metrics.csv")
             if row is not None:
@@ -283,7 +301,6 @@ def main(argv: list[str] | None = None) -> int:
     else:
         shutil.rmtree(work, ignore_errors=True)
         shutil.rmtree(ray_dir, ignore_errors=True)
-    warmup_s = args.warmup * total_s
     processes = {}
     counts: dict[str, int] = {}
     for pid in sorted(series, key=lambda p: (roles[p], series[p][0][0], p)):
@@ -292,56 +309,83 @@ def main(argv: list[str] | None = None) -> int:
         label = f"{role}-{counts[role] - 1}" if role in ("actor", *GENERIC) else role
         if label in processes:  # a restarted process
             label = f"{label}-pid{pid}"
-        g = growth(series[pid], warmup_s, total_s) or {}
-        ga = growth(anon[pid], warmup_s, total_s)
-        if ga is not None:
-            g["anon_after_warmup_mb"], g["anon_end_mb"] = ga["after_warmup_mb"], ga["end_mb"]
-        processes[label] = {"pid": pid, "command": titles.get(pid), "samples": series[pid], **g}
-    total = growth(totals, warmup_s, total_s) or {}
-    s_after, s_end = _steps_at(steps, warmup_s), _steps_at(steps, total_s)
-    if total and s_after is not None and s_end is not None and s_end > s_after:
-        mib = total["end_mb"] - total["after_warmup_mb"]
-        total["mib_per_million_env_steps"] = mib / (s_end - s_after) * 1e6
-    judged = [("total", total.get("growth", 0.0))] + [(k, p.get("growth", 0.0)) for k, p in processes.items()]
-    worst_label, worst = max(judged, key=lambda kv: kv[1])
+        processes[label] = {
+            "pid": pid, "command": titles.get(pid), "samples": series[pid],
+            **{f"{part}_samples": parts[part][pid] for part in PARTS},
+        }  # fmt: skip
     report = {
         "benchmark": "soak",
         "command": " ".join(["python", "benchmarks/soak.py", *(argv if argv is not None else sys.argv[1:])]),
         "obs": args.obs,
         "minutes": args.minutes,
         "interval_s": args.interval,
-        "warmup_s": warmup_s,
+        "warmup_s": args.warmup * total_s,
         "max_growth": args.max_growth,
         "replay_capacity": args.replay_capacity,
         "replay_full_s": replay_full_s,
         "env_steps": summary.get("env_steps"),
-        "env_steps_after_warmup": s_after,
-        "env_steps_at_end": s_end,
         "learner_updates": summary.get("learner_updates"),
         "replay_size": (summary.get("shards") or {}).get("0", {}).get("size"),
-        "worst_growth": worst,
-        "worst": worst_label,
-        "passed": bool(processes) and bool(total) and worst <= args.max_growth,
-        "total": {**total, "samples": totals},
+        "total": {"samples": totals},
         "processes": processes,
         "env_steps_samples": steps,
         "machine": {"cpus": os.cpu_count(), "loadavg_end": list(os.getloadavg())},
     }
+    return _finish(analyse(report), out, plot)
+
+
+def analyse(report: dict) -> dict:
+    """(Re)compute the report's figures from its samples, its ``warmup_s`` and ``max_growth``:
+    each process's and the total's growth and slope, the env steps at both ends, the verdict."""
+    warmup_s, total_s = float(report["warmup_s"]), float(report["minutes"]) * 60.0
+    for p in report["processes"].values():
+        for key in ("after_warmup_mb", "end_mb", "growth", "mib_per_hour"):
+            p.pop(key, None)
+        p.update(growth(p["samples"], warmup_s, total_s) or {})
+        for part in PARTS:  # where the resident memory is: anonymous, file-backed, shared
+            p.pop(f"{part}_after_warmup_mb", None)
+            p.pop(f"{part}_end_mb", None)
+            g = growth(p[f"{part}_samples"], warmup_s, total_s) if p.get(f"{part}_samples") else None
+            if g is not None:
+                p[f"{part}_after_warmup_mb"], p[f"{part}_end_mb"] = g["after_warmup_mb"], g["end_mb"]
+    totals = report["total"]["samples"]
+    total = growth(totals, warmup_s, total_s) or {}
+    steps = report.get("env_steps_samples") or []
+    s_after, s_end = _steps_at(steps, warmup_s), _steps_at(steps, total_s)
+    if total and s_after is not None and s_end is not None and s_end > s_after:
+        mib = total["end_mb"] - total["after_warmup_mb"]
+        total["mib_per_million_env_steps"] = mib / (s_end - s_after) * 1e6
+    processes = report["processes"]
+    judged = [("total", total.get("growth", 0.0))] + [(k, p.get("growth", 0.0)) for k, p in processes.items()]
+    worst_label, worst = max(judged, key=lambda kv: kv[1])
+    report.update(
+        env_steps_after_warmup=s_after,
+        env_steps_at_end=s_end,
+        worst_growth=worst,
+        worst=worst_label,
+        passed=bool(processes) and bool(total) and worst <= float(report["max_growth"]),
+        total={**total, "samples": totals},
+    )
+    return report
+
+
+def _finish(report: dict, out: Path, plot: Path) -> int:
+    """Write the report and its plot, print the table and the verdict; 0 when it passed."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")
     _plot(report, plot)
     print(f"{'process':20s} {'after warm-up':>14s} {'end':>12s} {'growth':>8s} {'MiB/h':>8s}")
-    for label, p in [*processes.items(), ("TOTAL", total)]:
+    for label, p in [*report["processes"].items(), ("TOTAL", report["total"])]:
         before, after, g, slope = (
             p.get(k, float("nan")) for k in ("after_warmup_mb", "end_mb", "growth", "mib_per_hour")
         )
         print(f"{label:20s} {before:10.1f} MiB {after:8.1f} MiB {g * 100:+7.2f}% {slope:+8.1f}")
-    if replay_full_s is None or replay_full_s > warmup_s:
-        print(
-            f"warning: the replay was not full by the end of the warm-up ({replay_full_s})", file=sys.stderr
-        )
+    full, warmup_s = report.get("replay_full_s"), report["warmup_s"]
+    if full is None or full > warmup_s:
+        print(f"warning: the replay was not full by the end of the warm-up ({full})", file=sys.stderr)
     verdict = "passed" if report["passed"] else "FAILED"
-    print(f"{verdict}: worst growth {worst * 100:+.2f}% ({worst_label}; limit {args.max_growth:.0%}); {out}")
+    worst, limit = report["worst_growth"], float(report["max_growth"])
+    print(f"{verdict}: worst growth {worst * 100:+.2f}% ({report['worst']}; limit {limit:.0%}); {out}")
     return 0 if report["passed"] else 1
 
 
