@@ -35,6 +35,7 @@ import socket
 import sys
 import tempfile
 import threading
+import time
 from collections.abc import Iterable, Iterator
 from typing import Any
 
@@ -420,6 +421,9 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
     return True
 
 
+IMPORT_TORCH_DELAY_S = 0.2  # far below ray.init's seconds of waiting for Ray's processes
+
+
 def _import_torch_beside() -> threading.Thread | None:
     """Import torch in a thread of its own while ``ray.init`` runs, if nothing has yet.
 
@@ -432,6 +436,9 @@ def _import_torch_beside() -> threading.Thread | None:
         return None
 
     def run() -> None:
+        # Let the calling thread get into ray.init first: the import is to overlap Ray's start,
+        # not to run ahead of it (a thread started just before the call could win that race).
+        time.sleep(IMPORT_TORCH_DELAY_S)
         with contextlib.suppress(Exception):
             import torch  # noqa: F401
 

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["LOCK_NAME", "RunLock", "lock_holder"]
+__all__ = ["LOCK_NAME", "RunLock", "lock_holder", "shown_command"]
 
 LOCK_NAME = ".lock"
 
@@ -29,6 +29,20 @@ def lock_holder(path: Path) -> dict[str, Any] | None:
             return json.loads(fh.read(4096) or b"null")
     except (OSError, ValueError):
         return None
+
+
+def shown_command(argv: list[str]) -> list[str]:
+    """``argv`` as the lock file shows it: every URL without its password (a ``--redis-url``
+    carries one), so that no file of the run holds a secret."""
+    from apex_pong.config.urls import redact_url
+
+    out = []
+    for arg in argv:
+        flag, eq, value = arg.partition("=") if arg.startswith("--") else ("", "", arg)
+        if "://" in value:
+            value = redact_url(value)
+        out.append(f"{flag}{eq}{value}" if eq else value)
+    return out
 
 
 def _describe(holder: dict[str, Any] | None) -> str:
@@ -73,7 +87,7 @@ class RunLock:
         record = {
             "pid": os.getpid(),
             "host": socket.gethostname(),
-            "command": " ".join(sys.argv)[:500],
+            "command": " ".join(shown_command(sys.argv))[:500],
         }
         try:
             os.ftruncate(fd, 0)

@@ -331,3 +331,18 @@ def test_an_experiment_never_removes_a_run_another_process_is_training(tmp_path)
     with RunLock(run), pytest.raises(ExperimentFailed, match="in use by process"):
         execute(spec, lambda line: None)
     assert checksums(run) == before
+
+
+def test_the_lock_file_never_holds_a_password():
+    from apex_pong.run.lock import shown_command
+
+    argv = [
+        "apex-pong",
+        "train",
+        "--redis-url",
+        "redis://:hunter2@127.0.0.1:6379/0",
+        "--redis-url=redis://u:pw@h/1",
+    ]
+    shown = " ".join(shown_command(argv))
+    assert "hunter2" not in shown and ":pw@" not in shown
+    assert "127.0.0.1:6379/0" in shown and "--redis-url=" in shown
