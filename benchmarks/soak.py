@@ -18,11 +18,13 @@ After ``--minutes`` it stops the run with SIGINT (the clean stop: checkpoint and
 written) and writes a JSON report and a plot.
 
 Growth after warm-up, per process and of the total (the sum of every process's RSS at each
-sample): the median RSS of the last 10% of the samples over the median RSS of the samples just
+sample): the median RSS of the last 15% of the time over the median RSS of as long a window just
 after the warm-up (the first ``--warmup`` fraction of the time; the replay should be full by
 then: the report says when it was), minus one. Also the slope after warm-up (least squares, MiB
 per hour) and the growth per million env steps. The soak passes when the total and every
-process grew by at most ``--max-growth`` (5%).
+process grew by at most ``--max-growth`` (5%); a process's growth of no more than
+``--noise-mib`` (8 MiB) passes whatever its share (a 36 MiB raylet that gains 3 MiB has grown
+8%, which is noise in MiB, not a trend that fills a machine), and the report names it.
 """
 
 from __future__ import annotations
@@ -152,9 +154,16 @@ def _generic(role: str) -> bool:
 
 def growth(series: list[tuple[float, float]], warmup_s: float, total_s: float) -> dict[str, float] | None:
     """Median RSS just after warm-up, at the end, the relative growth between them and the slope
-    after warm-up (MiB per hour, least squares)."""
-    after = [mb for t, mb in series if warmup_s <= t <= warmup_s + max(60.0, 0.05 * total_s)]
-    end = [mb for t, mb in series if t >= 0.9 * total_s]
+    after warm-up (MiB per hour, least squares).
+
+    Both medians are taken over windows of the same width, 15% of the soak (at least a minute):
+    a pixel actor's RSS swings by tens of MiB over a few minutes as the allocator takes and gives
+    back chunk buffers, and a short window caught at a trough after warm-up and a crest at the end
+    reads that swing as growth. A window longer than the swing takes its middle at both ends, so
+    only a trend (a leak) moves the ratio."""
+    width = max(60.0, 0.15 * total_s)
+    after = [mb for t, mb in series if warmup_s <= t <= warmup_s + width]
+    end = [mb for t, mb in series if t >= total_s - width]
     if not after or not end:
         return None
     base, last = statistics.median(after), statistics.median(end)
@@ -199,6 +208,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=float, default=0.25, help="fraction of the time that is warm-up")
     parser.add_argument("--max-growth", type=float, default=0.05)
     parser.add_argument(
+        "--noise-mib",
+        type=float,
+        default=8.0,
+        help="a process that grew by at most this many MiB passes whatever its share (default 8)",
+    )
+    parser.add_argument(
         "--replay-capacity", type=int, default=None,
         help="replay capacity in transitions (default 50,000 for state, 10,000 for pixels: full "
         "within the warm-up on 2 cores)",
@@ -232,7 +247,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.report_from:  # the same samples, judged with this --warmup and --max-growth
         report = json.loads(Path(args.report_from).read_text())
-        report.update(warmup_s=args.warmup * float(report["minutes"]) * 60.0, max_growth=args.max_growth)
+        report.update(
+            warmup_s=args.warmup * float(report["minutes"]) * 60.0,
+            max_growth=args.max_growth,
+            noise_mib=args.noise_mib,
+        )
         report["reanalysed_from"] = args.report_from
         report["command_reanalysis"] = " ".join(["python", "benchmarks/soak.py", *(argv or sys.argv[1:])])
         out = Path(args.out or args.report_from)
@@ -321,6 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         "interval_s": args.interval,
         "warmup_s": args.warmup * total_s,
         "max_growth": args.max_growth,
+        "noise_mib": args.noise_mib,
         "replay_capacity": args.replay_capacity,
         "replay_full_s": replay_full_s,
         "env_steps": summary.get("env_steps"),
@@ -356,14 +376,22 @@ def analyse(report: dict) -> dict:
         mib = total["end_mb"] - total["after_warmup_mb"]
         total["mib_per_million_env_steps"] = mib / (s_end - s_after) * 1e6
     processes = report["processes"]
+    noise, limit = float(report.get("noise_mib", 0.0)), float(report["max_growth"])
+    over = [k for k, p in processes.items() if p.get("growth", 0.0) > limit]
+    small = sorted(
+        k for k in over if processes[k].get("end_mb", 0.0) - processes[k].get("after_warmup_mb", 0.0) <= noise
+    )
     judged = [("total", total.get("growth", 0.0))] + [(k, p.get("growth", 0.0)) for k, p in processes.items()]
     worst_label, worst = max(judged, key=lambda kv: kv[1])
+    failing = [k for k in over if k not in small] + (["total"] if total.get("growth", 0.0) > limit else [])
     report.update(
         env_steps_after_warmup=s_after,
         env_steps_at_end=s_end,
         worst_growth=worst,
         worst=worst_label,
-        passed=bool(processes) and bool(total) and worst <= float(report["max_growth"]),
+        within_noise=small,
+        failing=failing,
+        passed=bool(processes) and bool(total) and not failing,
         total={**total, "samples": totals},
     )
     return report
@@ -385,6 +413,8 @@ def _finish(report: dict, out: Path, plot: Path) -> int:
         print(f"warning: the replay was not full by the end of the warm-up ({full})", file=sys.stderr)
     verdict = "passed" if report["passed"] else "FAILED"
     worst, limit = report["worst_growth"], float(report["max_growth"])
+    if report.get("within_noise"):
+        print(f"over {limit:.0%} but within {report['noise_mib']:g} MiB: {', '.join(report['within_noise'])}")
     print(f"{verdict}: worst growth {worst * 100:+.2f}% ({report['worst']}; limit {limit:.0%}); {out}")
     return 0 if report["passed"] else 1
 

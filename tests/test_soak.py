@@ -109,3 +109,33 @@ def test_growth_after_warm_up_is_judged_per_process_and_in_total() -> None:
     assert bad["total"]["mib_per_million_env_steps"] > 0
     again = soak.analyse({**bad, "warmup_s": 540.0, "max_growth": 0.2})  # the same samples, judged again
     assert again["passed"]
+
+
+def test_a_bounded_swing_is_not_growth_whatever_its_phase() -> None:
+    """A pixel actor's RSS swings by about a tenth within a couple of minutes (the allocator taking
+    and giving back chunk buffers) around a flat level: that passes wherever the swing's troughs and
+    crests fall against the windows, and the same swing on top of a leak still fails."""
+    import math
+
+    soak = _soak()
+    times = [float(t) for t in range(0, 1801, 5)]
+    for phase in range(0, 120, 10):
+        swing = [(t, 400.0 + 48.0 * math.sin(2 * math.pi * (t + phase) / 120.0)) for t in times]
+        judged = soak.analyse(_report({"actor-0": swing}, minutes=30.0))
+        assert judged["passed"], (phase, judged["processes"]["actor-0"]["growth"])
+        leaking = [(t, mb + t / 12.0) for t, mb in swing]  # +5 MiB a minute under the same swing
+        assert not soak.analyse(_report({"actor-0": leaking}, minutes=30.0))["passed"], phase
+
+
+def test_a_few_mib_on_a_small_process_is_noise_not_a_leak() -> None:
+    soak = _soak()
+    times = [float(t) for t in range(0, 601, 5)]
+    big = [(t, 2000.0) for t in times]
+    small = [(t, 36.0 + (3.0 if t > 300 else 0.0)) for t in times]  # 36 -> 39 MiB: +8%, 3 MiB
+    grown = [(t, 36.0 + (20.0 if t > 300 else 0.0)) for t in times]  # 36 -> 56 MiB: +56%, 20 MiB
+    judged = soak.analyse({**_report({"learner": big, "raylet": small}), "noise_mib": 8.0})
+    assert judged["passed"] and judged["within_noise"] == ["raylet"]
+    assert judged["processes"]["raylet"]["growth"] > 0.05  # still reported as it is
+    strict = soak.analyse({**_report({"learner": big, "raylet": small}), "noise_mib": 0.0})
+    assert not strict["passed"] and strict["worst"] == "raylet"
+    assert not soak.analyse({**_report({"learner": big, "raylet": grown}), "noise_mib": 8.0})["passed"]
