@@ -2,8 +2,9 @@
 
 This module is the command, ``apex-pong bench learner`` (:func:`main`): it reads the flags, runs
 :func:`~apex_pong.bench.learner_measure.run_learner_benchmark` (what is measured, and how, is
-told there) or, with ``--sweep``, :func:`~apex_pong.bench.learner_sweep.run_precision_sweep`, and
-prints one JSON object (``--json``) or a short table.
+told there), with ``--sweep`` :func:`~apex_pong.bench.learner_sweep.run_precision_sweep`, or with
+``--peak`` :func:`~apex_pong.bench.learner_peak.run_peak_benchmark` (the update's FLOPs per second
+over the CPU's matmul peak), and prints one JSON object (``--json``) or a short table.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import torch
 from apex_pong.agents.learner import PRECISIONS
 from apex_pong.bench.learner_inputs import OBS_TYPES
 from apex_pong.bench.learner_measure import run_learner_benchmark
+from apex_pong.bench.learner_peak import PEAK_VARIANTS, run_peak_benchmark
 from apex_pong.bench.learner_sweep import run_precision_sweep
 from apex_pong.bench.parsing import OneLineParser
 
@@ -47,12 +49,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--sweep", action="store_true", help="fp32 vs bf16 (bare and real) at --batch-sizes, interleaved"
     )
-    parser.add_argument("--batch-sizes", default="32,64,256", help="batch sizes of --sweep (comma list)")
+    parser.add_argument(
+        "--batch-sizes", default=None, help="batch sizes of --sweep (default 32,64,256) or --peak (32,64)"
+    )
+    parser.add_argument(
+        "--peak", action="store_true", help="the update's FLOPs/s against a large matmul's, same threads"
+    )
+    parser.add_argument("--peak-threads", default="1,2", help="--peak: torch thread counts (comma list)")
+    parser.add_argument(
+        "--variants",
+        default="fp32,channels_last",
+        help=f"--peak: update variants (comma list of {', '.join(PEAK_VARIANTS)})",
+    )
+    parser.add_argument("--matmul-n", type=int, default=1024, help="--peak: the matmul's size n (n x n)")
     parser.add_argument("--compile", action="store_true", help="--sweep: also the compiled bf16 update")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
     if args.sweep:
         return _main_sweep(args)
+    if args.peak:
+        return _main_peak(args)
     try:
         if args.threads is not None:
             if args.threads < 1:
@@ -112,12 +128,7 @@ def _main_sweep(args: argparse.Namespace) -> int:
             if args.threads < 1:
                 raise ValueError(f"threads={args.threads} is invalid; allowed: >= 1")
             torch.set_num_threads(args.threads)
-        try:
-            sizes = [int(x) for x in str(args.batch_sizes).split(",") if x.strip()]
-        except ValueError:
-            raise ValueError(
-                f"batch_sizes={args.batch_sizes!r} is invalid; allowed: e.g. 32,64,256"
-            ) from None
+        sizes = _int_list("batch_sizes", args.batch_sizes or "32,64,256")
         from apex_pong.agents import flush_denormals
 
         flush_denormals()
@@ -149,6 +160,51 @@ def _main_sweep(args: argparse.Namespace) -> int:
         if "compiled_over_eager_bf16" in e:
             line += f" | compiled/eager {e['compiled_over_eager_bf16']:.2f}"
         print(line)
+    return 0
+
+
+def _int_list(name: str, text: str) -> list[int]:
+    """``"32,64"`` as ``[32, 64]``; a ValueError naming ``name`` otherwise."""
+    try:
+        return [int(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(
+            f"{name}={text!r} is invalid; allowed: a comma list of integers, e.g. 32,64"
+        ) from None
+
+
+def _main_peak(args: argparse.Namespace) -> int:
+    try:
+        from apex_pong.agents import flush_denormals
+
+        flush_denormals()
+        result = run_peak_benchmark(
+            obs=args.obs,
+            batch_sizes=_int_list("batch_sizes", args.batch_sizes or "32,64"),
+            threads=_int_list("peak_threads", args.peak_threads),
+            variants=[v.strip() for v in str(args.variants).split(",") if v.strip()],
+            seconds=args.seconds,
+            rounds=args.rounds,
+            matmul_n=args.matmul_n,
+            dueling=args.dueling,
+        )
+    except ValueError as err:
+        print(f"apex-pong bench learner: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(
+        f"learner {result['obs']} fp32 against the matmul peak "
+        f"(n={result['matmul_n']}, {result['cpu_capability']})"
+    )
+    for run in result["runs"]:
+        parts = [
+            f"{k} {v['ms']:.1f} ms {v['fraction_of_peak']:.2f}" for k, v in run.items() if isinstance(v, dict)
+        ]
+        head = f"  {run['threads']} threads, batch {run['batch_size']:>3}: "
+        head += f"peak {run['peak_gflops']:.0f} GFLOP/s | "
+        print(head + " | ".join(parts))
     return 0
 
 
