@@ -106,7 +106,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--budget", choices=BUDGET_NAMES, default="short", help="how long each run trains (default short)"
     )
     p.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per algorithm (default 3)")
-    p.add_argument("--obs", choices=("state", "pixels"), default="state", help="observations (default state)")
+    p.add_argument(
+        "--obs",
+        choices=("state", "pixels"),
+        default=None,
+        help="observations (default: pixels with --budget pixels, else state)",
+    )
     p.add_argument(
         "--num-actors",
         type=_ints,

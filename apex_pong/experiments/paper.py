@@ -11,6 +11,7 @@ media; figure 7 first trains on the baseline and then fine-tunes on a double-spe
 
 A budget says how long each run trains. ``smoke`` is for tests (seconds a run, tiny games),
 ``short`` fits a figure with 3 seeds into 30 minutes on a 2-core machine with state observations,
+``pixels`` a figure with 2 seeds on pixel observations into about an hour there,
 ``paper`` trains for episode counts read from the paper's text (its figures' axes are not in the
 text: "noisy-net ... converges in about 300" episodes for figure 4, a 100-episode moving average
 for figure 6, fine-tuning "converge[s] in about 15 to 30 episodes" for figure 7). The numbers are
@@ -116,7 +117,8 @@ class Budget:
     ``env_steps``: the budget of a run (all games, all actors). ``finetune_env_steps``: fig7's
     fine-tuning runs. ``episodes``: with the paper budget, a run is extended (resumed with more
     env steps) until it has played this many episodes; ``finetune_episodes`` likewise for fig7.
-    ``overrides``: TrainConfig settings every run of the budget uses.
+    ``overrides``: TrainConfig settings every run of the budget uses. ``obs``: the observation
+    type the budget is sized for, the experiment's default with it (None: any, state by default).
     """
 
     name: str
@@ -126,6 +128,7 @@ class Budget:
     episodes: dict[str, int] = field(default_factory=dict)
     finetune_episodes: int | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
+    obs: str | None = None  # the observations it is sized for (None: either)
 
     def episodes_for(self, figure: str) -> int | None:
         return self.episodes.get(figure)
@@ -166,6 +169,24 @@ BUDGETS: dict[str, Budget] = {
             "fig4-6 took 13-14 minutes, fig7 5 after fig4; 1,150-1,720 env steps/s a sequential run, "
             "two at a time, and 1,580-2,220 a two-actor run)",
             overrides={"checkpoint_interval": 25_000, "eval_episodes": 10},
+        ),
+        Budget(
+            "pixels",
+            env_steps=60_000,
+            finetune_env_steps=30_000,
+            describe="60,000 env steps a run on pixels (fig7: fine-tuning 30,000) at 4 samples per "
+            "insert and batch 32, a greedy evaluation of 3 games every 20,000 env steps; sized for "
+            "a figure of 4 algorithms x 2 seeds in about an hour on 2 cores (a pixel update takes "
+            "about 20 ms at batch 32 on two threads, so a ratio of 16 would hold a run to some 25 "
+            "env steps/s; at 4 a two-actor noisy-net run beat the opponent within 50,000 env steps)",
+            overrides={
+                "samples_per_insert": 4.0,
+                "batch_size": 32,
+                "eval_interval": 20_000,
+                "eval_episodes": 3,
+                "checkpoint_interval": 20_000,
+            },
+            obs="pixels",
         ),
         Budget(
             "paper",

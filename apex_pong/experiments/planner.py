@@ -23,7 +23,7 @@ class Experiment:
     out: Path
     budget: Budget
     seeds: int = 1
-    obs: str = "state"
+    obs: str | None = None  # None: the budget's (``pixels``), else state
     num_actors: int = 2
     algos: tuple[str, ...] = tuple(ALGORITHMS)
     actor_counts: tuple[int, ...] = (1, 2, 4, 10)
@@ -38,6 +38,10 @@ class Experiment:
     # are reused all the same. Not part of the identity either.
     force: bool = False
 
+    def __post_init__(self) -> None:
+        if self.obs is None:
+            self.obs = self.budget.obs or "state"
+
     @property
     def figure(self) -> Figure:
         return FIGURES[self.name]
@@ -49,6 +53,11 @@ class Experiment:
     def validate(self) -> Experiment:
         if self.name not in FIGURES:
             raise ValueError(f"experiment={self.name!r} is not allowed; allowed: {', '.join(FIGURES)}")
+        if self.budget.obs is not None and self.obs != self.budget.obs:
+            raise ValueError(
+                f"obs={self.obs!r} is not allowed with budget={self.budget.name!r}, which is sized for "
+                f"{self.budget.obs}; allowed: obs={self.budget.obs!r}, or another budget"
+            )
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
             raise ValueError(f"seeds={self.seeds!r} is out of range; allowed: an integer >= 1")
         if not self.algos:
@@ -292,7 +301,7 @@ def chains(specs: Sequence[RunSpec]) -> list[list[RunSpec]]:
 
 
 def make_experiment(name: str, out: str | Path, budget: str = "short", **kw: Any) -> Experiment:
-    """An :class:`Experiment` by names (``budget`` one of smoke, short, paper)."""
+    """An :class:`Experiment` by names (``budget`` one of smoke, short, pixels, paper)."""
     if budget not in BUDGETS:
         raise ValueError(f"budget={budget!r} is not allowed; allowed: {', '.join(BUDGETS)}")
     if "algos" in kw:  # the old names of the distributed algorithms are read as their new ones

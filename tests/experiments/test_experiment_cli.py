@@ -185,6 +185,31 @@ def test_plan_runs_every_algorithm_and_seed_with_the_budget():
     assert {s.path.name for s in specs} >= {"dqn__seed0", "noisy-apex__seed2"}
 
 
+def test_the_pixels_budget_plans_pixel_runs_at_its_ratio_and_refuses_state(capsys):
+    """``--budget pixels`` is sized for pixel observations (its runs are pixel runs without
+    ``--obs``) at 4 samples per insert and batch 32 unless the command says otherwise, and a state
+    experiment on it is refused in one line: its env steps would mean nothing there."""
+    exp = make_experiment("fig4", "/tmp/x", "pixels", seeds=2).validate()
+    specs = exp.plan()
+    assert exp.obs == "pixels" and len(specs) == 4 * 2
+    for s in specs:
+        cfg = TrainConfig(**s.overrides)
+        assert (cfg.obs, cfg.samples_per_insert, cfg.batch_size) == ("pixels", 4.0, 32)
+        assert cfg.eval_interval == 20_000 and s.env_steps == BUDGETS["pixels"].env_steps
+    ft = [s for s in make_experiment("fig7", "/tmp/x", "pixels").plan() if s.phase == "finetune"]
+    assert ft and all(s.env_steps == BUDGETS["pixels"].finetune_env_steps for s in ft)
+    ratio = make_experiment("fig4", "/tmp/x", "pixels", samples_per_insert=2.0).plan()[0]
+    assert ratio.overrides["samples_per_insert"] == 2.0
+    assert make_experiment("fig4", "/tmp/x", "short").obs == "state"
+    with pytest.raises(ValueError, match="obs='state' is not allowed with budget='pixels'"):
+        make_experiment("fig4", "/tmp/x", "pixels", obs="state").validate()
+    one_line_error(
+        capsys,
+        ["experiment", "fig4", "--out", "/tmp/x", "--budget", "pixels", "--obs", "state"],
+        "budget='pixels'",
+    )
+
+
 def test_scaling_plans_each_actor_count_and_zero_is_the_sequential_counterpart():
     exp = make_experiment(
         "scaling", "/tmp/x", "smoke", seeds=2, actor_counts=(0, 1, 10), algos=("noisy-apex",)
