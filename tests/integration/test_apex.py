@@ -937,24 +937,11 @@ def test_checkpoint_replay_resumes_every_shard_from_its_buffer(ray_runtime, tmp_
     assert sum(sh["size"] for sh in resumed["shards"].values()) > first["env_steps"] * 0.5
 
 
-def _interpolate(rows: list[dict], t: float, key: str) -> float:
-    """``key`` of metrics.csv at the run's wall time ``t`` (linear between the rows around it)."""
-    before = [r for r in rows if r["wall_time_s"] <= t]
-    after = [r for r in rows if r["wall_time_s"] >= t]
-    if not before or not after:
-        return float("nan")
-    a, b = before[-1], after[0]
-    if b["wall_time_s"] == a["wall_time_s"]:
-        return float(a[key])
-    f = (t - a["wall_time_s"]) / (b["wall_time_s"] - a["wall_time_s"])
-    return float(a[key]) + f * (float(b[key]) - float(a[key]))
-
-
 def test_training_goes_on_while_the_evaluator_plays(ray_runtime, tmp_path):
     """Periodic greedy evaluations play in the evaluator actor: over the wall time of each one
     (from its snapshot to its end, evals.csv) env steps and learner updates advance at no less
     than half the run's mean rate (metrics.csv, a row every 500 env steps), never zero."""
-    from apex_pong.run.runlog import read_csv
+    from apex_pong.run.eval_overlap import training_during_evaluations
 
     cfg = _cfg(
         tmp_path, env_steps=36_000, eval_interval=6000, eval_episodes=4, points_to_win=5,
@@ -962,21 +949,12 @@ def test_training_goes_on_while_the_evaluator_plays(ray_runtime, tmp_path):
     )  # fmt: skip
     summary = run_training(prepare_run(cfg))
     assert summary["status"] == "finished", summary
-    rows = read_csv(Path(cfg.run_dir) / "metrics.csv")
-    evals = [e for e in read_csv(Path(cfg.run_dir) / "evals.csv") if e["env_steps"] < cfg.env_steps]
-    assert len(evals) >= 2, evals  # one still playing when the next is due makes that one skip
-    learning = [r for r in rows if (r["learner_updates"] or 0) > 0]
-    span = learning[-1]["wall_time_s"] - learning[0]["wall_time_s"]
-    mean = {k: (learning[-1][k] - learning[0][k]) / span for k in ("env_steps", "learner_updates")}
-    measured = 0
-    for ev in evals:
-        t0, t1 = ev["snapshot_wall_time_s"], ev["wall_time_s"]
-        assert t1 > t0
-        t1 = min(t1, rows[-1]["wall_time_s"])  # the actors' last chunk may come before its end
-        if t1 - t0 < 0.3 or t0 < learning[0]["wall_time_s"]:
-            continue  # too short to read from rows 500 env steps apart, or before learning began
-        for key in ("env_steps", "learner_updates"):
-            rate = (_interpolate(rows, t1, key) - _interpolate(rows, t0, key)) / (t1 - t0)
-            assert rate >= 0.5 * mean[key], (key, ev, rate, mean)
-        measured += 1
-    assert measured >= 1
+    overlap = training_during_evaluations(cfg.run_dir)
+    periodic = overlap["evaluations"]
+    assert len(periodic) >= 2, overlap  # one still playing when the next is due makes that one skip
+    read = [e for e in periodic if "skipped" not in e]
+    assert read, overlap
+    for ev in read:
+        assert ev["seconds"] > 0
+        assert ev["env_steps_ratio"] >= 0.5 and ev["learner_updates_ratio"] >= 0.5, overlap
+    assert overlap["min_ratio"] >= 0.5
