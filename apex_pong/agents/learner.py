@@ -44,6 +44,17 @@ PRECISIONS = ("fp32", "bf16")
 _CHECKPOINT_FORMAT = 1
 
 
+class _FromScaled(torch.nn.Module):
+    """``net``'s Q-values from an input ``net.scale`` made (see ``DQNLearnerCore._autograd_update``)."""
+
+    def __init__(self, net: QNetwork) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net.q_from_scaled(x)
+
+
 def flush_denormals() -> bool:
     """Treat subnormal floats as zero in this thread's CPU arithmetic (True if the CPU can).
 
@@ -153,8 +164,8 @@ class DQNLearnerCore:
         if seed is not None:
             self._gen = torch.Generator(device=self.device)
             self._gen.manual_seed(int(seed) + 1)
-        if self.precision == "bf16" and self.device.type == "cpu":
-            self.online.to_channels_last()
+        if self.device.type == "cpu":  # the CNN's oneDNN kernels run faster NHWC, fp32 and bf16
+            self.online.to_channels_last()  # (apex-pong bench learner --peak); no-op for an MLP
             self.target.to_channels_last()
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
@@ -172,13 +183,14 @@ class DQNLearnerCore:
             self._fused = FusedMLPUpdate(
                 self.online, self.target, self.optimizer, self.grad_clip, self.huber_delta, self.double_q
             )
-        # torch.compile'd views of the networks (same parameters) for the autograd update.
-        self._fwd_online: torch.nn.Module = self.online
-        self._fwd_target: torch.nn.Module = self.target
+        # The autograd update's views of the networks (same parameters): from inputs scaled once
+        # per batch (QNetwork.scale), torch.compile'd with ``compile``.
+        self._fwd_online: torch.nn.Module = _FromScaled(self.online)
+        self._fwd_target: torch.nn.Module = _FromScaled(self.target)
         self.compiled = bool(compile) and self._fused is None
         if self.compiled:
-            self._fwd_online = torch.compile(self.online, dynamic=False)
-            self._fwd_target = torch.compile(self.target, dynamic=False)
+            self._fwd_online = torch.compile(self._fwd_online, dynamic=False)
+            self._fwd_target = torch.compile(self._fwd_target, dynamic=False)
         self.num_updates = 0
         self._weights_cache: tuple[int, dict[str, np.ndarray]] | None = None
 
@@ -230,14 +242,16 @@ class DQNLearnerCore:
     def _autograd_update(self, t: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         """Loss, backward, clipping and Adam with autograd: ``(loss, q_mean, grad_norm, td_abs)``."""
         with self._autocast():
+            # Each observation batch scaled once: next_obs feeds both the online and target nets.
+            obs, next_obs = self.online.scale(t["obs"]), self.online.scale(t["next_obs"])
             out = double_q_loss(
                 self._fwd_online,
                 self._fwd_target,
-                t["obs"],
+                obs,
                 t["action"],
                 t["reward"],
                 t["discount"],
-                t["next_obs"],
+                next_obs,
                 weights=t.get("weights"),
                 huber_delta=self.huber_delta,
                 double=self.double_q,

@@ -181,21 +181,37 @@ class QNetwork(nn.Module):
             self.channels_last = True
         return self
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def to_channels_first(self) -> QNetwork:
+        """Back to the default NCHW layout (undoes :meth:`to_channels_last`)."""
         if self.pixels:
-            # uint8 stays uint8 on the wire and in replay; scale here (Mnih et al. 2015 scale to [0, 1]).
-            if self.channels_last:
-                # Reorder while still uint8 (a quarter of the bytes); .to() keeps the layout.
-                obs = obs.contiguous(memory_format=torch.channels_last)
-            dtype = torch.float32
-            if torch.is_autocast_enabled(obs.device.type):
-                # Under autocast the first conv would cast to the low dtype anyway: convert once.
-                dtype = torch.get_autocast_dtype(obs.device.type)
-            x = obs.to(dtype)
-            x = x.div_(255.0) if x is not obs else x / 255.0  # in place only on our own copy
-            h = self.encoder(x)
-        else:
-            h = obs.float()
+            self.encoder.to(memory_format=torch.contiguous_format)
+            self.channels_last = False
+        return self
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.q_from_scaled(self.scale(obs))
+
+    def scale(self, obs: torch.Tensor) -> torch.Tensor:
+        """The network's input from an observation: uint8 pixels as float in [0, 1] (Mnih et al.
+        2015), channels-last where the network is; state as float. ``forward(obs)`` is
+        ``q_from_scaled(scale(obs))``; a learner that feeds one batch to several forwards (the
+        online and target nets over the next observations) scales it once."""
+        if not self.pixels:
+            return obs.float()
+        # uint8 stays uint8 on the wire and in replay; scale here.
+        if self.channels_last:
+            # Reorder while still uint8 (a quarter of the bytes); .to() keeps the layout.
+            obs = obs.contiguous(memory_format=torch.channels_last)
+        dtype = torch.float32
+        if torch.is_autocast_enabled(obs.device.type):
+            # Under autocast the first conv would cast to the low dtype anyway: convert once.
+            dtype = torch.get_autocast_dtype(obs.device.type)
+        x = obs.to(dtype)
+        return x.div_(255.0) if x is not obs else x / 255.0  # in place only on our own copy
+
+    def q_from_scaled(self, x: torch.Tensor) -> torch.Tensor:
+        """Q-values from an input :meth:`scale` made."""
+        h = self.encoder(x) if self.pixels else x
         return self.head(self.torso(h))
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:

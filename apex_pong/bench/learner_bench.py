@@ -58,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--peak-threads", default="1,2", help="--peak: torch thread counts (comma list)")
     parser.add_argument(
         "--variants",
-        default="fp32,channels_last",
+        default="default,nchw",
         help=f"--peak: update variants (comma list of {', '.join(PEAK_VARIANTS)})",
     )
     parser.add_argument("--matmul-n", type=int, default=1024, help="--peak: the matmul's size n (n x n)")

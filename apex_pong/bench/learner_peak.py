@@ -6,9 +6,9 @@ the same torch threads, interleaved in rounds, it times
 - ``peak``: a large fp32 matmul (``n`` x ``n`` by ``n`` x ``n``, 2 n^3 FLOPs): the CPU's achievable
   fp32 rate on these threads (oneDNN/MKL at its best shape), not the data sheet's;
 - the library's update (``DQNLearnerCore.update`` on a fixed sampled batch: n-step double Q, IS
-  weights, clipping, fused Adam) in each variant asked for: ``fp32`` (the default layout),
-  ``channels_last`` (conv weights and inputs NHWC) and ``compiled`` (``torch.compile`` of the
-  networks' forwards);
+  weights, clipping, fused Adam) in each variant asked for: ``default`` (what the trainers run:
+  on a CPU the CNN channels-last, NHWC), ``nchw`` (the CNN in PyTorch's default layout) and
+  ``compiled`` (the default with ``torch.compile`` of the networks' forwards);
 - ``bare``: the plain PyTorch DQN step of ``learner_steps.bare_step_fn`` with double Q.
 
 The FLOPs of one update are counted by ``torch.utils.flop_counter.FlopCounterMode`` (matmuls and
@@ -32,7 +32,7 @@ from apex_pong.bench.learner_steps import bare_step_fn, time_steps
 
 __all__ = ["PEAK_VARIANTS", "count_flops", "matmul_peak_step", "run_peak_benchmark", "variant_learner"]
 
-PEAK_VARIANTS = ("fp32", "channels_last", "compiled")
+PEAK_VARIANTS = ("default", "nchw", "compiled")
 
 
 def count_flops(fn: Callable[[], Any]) -> int:
@@ -60,9 +60,9 @@ def variant_learner(obs: str, variant: str, dueling: bool, seed: int) -> DQNLear
     learner = DQNLearnerCore(
         obs_shape(obs), NUM_ACTIONS, dueling=dueling, compile=variant == "compiled", device="cpu", seed=seed
     )
-    if variant == "channels_last":
-        learner.online.to_channels_last()
-        learner.target.to_channels_last()
+    if variant == "nchw":
+        learner.online.to_channels_first()
+        learner.target.to_channels_first()
     return learner
 
 
@@ -71,7 +71,7 @@ def run_peak_benchmark(
     batch_sizes: Sequence[int] = (32, 64),
     threads: Sequence[int] = (1, 2),
     *,
-    variants: Sequence[str] = ("fp32", "channels_last"),
+    variants: Sequence[str] = ("default", "nchw"),
     seconds: float = 3.0,
     rounds: int = 5,
     matmul_n: int = 1024,

@@ -196,3 +196,37 @@ def test_bad_arguments(kwargs: dict) -> None:
 
 def test_auto_device_resolves() -> None:
     assert small_learner(device="auto").device.type in ("cpu", "cuda")
+
+
+def test_pixel_update_scales_each_observation_batch_once_and_learns_as_the_plain_loss() -> None:
+    """The CNN learner (channels-last on a CPU) scales obs and next_obs once each for its three
+    forwards, and its loss and priorities are those of double_q_loss on the networks' own
+    forward (the NCHW layout), before the step."""
+    import copy
+
+    from apex_pong.agents.networks import QNetwork
+
+    batch = make_batch(PIXELS, 8)
+    learner = DQNLearnerCore(PIXELS, 3, dueling=True, seed=0, device="cpu")
+    assert learner.online.channels_last
+    online = copy.deepcopy(learner.online).to_channels_first()
+    target = copy.deepcopy(learner.target).to_channels_first()
+    t = batch_tensors(batch)
+    expected = double_q_loss(
+        online, target, t["obs"], t["action"], t["reward"], t["discount"], t["next_obs"], weights=t["weights"]
+    )
+    calls = []
+    scale = QNetwork.scale
+
+    def counting(self, obs):
+        calls.append(obs.dtype)
+        return scale(self, obs)
+
+    QNetwork.scale = counting  # restored below; a monkeypatch fixture would do the same
+    try:
+        out = learner.update(batch)
+    finally:
+        QNetwork.scale = scale
+    assert calls == [torch.uint8, torch.uint8]
+    assert out["loss"] == pytest.approx(float(expected.loss), rel=1e-4)
+    np.testing.assert_allclose(out["priorities"], expected.td_abs.numpy(), rtol=1e-4, atol=1e-5)

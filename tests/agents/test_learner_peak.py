@@ -24,7 +24,7 @@ def test_the_update_counts_five_forwards_but_the_first_layers_input_gradient() -
     whose input is the observation)."""
     for batch_size in (1, 3):
         batch = random_sampled_batch("pixels", batch_size, np.random.default_rng(0))
-        learner = variant_learner("pixels", "fp32", dueling=True, seed=0)
+        learner = variant_learner("pixels", "default", dueling=True, seed=0)
         flops = count_flops(lambda lr=learner, b=batch: lr.update(b))
         assert flops == 2 * batch_size * (5 * FORWARD_MACS - CONV1)
 
@@ -36,16 +36,16 @@ def test_matmul_peak_step_counts_two_n_cubed() -> None:
 
 def test_peak_benchmark_reports_rates_and_fractions_per_threads_and_batch() -> None:
     out = run_peak_benchmark(
-        "state", batch_sizes=(8, 16), threads=(1,), variants=("fp32",), seconds=0.2, rounds=2, matmul_n=128
+        "state", batch_sizes=(8, 16), threads=(1,), variants=("default",), seconds=0.2, rounds=2, matmul_n=128
     )
     json.dumps(out)
     assert [(r["threads"], r["batch_size"]) for r in out["runs"]] == [(1, 8), (1, 16)]
     for run in out["runs"]:
         assert run["peak_gflops"] > 0
-        for name in ("fp32", "bare"):
+        for name in ("default", "bare"):
             assert run[name]["ms"] > 0 and run[name]["gflops"] > 0
             assert 0 < run[name]["fraction_of_peak"] < 5  # a small matmul's peak can be beaten; never 0
-    assert out["runs"][1]["fp32"]["gflop_per_update"] > out["runs"][0]["fp32"]["gflop_per_update"]
+    assert out["runs"][1]["default"]["gflop_per_update"] > out["runs"][0]["default"]["gflop_per_update"]
 
 
 @pytest.mark.parametrize(
