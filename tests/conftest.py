@@ -51,3 +51,57 @@ def pytest_sessionfinish(session, exitstatus):
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
     if STRICT and reporter is not None and reporter.stats.get("skipped") and exitstatus == 0:
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+# The compose test's image root (debootstrap, the wheelhouse, the venv in a chroot: about two
+# minutes cold on 2 cores) is built in the background from the end of collection, while the other
+# tests run; the test's own build then finds it in the cache and only imports it. Only when the
+# compose test was collected and could run (root, the tools on PATH); its fixture waits for this.
+OFFLINE_ROOT_BUILD = pytest.StashKey["subprocess.Popen"]()
+OFFLINE_CACHE_MADE = pytest.StashKey[str]()
+
+
+def pytest_collection_finish(session) -> None:
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    if not any(item.get_closest_marker("compose") for item in session.items):
+        return
+    tools = ("debootstrap", "chroot", "dockerd", "docker-compose")
+    if os.geteuid() != 0 or any(shutil.which(t) is None for t in tools):
+        return  # the test skips (or fails under STRICT) with its own reason
+    script = Path(__file__).resolve().parents[1] / "deploy" / "offline" / "build-images.sh"
+    cache = os.environ.get("APEX_PONG_OFFLINE_CACHE")
+    if not cache:
+        cache = tempfile.mkdtemp(prefix="apex-offline-")
+        os.environ["APEX_PONG_OFFLINE_CACHE"] = cache
+        session.config.stash[OFFLINE_CACHE_MADE] = cache
+    log = open(Path(cache) / "root-build.log", "w")  # noqa: SIM115 (closed with the session)
+    session.config.stash[OFFLINE_ROOT_BUILD] = subprocess.Popen(
+        [str(script), "--cache", cache, "--root-only"],
+        env={**os.environ, "PYTHON": sys.executable},
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+
+
+def pytest_unconfigure(config) -> None:
+    build = config.stash.get(OFFLINE_ROOT_BUILD, None)
+    if build is not None and build.poll() is None:  # the compose test did not run: stop it
+        os.killpg(build.pid, signal.SIGTERM)
+        build.wait(timeout=60)
+    made = config.stash.get(OFFLINE_CACHE_MADE, None)
+    if made:
+        import shutil
+
+        shutil.rmtree(made, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def offline_root_build(pytestconfig):
+    """The background build of the compose test's image root (a Popen), or None if none started."""
+    return pytestconfig.stash.get(OFFLINE_ROOT_BUILD, None)

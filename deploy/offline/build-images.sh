@@ -2,7 +2,7 @@
 # Build apex-pong's cluster image without an image registry, from Debian's packages and the
 # Python packages this machine's pip can already reach (e.g. a local wheel cache).
 #
-#   sudo deploy/offline/build-images.sh [--cache DIR] [--tag TAG]
+#   sudo deploy/offline/build-images.sh [--cache DIR] [--tag TAG] [--root-only]
 #   docker-compose -f docker-compose.yml -f deploy/offline/compose.offline.yml up
 #
 # What it makes (DOCKER_HOST picks the engine, as for `docker` itself): one image for every
@@ -19,6 +19,8 @@
 #   3. chroot pip install --no-index from it, without compiling every module: a warm-up import
 #      writes the bytecode of just the modules a node loads
 #   4. `docker import` the root (docs, man pages and translations left out).
+# --root-only stops after step 3 (no Docker engine needed): the suite runs it in the background
+# while its other tests run, and the compose test's own build then only imports the root.
 # Only the runtime dependencies are installed: pyproject's list less the ones used only by the
 # experiments' plots and statistics (EXCLUDE), and torch without its compiler-only ones
 # (networkx, jinja2: torch.compile is not used). Needs root (debootstrap, chroot).
@@ -34,12 +36,14 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 repo="$(cd "$here/../.." && pwd)"
 cache="${HOME:-/root}/.cache/apex-pong/offline-images"
 tag="latest"
+root_only=""
 while [ $# -gt 0 ]; do
     case "$1" in
         --cache) cache="$2"; shift 2 ;;
         --tag) tag="$2"; shift 2 ;;
-        -h|--help) sed -n '2,32p' "$0"; exit 0 ;;
-        *) echo "build-images.sh: unknown argument $1 (allowed: --cache DIR, --tag TAG)" >&2; exit 2 ;;
+        --root-only) root_only=1; shift ;;
+        -h|--help) sed -n '2,34p' "$0"; exit 0 ;;
+        *) echo "build-images.sh: unknown argument $1 (allowed: --cache DIR, --tag TAG, --root-only)" >&2; exit 2 ;;
     esac
 done
 
@@ -49,7 +53,7 @@ need() {
     command -v "$1" >/dev/null 2>&1 || { echo "build-images.sh: '$1' is missing: apt-get install -y $2" >&2; exit 2; }
 }
 need debootstrap debootstrap
-need docker docker.io
+[ -n "$root_only" ] || need docker docker.io
 need chroot coreutils
 [ "$(id -u)" = 0 ] || { echo "build-images.sh: run as root (debootstrap and chroot need it)" >&2; exit 2; }
 
@@ -180,6 +184,11 @@ if [ ! -e "$root/.stamp-$stamp" ] || [ "$root/.stamp-$stamp" -ot "$base/.apex-po
     rm -rf "$root/tmp/wheelhouse"
     touch "$root/.stamp-$stamp"
 fi
+# The project's sources as installed: a root that already holds these (an earlier run with the
+# same code, e.g. --root-only) keeps its install, bytecode and checks.
+src_stamp="$(cd "$cache/src" && find . -type f ! -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -c1-16)"
+if [ ! -e "$root/.project-$src_stamp" ]; then
+rm -f "$root"/.project-*
 mkdir -p "$root/tmp/project"
 cp "$wheel" "$root/tmp/project/"
 in_root /venv/bin/pip install -q --no-index --no-deps --force-reinstall --no-cache-dir --no-compile \
@@ -203,16 +212,26 @@ import apex_pong.store.redis_store
 log "check: learner updates in the image"
 in_root /venv/bin/apex-pong bench learner --obs state --batch-size 32 --noisy --dueling --threads 1 \
     --seconds 0.2 --rounds 1 --json >>"$cache/warmup.log" 2>&1 || { tail -n 20 "$cache/warmup.log" >&2; exit 1; }
+touch "$root/.project-$src_stamp"
+else
+    log "the root already holds this code (.project-$src_stamp): install, bytecode and checks kept"
+fi
+rm -rf "$root/app/deploy"
 mkdir -p "$root/app/deploy" "$root/app/runs" "$root/tmp/ray" "$root/data" "$root/prometheus"
 cp -r "$repo/deploy/entrypoints" "$root/app/deploy/entrypoints"
 chmod +x "$root/app/deploy/entrypoints/"*.sh
 # A fresh named volume takes its mount point's owner from the image: every service runs as apex.
 chown 1000:1000 "$root/app/runs" "$root/tmp/ray" "$root/data" "$root/prometheus"
 
+if [ -n "$root_only" ]; then
+    log "done: the root in $root (--root-only: not imported)"
+    exit 0
+fi
+
 # 4. Import the root as the image.
 path_env="PATH=/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin"
 log "docker import apex-pong-offline:$tag ($(du -sh "$root" | cut -f1))"
-tar --numeric-owner --exclude=./proc --exclude=./sys --exclude=./dev --exclude=./.stamp-\* \
+tar --numeric-owner --exclude=./proc --exclude=./sys --exclude=./dev --exclude=./.stamp-\* --exclude=./.project-\* \
     --exclude=./usr/share/doc --exclude=./usr/share/man --exclude=./usr/share/locale --exclude=./usr/share/info \
     -C "$root" -c . \
     | docker import \

@@ -763,19 +763,21 @@ def test_distributed_noisy_net_beats_the_scripted_opponent(ray_runtime, tmp_path
     assert summary["eval"]["mean_reward"] > 0, summary
 
 
-# Tuned on the 2-core CPU machine (see benchmarks/README.md, "Actors (Ape-X on Ray)").
+# The trainer's learning defaults (a target copy every 100 updates, 16 samples per insert, batch
+# 64, MLP 256-256, full games) on two actors of 8 games: fig4's Distributed Noisy runs (the same
+# defaults, 16 games an actor) won their greedy games at 150,000 env steps by +18.4 to +19.5.
 LEARNING_SETTINGS = {
     "algo": "noisy",
     "num_actors": 2,
     "envs": 8,
     "hidden": [256, 256],
     "points_to_win": 20,
-    "env_steps": 200_000,
+    "env_steps": 120_000,
     "learning_starts": 2000,
     "replay_capacity": 100_000,
     "batch_size": 64,
-    "samples_per_insert": 8.0,
-    "target_update_interval": 1000,
+    "samples_per_insert": 16.0,
+    "target_update_interval": 100,
     "eval_episodes": 5,
 }
 

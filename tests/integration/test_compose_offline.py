@@ -28,10 +28,10 @@ from pathlib import Path
 
 import pytest
 
-# A cold image build (debootstrap, wheelhouse, install) runs inside the session fixture: on a
-# machine loaded by other work debootstrap alone was seen taking 12 minutes, so the limit is wide
-# (20 minutes). In the CI command (the whole suite): 5.7 minutes cold on 2 cores (the images 2.9,
-# the cluster's run 2.5).
+# A cold image build (debootstrap, wheelhouse, install): tests/conftest.py starts its root in the
+# background at the end of collection (77 s alone on a quiet 2-core machine), the session fixture
+# waits for it and then only imports the root (18 s). On a machine loaded by other work debootstrap
+# alone was seen taking 12 minutes, so the limit is wide (20 minutes).
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.compose, pytest.mark.timeout(1200)]
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -56,9 +56,18 @@ def _need(services) -> None:
 
 
 @pytest.fixture(scope="session")
-def engine(services, tmp_path_factory):
+def engine(services, tmp_path_factory, offline_root_build):
     """A dockerd in a namespace of this session, with the images imported; yields (env, ns)."""
     _need(services)
+    early = offline_root_build  # started at the end of collection (tests/conftest.py)
+    if early is not None:
+        t0 = time.monotonic()
+        code = early.wait(timeout=1500)
+        # A failed early build is only logged: the build below does it all again and says why.
+        print(
+            f"image root built in the background (exit {code}); waited {time.monotonic() - t0:.0f}s",
+            file=sys.stderr,
+        )
     name = f"apx-{secrets.token_hex(3)}"
     work = Path(f"/tmp/{name}")  # short: Unix socket paths are limited
     work.mkdir()

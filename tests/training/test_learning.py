@@ -37,16 +37,16 @@ def random_policy_mean(episodes: int, seed: int) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("algo", "budget"), [("dqn", 60_000)])
+@pytest.mark.parametrize(("algo", "budget"), [("dqn", 80_000)])
 def test_sequential_agent_beats_the_opponent(tmp_path, capsys, algo, budget):
     run_dir = tmp_path / algo
     args = [
         "train", "--algo", algo, "--num-actors", "0", "--obs", "state", "--env-preset", "baseline",
         "--env-steps", str(budget), "--seed", "0", "--run-dir", str(run_dir), "--metrics-port", "0",
         "--eval-interval", "0", "--eval-episodes", str(EVAL_EPISODES), "--no-progress",
-        # The ratio this budget was tuned at: at the default 16 a noisy run was still losing at
-        # 53k env steps (-9) and reached +10 only at 114k (docs/internals.md, "Replay ratio").
-        "--samples-per-insert", "64",
+        # The defaults (16 samples per insert, a learning rate of 1e-3, a target copy every 100
+        # updates): 20,000 updates in 80,000 env steps, where fig4's DQN runs reached a training
+        # average of +10 at 84,640-90,064 env steps, exploring; the greedy games win sooner.
     ]  # fmt: skip
     assert main(args) == 0
     summary = json.loads((run_dir / "summary.json").read_text())
