@@ -19,7 +19,7 @@ import gymnasium as gym
 
 from apex_pong.envs.medium import Medium, RandomWalkMedium, ScheduleMedium, StaticMedium
 from apex_pong.envs.params import DEFAULTS, EnvParams, Geometry, make_params
-from apex_pong.envs.pong import STATE_LAYOUT, RefractivePongEnv
+from apex_pong.envs.pong import POSITIONS_LAYOUT, STATE_LAYOUT, RefractivePongEnv
 
 ENV_ID = "apex_pong/RefractivePong-v0"
 
@@ -52,6 +52,7 @@ __all__ = [
     "DEFAULTS",
     "ENV_ID",
     "ENV_PRESETS",
+    "POSITIONS_LAYOUT",
     "STATE_LAYOUT",
     "EnvParams",
     "Geometry",

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-OBS_TYPES = ("pixels", "state")
+OBS_TYPES = ("pixels", "state", "state-positions")
 MEDIUM_NAMES = ("static", "random_walk")
 RENDER_MODES = ("rgb_array",)
 

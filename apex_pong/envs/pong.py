@@ -38,6 +38,9 @@ from apex_pong.envs.render import BALL_VALUE, OBS_SIZE, PADDLE_VALUE, PixelLayou
 NOOP, UP, DOWN = 0, 1, 2
 STATE_DIM = 6
 STATE_LAYOUT = ("ball_x", "ball_y", "ball_vx", "ball_vy", "agent_y", "opponent_y")
+#: One frame of ``obs_type="state-positions"``: the state without its velocities.
+POSITIONS_DIM = 4
+POSITIONS_LAYOUT = ("ball_x", "ball_y", "agent_y", "opponent_y")
 _CHUNK_FRAMES = 256  # frames per pixel chunk (see _push_frame)
 
 
@@ -45,6 +48,8 @@ def observation_space_for(p: EnvParams) -> spaces.Box:
     """The observation space of one game for validated parameters."""
     if p.obs_type == "pixels":
         return spaces.Box(0, 255, (p.frame_stack, OBS_SIZE, OBS_SIZE), np.uint8)
+    if p.obs_type == "state-positions":
+        return spaces.Box(-1.0, 1.0, (POSITIONS_DIM * p.frame_stack,), np.float32)
     # Velocities are divided by max_ball_speed: within [-1, 1] outside the layer, scaled by the
     # layer's speed inside it (a little headroom for rounding).
     vb = np.float32(1.05 * max(1.0, p.medium_max_speed))
@@ -59,6 +64,12 @@ def state_vector(
     ky = 2.0 / g.height
     kv = 1.0 / g.vmax
     return [2.0 * bx - 1.0, ky * by - 1.0, kv * bvx, kv * bvy, ky * agent_y - 1.0, ky * opponent_y - 1.0]
+
+
+def positions_vector(bx: float, by: float, agent_y: float, opponent_y: float, g: Geometry) -> list[float]:
+    """One frame of the positions-only observation (see ``POSITIONS_LAYOUT``), scaled as the state's."""
+    ky = 2.0 / g.height
+    return [2.0 * bx - 1.0, ky * by - 1.0, ky * agent_y - 1.0, ky * opponent_y - 1.0]
 
 
 class RefractivePongEnv(gym.Env):
@@ -95,6 +106,11 @@ class RefractivePongEnv(gym.Env):
       paddle y, opponent paddle y. Positions map the field to [-1, 1] (``2x - 1``,
       ``2y / aspect_ratio - 1``), velocities are per step divided by ``max_ball_speed``. The
       medium's speed is never part of the observation (the paper's POMDP point).
+    - ``obs_type="state-positions"``: ``Box(-1, 1, (4 * frame_stack,), float32)``: the last
+      ``frame_stack`` frames of ball x, ball y, agent paddle y, opponent paddle y (the state's
+      positions, scaled the same, no velocities), oldest frame first; a reset fills the stack
+      with the first frame. The ball's speed, which the layer changes, is never given: it must
+      be inferred from the positions over time (``frame_stack=1`` hides it entirely).
 
     ## Rewards
 
@@ -114,8 +130,8 @@ class RefractivePongEnv(gym.Env):
 
     ## Arguments
 
-    - ``obs_type="pixels"``: ``"pixels"`` or ``"state"``.
-    - ``frame_stack=4``: frames per pixel observation, 1..32.
+    - ``obs_type="pixels"``: ``"pixels"``, ``"state"`` or ``"state-positions"``.
+    - ``frame_stack=4``: frames per pixel or positions observation, 1..32 (``"state"`` has none).
     - ``refraction_speed=1.0``: the layer's speed relative to outside, in (0, 10].
     - ``layer=(0.4, 0.6)``: the layer's extent in x, ``0 <= x0 < x1 <= 1``.
     - ``medium="static"``: ``"static"``, ``"random_walk"`` (each step ``speed += N(0,
@@ -196,6 +212,8 @@ class RefractivePongEnv(gym.Env):
         self.observation_space = observation_space_for(p)
         self.action_space = spaces.Discrete(3)
         self._pixels = p.obs_type == "pixels"
+        self._positions = p.obs_type == "state-positions"
+        self._history = np.zeros(POSITIONS_DIM * p.frame_stack, dtype=np.float32)
         self._layout = PixelLayout.from_geometry(g, p.paddle_height)
         self._dy = {NOOP: 0.0, UP: -p.paddle_speed, DOWN: p.paddle_speed}
         self._center = g.height / 2
@@ -266,6 +284,9 @@ class RefractivePongEnv(gym.Env):
             self._chunk[: s - 1] = self._chunk[s - 1]
             self._fpos = s - 1
             obs = self._chunk[:s].copy()
+        elif self._positions:
+            self._history[:] = np.tile(self._positions_frame(), self.params.frame_stack)
+            obs = self._history.copy()
         else:
             obs = self._state_obs()
         return obs, self._info()
@@ -334,7 +355,12 @@ class RefractivePongEnv(gym.Env):
         self._steps += 1
         truncated = not terminated and p.max_episode_steps is not None and self._steps >= p.max_episode_steps
         self._done = terminated or truncated
-        obs = self._push_frame() if self._pixels else self._state_obs()
+        if self._pixels:
+            obs = self._push_frame()
+        elif self._positions:
+            obs = self._push_positions()
+        else:
+            obs = self._state_obs()
         info = {
             "ball_pos": (self._bx, self._by),
             "ball_vel": (self._bvx, self._bvy),
@@ -405,6 +431,17 @@ class RefractivePongEnv(gym.Env):
         frame[r : r + bh, c : c + bw] = BALL_VALUE
         self._fpos = pos
         return self._chunk[pos - s + 1 : pos + 1].copy()
+
+    def _positions_frame(self) -> np.ndarray:
+        frame = positions_vector(self._bx, self._by, self._ry, self._ly, self.geometry)
+        return np.array(frame, dtype=np.float32)
+
+    def _push_positions(self) -> np.ndarray:
+        """Shift the positions history by one frame, append the newest, return a copy."""
+        h = self._history
+        h[:-POSITIONS_DIM] = h[POSITIONS_DIM:]
+        h[-POSITIONS_DIM:] = self._positions_frame()
+        return h.copy()
 
     def _state_obs(self) -> np.ndarray:
         return np.array(

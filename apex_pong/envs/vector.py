@@ -13,7 +13,8 @@ are arrays with a leading K axis, each with its gymnasium ``_key`` mask.
 
 Observations are new arrays every step (the previous ones are never written again): pixels
 ``(K, frame_stack, 84, 84)`` uint8 (the history shifted by one frame, the newest drawn for all
-K games in one fancy-index assignment), state ``(K, 6)`` float32.
+K games in one fancy-index assignment), state ``(K, 6)`` float32, state-positions
+``(K, 4 * frame_stack)`` float32 (the history shifted by one frame of 4 positions).
 
 An external ``Medium`` object given as ``medium=`` is shared by all K games and stepped once
 per vector step (with the vector env's own generator); schedules are counted in vector steps.
@@ -34,7 +35,7 @@ from apex_pong.envs.medium import ScheduleMedium, random_walk_step_batch
 from apex_pong.envs.opponent import agent_move_batch, opponent_move_batch
 from apex_pong.envs.params import NORMAL_BLOCK, RANDOM_WALK_HIGH, RANDOM_WALK_LOW, Geometry, make_params
 from apex_pong.envs.physics import advance_balls, serve_velocity
-from apex_pong.envs.pong import STATE_DIM, observation_space_for
+from apex_pong.envs.pong import POSITIONS_DIM, STATE_DIM, observation_space_for
 from apex_pong.envs.render import OBS_SIZE, PixelLayout, draw_frames, render_rgb
 
 _FRAME = OBS_SIZE * OBS_SIZE
@@ -69,6 +70,7 @@ class RefractivePongVectorEnv(VectorEnv):
         self._g = g.as_tuple()
         self._layout = PixelLayout.from_geometry(g, p.paddle_height)
         self._pixels = p.obs_type == "pixels"
+        self._positions = p.obs_type == "state-positions"
         self.single_observation_space = observation_space_for(p)
         self.single_action_space = spaces.Discrete(3)
         self.observation_space = batch_space(self.single_observation_space, k)
@@ -144,6 +146,8 @@ class RefractivePongVectorEnv(VectorEnv):
         if self._pixels:
             obs = np.zeros((k, self.params.frame_stack, OBS_SIZE, OBS_SIZE), dtype=np.uint8)
             self._fill_first_frames(obs, rows)
+        elif self._positions:
+            obs = np.tile(self._positions_obs(), self.params.frame_stack)
         else:
             obs = self._state_obs()
         self._obs = obs
@@ -222,6 +226,11 @@ class RefractivePongVectorEnv(VectorEnv):
             obs[:, :-1] = prev[:, 1:]
             obs[:, -1] = 0
             draw_frames(obs.reshape(-1), self._base, bx, by, ly, ry, self._layout)
+        elif self._positions:
+            prev = self._obs
+            obs = np.empty_like(prev)
+            obs[:, :-POSITIONS_DIM] = prev[:, POSITIONS_DIM:]
+            obs[:, -POSITIONS_DIM:] = self._positions_obs()
         else:
             obs = self._state_obs()
         infos = self._infos()
@@ -239,6 +248,8 @@ class RefractivePongVectorEnv(VectorEnv):
             self._begin_games(ended)
             if self._pixels:
                 self._fill_first_frames(obs, ended)
+            elif self._positions:
+                obs[ended] = np.tile(self._positions_obs()[ended], self.params.frame_stack)
             else:
                 obs[ended] = self._state_obs()[ended]
             fresh = self._infos()
@@ -308,6 +319,16 @@ class RefractivePongVectorEnv(VectorEnv):
             self._layout,
         )
         obs[rows, :-1] = obs[rows, -1:]
+
+    def _positions_obs(self) -> np.ndarray:
+        """This step's positions frame of every game ``(K, 4)``: the state's position entries."""
+        ky = 2.0 / self.geometry.height
+        out = np.empty((self.num_envs, POSITIONS_DIM), dtype=np.float32)
+        out[:, 0] = 2.0 * self._bx - 1.0
+        out[:, 1] = ky * self._by - 1.0
+        out[:, 2] = ky * self._ry - 1.0
+        out[:, 3] = ky * self._ly - 1.0
+        return out
 
     def _state_obs(self) -> np.ndarray:
         g = self.geometry

@@ -19,7 +19,7 @@ BAD = [
     ({"layer": 0.4}, r"layer=0\.4 is not a pair"),
     ({"frame_stack": 0}, r"frame_stack=0 .*\[1, 32\]"),
     ({"frame_stack": 2.5}, r"frame_stack=2\.5 is not an integer"),
-    ({"obs_type": "rgb"}, r"obs_type='rgb' is not one of \['pixels', 'state'\]"),
+    ({"obs_type": "rgb"}, r"obs_type='rgb' is not one of \['pixels', 'state', 'state-positions'\]"),
     ({"medium": "wavy"}, r"medium='wavy' is not one of \['static', 'random_walk'\]"),
     ({"medium": [(5, 1.0)]}, r"is not a schedule"),
     ({"medium": [(0, 1.0), (0, 2.0)]}, r"is not a schedule"),

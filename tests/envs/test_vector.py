@@ -18,6 +18,9 @@ CASES = [
     {"obs_type": "pixels", "refraction_speed": 2.0, "points_to_win": 2, "max_episode_steps": 300},
     {"obs_type": "state", "refraction_speed": 0.5, "layer": (0.2, 0.9), "points_to_win": 2},
     {"obs_type": "state", "medium": [(0, 1.0), (50, 0.5), (120, 2.0)], "points_to_win": 2},
+    {"obs_type": "state-positions"},
+    {"obs_type": "state-positions", "frame_stack": 1, "points_to_win": 2},
+    {"obs_type": "state-positions", "frame_stack": 3, "medium": "random_walk", "points_to_win": 2},
 ]
 
 
