@@ -14,7 +14,10 @@ def package_version() -> str:
 
 
 ALGOS = ("dqn", "noisy")
-OBS_TYPES = ("state", "pixels")
+OBS_TYPES = ("state", "state-positions", "pixels")
+#: Observation types that are one float32 vector: an MLP's input, the replay's "state" storage.
+#: ``state-positions`` is the state without its velocities, ``frame_stack`` frames of it.
+VECTOR_OBS_TYPES = ("state", "state-positions")
 EPSILON_SCHEDULES = ("exp", "linear")
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
@@ -25,3 +28,16 @@ LEGACY_GROUPS = {"environment": "env"}
 #: Tables of a run's config.toml that record facts, not settings (never read back as settings):
 #: ``init_from_source`` says where fine-tuned weights came from (apex_pong.run.init_from).
 RECORD_TABLES = ("init_from_source", "identity")
+
+
+def is_vector_obs(obs: str) -> bool:
+    """True for an observation that is one float32 vector (``state``, ``state-positions``)."""
+    return obs in VECTOR_OBS_TYPES
+
+
+def replay_obs_type(obs: str) -> str:
+    """How the replay and the n-step adder store ``obs``: ``"state"`` (float32 vectors of any
+    length) or ``"pixels"`` (frames, each kept once); ValueError for an unknown type."""
+    if obs not in OBS_TYPES:
+        raise ValueError(f"obs={obs!r} is not allowed; allowed: {', '.join(OBS_TYPES)}")
+    return "state" if is_vector_obs(obs) else "pixels"

@@ -83,11 +83,18 @@ class TrainConfig:
     )
     priority_eps: float = _f(1e-6, "added to |TD| before the exponent", "replay")
     # --- env (written as the [env] table; files with the older [environment] table still load)
-    obs: str = _f("state", "observation type: state or pixels", "env")
+    obs: str = _f(
+        "state",
+        "observation type: state (positions and velocities), state-positions (positions only, "
+        "--frame-stack frames of them) or pixels",
+        "env",
+    )
     env_preset: str = _f("baseline", "baseline, half-speed, double-speed or changing", "env")
     refraction_speed: float | None = _f(None, "override the preset's layer speed ratio (> 0)", "env")
     envs: int = _f(8, "games per actor (vector env size K)", "env")
-    frame_stack: int = _f(4, "frames per pixel observation", "env")
+    frame_stack: int = _f(
+        4, "frames per pixels or state-positions observation, oldest first (state has none)", "env"
+    )
     points_to_win: int = _f(20, "an episode ends when either side reaches it (paper: 20)", "env")
     max_episode_steps: int = _f(20_000, "truncation, in env steps of one game", "env")
     medium_sigma: float = _f(
