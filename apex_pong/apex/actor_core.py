@@ -12,7 +12,7 @@ import numpy as np
 from apex_pong.agents.acting import ActingLoop
 from apex_pong.apex.actor_setup import actor_epsilons, actor_policy_class, actor_seed
 from apex_pong.apex.actor_transport import ActorTransport
-from apex_pong.config import TrainConfig, config_from_dict
+from apex_pong.config import TrainConfig, config_from_dict, replay_obs_type
 from apex_pong.replay import NStepAdder, batch_size, concat_batches
 from apex_pong.replay.batches import FrameSender
 
@@ -88,7 +88,7 @@ class ActorCore:
             sigma_0=cfg.noisy_sigma0,
             seed=self.seed,
         )
-        self.adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
+        self.adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, replay_obs_type(cfg.obs), cfg.frame_stack)
         self.epsilon = actor_epsilons(cfg, actor_id, num_actors)
         self.loop = ActingLoop(self.venv, self.policy, self.adder, seed=self.seed, medium=self.medium)
         self._pending: list[dict[str, np.ndarray]] = []

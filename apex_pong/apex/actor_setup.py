@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from apex_pong.agents.exploration import apex_epsilons
-from apex_pong.config import TrainConfig
+from apex_pong.config import TrainConfig, is_vector_obs
 
 __all__ = ["actor_epsilons", "actor_policy_class", "actor_seed", "mean_epsilon"]
 
@@ -31,14 +31,15 @@ def actor_epsilons(cfg: TrainConfig, actor_id: int, num_actors: int) -> np.ndarr
 
 
 def actor_policy_class(cfg: TrainConfig) -> type:
-    """The actor's policy for ``cfg.obs``: numpy on state observations, torch on pixels.
+    """The actor's policy for ``cfg.obs``: numpy on vector observations, torch on pixels.
 
-    On state observations :class:`~apex_pong.agents.numpy_policy.NumpyMLPPolicy`, the same MLP in
-    numpy, so an actor's process never imports torch (1.3-1.8 s of CPU and about 200 MB each,
-    while the learner starts beside it); on pixels the torch :class:`~apex_pong.agents.Policy` (a
+    On vector observations (``state``, ``state-positions``)
+    :class:`~apex_pong.agents.numpy_policy.NumpyMLPPolicy`, the same MLP in numpy, so an actor's
+    process never imports torch (1.3-1.8 s of CPU and about 200 MB each, while the learner starts
+    beside it); on pixels the torch :class:`~apex_pong.agents.Policy` (a
     CNN, one torch thread). Ray starts actor workers with ``OMP_NUM_THREADS=1``, which numpy's
     BLAS follows too."""
-    if cfg.obs == "state":
+    if is_vector_obs(cfg.obs):
         from apex_pong.agents.numpy_policy import NumpyMLPPolicy
 
         return NumpyMLPPolicy

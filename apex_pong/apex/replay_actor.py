@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from apex_pong.apex.rate_limiter import SampleToInsertRatio, error_buffer_for
-from apex_pong.config import TrainConfig
+from apex_pong.config import TrainConfig, replay_obs_type
 from apex_pong.replay import batch_size as transitions_in
 from apex_pong.replay import make_replay
 from apex_pong.replay.snapshot import load_replay, save_replay
@@ -100,7 +100,7 @@ class ReplayShard:
             cfg = config_from_dict(dict(cfg))
         self.shard_id = int(shard_id)
         self.replay = make_replay(
-            obs_type=cfg.obs,
+            obs_type=replay_obs_type(cfg.obs),
             capacity=shard_capacity(cfg),
             obs_shape=tuple(obs_shape),
             prioritized=cfg.prioritized,

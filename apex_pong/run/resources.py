@@ -4,12 +4,13 @@
 holds once its replay is full:
 
 - the replay: the arrays :func:`apex_pong.replay.make_replay` allocates (the storages' layout:
-  state observations as float32 ``obs`` and ``next_obs``; pixels as each 84x84 uint8 frame once
-  in a frame ring of ``capacity + capacity // 4 + 1024`` frames, the transitions' frame numbers,
-  one frame table per producer), the insert ids and, when prioritized, the sum tree; Ape-X splits
-  ``replay_capacity`` over ``replay_shards`` shards, each fed by every actor. numpy's zeros are
-  committed by the OS page by page as they are first written, so a new run's resident memory
-  is far below this; a full buffer has written every page, and that is what is counted;
+  vector observations (state, state-positions) as float32 ``obs`` and ``next_obs``; pixels as
+  each 84x84 uint8 frame once in a frame ring of ``capacity + capacity // 4 + 1024`` frames, the
+  transitions' frame numbers, one frame table per producer), the insert ids and, when
+  prioritized, the sum tree; Ape-X splits ``replay_capacity`` over ``replay_shards`` shards, each
+  fed by every actor. numpy's zeros are committed by the OS page by page as they are first
+  written, so a new run's resident memory is far below this; a full buffer has written every
+  page, and that is what is counted;
 - the replay's sample buffers (up to ``ReplayBuffer._POOL_SETS`` output sets of one batch);
 - the n-step adders (one per actor, or one for the sequential trainer: ``envs`` games, each with
   its last ``n_step`` observations or ``n_step + frame_stack`` frames) and the games themselves;
@@ -34,7 +35,7 @@ from typing import Any
 
 import psutil
 
-from apex_pong.config import TrainConfig
+from apex_pong.config import TrainConfig, is_vector_obs
 
 __all__ = ["PARTS", "available_memory", "check_memory", "estimate_memory"]
 
@@ -49,6 +50,7 @@ RAY_BYTES = 600 * MiB
 PARTS = ("replay", "replay_samples", "adders", "envs", "process_allowance")
 
 STATE_DIM = 6  # apex_pong.envs.pong.STATE_DIM (float32 entries of a state observation)
+POSITIONS_DIM = 4  # apex_pong.envs.pong.POSITIONS_DIM (entries of one state-positions frame)
 FRAME = (84, 84)  # apex_pong.envs.render.OBS_SIZE: one pixel frame, uint8
 STREAM_WINDOW, MAX_STREAMS = 16384, 64  # PixelStorage's defaults: frame tables of the producers
 POOL_SETS = 8  # ReplayBuffer._POOL_SETS: sample output sets kept per batch size
@@ -63,12 +65,22 @@ PROC_SELF_CGROUP = Path("/proc/self/cgroup")
 CGROUP_ROOT = Path("/sys/fs/cgroup")
 
 
+def _vector_dim(cfg: TrainConfig) -> int:
+    """Float32 entries of one vector observation: 6 for state, 4 per frame for state-positions."""
+    return POSITIONS_DIM * cfg.frame_stack if cfg.obs == "state-positions" else STATE_DIM
+
+
+def _obs_bytes(cfg: TrainConfig) -> int:
+    """Bytes of one observation as the env returns it."""
+    return _vector_dim(cfg) * 4 if is_vector_obs(cfg.obs) else cfg.frame_stack * FRAME[0] * FRAME[1]
+
+
 def _replay_bytes(cfg: TrainConfig, capacity: int, producers: int) -> int:
     """The nbytes of one :func:`make_replay` buffer of ``capacity`` fed by ``producers`` adders."""
     c = int(capacity)
     total = c * (8 + 4 + 4)  # action int64, reward and discount float32 (TransitionStorage)
-    if cfg.obs == "state":
-        total += 2 * c * STATE_DIM * 4  # obs, next_obs
+    if is_vector_obs(cfg.obs):
+        total += 2 * c * _vector_dim(cfg) * 4  # obs, next_obs
     else:
         h, w = FRAME
         frames = c + c // 4 + 1024  # PixelStorage's default frame_capacity
@@ -83,7 +95,7 @@ def _replay_bytes(cfg: TrainConfig, capacity: int, producers: int) -> int:
 
 def _sample_bytes(cfg: TrainConfig) -> int:
     """One sample's output arrays (ReplayBuffer.sample): obs and next_obs, five columns."""
-    per_obs = STATE_DIM * 4 if cfg.obs == "state" else cfg.frame_stack * FRAME[0] * FRAME[1]
+    per_obs = _obs_bytes(cfg)
     return cfg.batch_size * (2 * per_obs + 8 + 4 + 4 + 4 + 8)
 
 
@@ -91,8 +103,8 @@ def _adder_bytes(cfg: TrainConfig) -> int:
     """One NStepAdder over ``envs`` games."""
     k, n = cfg.envs, cfg.n_step
     total = k * n * (8 + 8)  # actions int64, rewards float64
-    if cfg.obs == "state":
-        total += k * n * STATE_DIM * 4  # the last n observations
+    if is_vector_obs(cfg.obs):
+        total += k * n * _vector_dim(cfg) * 4  # the last n observations
     else:
         window = cfg.frame_stack + n
         total += k * window * (FRAME[0] * FRAME[1] + 8)  # frames and their ids
@@ -102,7 +114,7 @@ def _adder_bytes(cfg: TrainConfig) -> int:
 def _env_bytes(cfg: TrainConfig) -> int:
     """One actor's (or the sequential trainer's) ``envs`` games: buffered normals and the
     observations in flight (this step's, the last one's, the final one of ended games)."""
-    per_obs = STATE_DIM * 4 if cfg.obs == "state" else cfg.frame_stack * FRAME[0] * FRAME[1]
+    per_obs = _obs_bytes(cfg)
     return cfg.envs * (NORMAL_BLOCK * 8 + 3 * per_obs)
 
 

@@ -20,7 +20,7 @@ import torch
 from apex_pong.agents import DQNLearnerCore, Policy, exp_epsilon, flush_denormals, linear_epsilon
 from apex_pong.agents.acting import ActingLoop
 from apex_pong.agents.build import make_learner
-from apex_pong.config import TrainConfig
+from apex_pong.config import TrainConfig, is_vector_obs, replay_obs_type
 from apex_pong.envs.vector import RefractivePongVectorEnv
 from apex_pong.replay import NStepAdder, make_replay
 from apex_pong.run.lifecycle import RunLifecycle
@@ -32,7 +32,7 @@ def learner_threads(cfg: TrainConfig) -> int:
     thread, and two threads on two busy cores were seen to slow a step 30x here."""
     if cfg.torch_threads:
         return cfg.torch_threads
-    return 1 if cfg.obs == "state" else max(1, torch.get_num_threads())
+    return 1 if is_vector_obs(cfg.obs) else max(1, torch.get_num_threads())
 
 
 def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Policy:
@@ -52,7 +52,7 @@ def acting_seed(seed: int) -> int:
 
 def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int | None = None, seed: int = 0):
     return make_replay(
-        obs_type=cfg.obs,
+        obs_type=replay_obs_type(cfg.obs),
         capacity=capacity or cfg.replay_capacity,
         obs_shape=obs_shape,
         prioritized=cfg.prioritized,
@@ -104,7 +104,7 @@ class _Sequential:
 
             info = load_replay(snapshot, self.replay)
             life.say(f"apex-pong: resume: replay restored from {snapshot.name} ({info['size']} transitions)")
-        adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, cfg.obs, cfg.frame_stack)
+        adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, replay_obs_type(cfg.obs), cfg.frame_stack)
         self.env_steps = life.start_env_steps
         self.loop = ActingLoop(
             venv, make_acting_policy(cfg, learner), adder, seed=cfg.seed + 1000 * life.resumes,

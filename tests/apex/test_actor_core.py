@@ -224,3 +224,27 @@ def test_episodes_report_the_ended_games_medium_speed(small_cfg):
     speeds = [float(e[2]) for e in episodes]
     assert speeds == pytest.approx(ended[: len(speeds)])
     assert any(s != 1.0 for s in speeds)  # after the autoreset every game starts at 1.0
+
+
+def test_a_positions_actor_acts_in_numpy_and_sends_the_stacked_vectors(small_cfg):
+    """``--obs state-positions``: the numpy MLP on 4 positions per frame, stacked; the shard stores
+    them as vectors (the state storage) and samples them back."""
+    from apex_pong.agents.numpy_policy import NumpyMLPPolicy
+
+    cfg = dataclasses.replace(small_cfg, obs="state-positions", frame_stack=5, n_step=3)
+    core = ActorCore(cfg, 0, 2)
+    assert isinstance(core.policy, NumpyMLPPolicy)
+    shard = ReplayShard(cfg, (20,))
+    server = WeightServer(core.policy.get_weights(), version=0)
+    transport = LocalShardTransport(shard, server)
+    res = core.run_chunk(400, transport)
+    assert res["transitions_sent"] == shard.replay.inserts > 0
+    batch = transport.sent[0]
+    assert batch["obs"].shape[1:] == (20,) and batch["obs"].dtype == np.float32
+    # a step's next observation is its observation shifted by one frame (n-step: n frames)
+    n = cfg.n_step
+    live = np.flatnonzero(batch["discount"] > 0)
+    assert live.size
+    np.testing.assert_array_equal(batch["next_obs"][live, : 4 * (5 - n)], batch["obs"][live, 4 * n :])
+    sample = shard.replay.sample(8)
+    assert sample["obs"].shape == (8, 20)

@@ -52,6 +52,17 @@ def test_the_replay_estimate_matches_what_make_replay_allocates(obs, prioritized
     assert abs(estimate - real) <= 0.1 * real, (estimate, real)
 
 
+@pytest.mark.parametrize("frame_stack", [1, 4])
+def test_the_estimate_of_positions_counts_the_stacked_vector(frame_stack):
+    """state-positions: float32 vectors of 4 positions per stacked frame (not pixel frames)."""
+    cfg = TrainConfig(obs="state-positions", frame_stack=frame_stack, replay_capacity=20_000)
+    dim = 4 * frame_stack
+    real = make_replay("state", 20_000, (dim,), prioritized=True, seed=0).nbytes
+    estimate = estimate_memory(cfg)
+    assert abs(estimate["replay"] - real) <= 0.1 * real, (estimate["replay"], real)
+    assert estimate["total"] < estimate_memory(TrainConfig(obs="pixels", frame_stack=frame_stack))["total"]
+
+
 def test_each_shard_holds_its_share_and_the_frame_tables_of_every_actor():
     cfg = TrainConfig(obs="pixels", num_actors=3, replay_shards=2, replay_capacity=9_001, envs=2)
     shard = _real_replay(cfg, math.ceil(9_001 / 2), producers=3).nbytes
