@@ -2,7 +2,9 @@
 
 :func:`observation_contract` is a JSON-able dict: obs type, shape, dtype, scaling, the state
 vector's layout, the frame stack's order, the action meanings and which paddle the policy moves
-(the right one). :class:`~apex_pong.policy.greedy.GreedyPolicy` carries it, and
+(the right one); for ``state-positions`` also each input entry's name and frame, what the
+observation hides and how an episode's first stack is filled.
+:class:`~apex_pong.policy.greedy.GreedyPolicy` carries it, and
 :mod:`apex_pong.policy.export` writes it beside the exported file. Nothing here imports torch.
 """
 
@@ -21,7 +23,7 @@ FORMATS = ("onnx", "torchscript")
 
 def observation_contract(config: Mapping[str, Any], obs_shape: tuple[int, ...]) -> dict[str, Any]:
     """What a consumer of the policy must feed it and what its outputs mean (a JSON-able dict)."""
-    from apex_pong.envs.pong import STATE_LAYOUT
+    from apex_pong.envs.pong import POSITIONS_DIM, POSITIONS_LAYOUT, STATE_LAYOUT
 
     obs_type = str(config.get("obs", "state"))
     contract: dict[str, Any] = {
@@ -52,6 +54,29 @@ def observation_contract(config: Mapping[str, Any], obs_shape: tuple[int, ...]) 
             frame_order="oldest frame first",
             frame_size=[int(obs_shape[1]), int(obs_shape[2])],
             frame_content="ball 255, both paddles 170, black background; the layer is not drawn",
+        )
+    elif obs_type == "state-positions":
+        d = POSITIONS_DIM
+        stack = int(obs_shape[0]) // d
+        contract.update(
+            dtype="float32",
+            scaling="positions 2x-1 and 2y/aspect_ratio-1 (about [-1, 1]), as the env returns them",
+            state_layout=list(POSITIONS_LAYOUT),
+            frame_stack=stack,
+            frame_order=(
+                f"oldest frame first: entries [{d}j, {d}j+{d}) are frame j of {stack}, the last {d} "
+                "the newest"
+            ),
+            input_layout=[
+                f"{name}[t{'' if j == stack - 1 else f'-{stack - 1 - j}'}]"
+                for j in range(stack)
+                for name in POSITIONS_LAYOUT
+            ],
+            hidden=(
+                "the ball's velocity and the medium's speed: the policy infers them from the "
+                "positions' change over the stacked frames"
+            ),
+            episode_start="every frame of the stack is the episode's first observation",
         )
     else:
         contract.update(

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from apex_pong.agents.networks import QNetwork
+from apex_pong.config.constants import VECTOR_OBS_TYPES
 from apex_pong.policy.contract import observation_contract
 
 __all__ = ["GreedyPolicy", "greedy_network", "load_policy"]
@@ -61,7 +62,8 @@ class GreedyPolicy:
         self.config = dict(config)
         self.obs_shape = tuple(int(d) for d in network.obs_shape)
         self.num_actions = int(network.num_actions)
-        self.obs_type = "pixels" if network.pixels else "state"
+        saved = str(self.config.get("obs", "state"))
+        self.obs_type = "pixels" if network.pixels else (saved if saved in VECTOR_OBS_TYPES else "state")
         self.dtype = np.uint8 if network.pixels else np.float32
         self.source = source
         self.contract = observation_contract(self.config, self.obs_shape)
