@@ -1,7 +1,9 @@
 """Q-networks: the Nature DQN encoder for pixels, an MLP for state vectors, plain or dueling heads.
 
 This module owns :class:`QNetwork` (what learners and actors build), :class:`NatureEncoder`,
-:class:`MLPTorso`, :class:`QHead` and :class:`DuelingHead`.
+:class:`MLPTorso`, :class:`QHead` and :class:`DuelingHead`, and the parts other Q-networks reuse
+(the recurrent one, :mod:`apex_pong.agents.recurrent`): :func:`check_network_args`,
+:func:`build_torso` and :func:`scale_observation`.
 
 Which torso: ``obs_shape`` of length 3 ``(frame_stack, 84, 84)`` (uint8 pixels) builds the CNN,
 length 1 ``(D,)`` (float32 state) builds the MLP. Nothing else is accepted.
@@ -40,6 +42,9 @@ __all__ = [
     "NatureEncoder",
     "QHead",
     "QNetwork",
+    "build_torso",
+    "check_network_args",
+    "scale_observation",
 ]
 
 # Paper section 4.3 / Mnih et al. 2015: FC 512 after the conv stack.
@@ -116,6 +121,57 @@ class DuelingHead(nn.Module):
         return self.value(h) + a - a.mean(dim=1, keepdim=True)
 
 
+def check_network_args(
+    obs_shape: Sequence[int], num_actions: int, hidden: Sequence[int]
+) -> tuple[tuple[int, ...], int, tuple[int, ...]]:
+    """``(obs_shape, num_actions, hidden)`` as ints, or ``ValueError`` naming the bad one: what every
+    Q-network here accepts (:class:`QNetwork`, the recurrent one in :mod:`apex_pong.agents.recurrent`)."""
+    obs_shape = tuple(int(d) for d in obs_shape)
+    if len(obs_shape) not in (1, 3) or any(d < 1 for d in obs_shape):
+        raise ValueError(
+            f"obs_shape={obs_shape} is invalid; allowed: (frame_stack, H, W) for pixels "
+            "or (D,) for state, all sizes >= 1"
+        )
+    if num_actions < 1:
+        raise ValueError(f"num_actions={num_actions} is invalid; allowed: >= 1")
+    hidden = tuple(int(h) for h in hidden)
+    if any(h < 1 for h in hidden):
+        raise ValueError(f"hidden={hidden} is invalid; allowed: sizes >= 1")
+    if len(obs_shape) == 3 and (obs_shape[1] < 36 or obs_shape[2] < 36):
+        raise ValueError(f"obs_shape={obs_shape} is too small for the Nature CNN; allowed: H, W >= 36")
+    return obs_shape, int(num_actions), hidden
+
+
+def build_torso(
+    obs_shape: Sequence[int], hidden: Sequence[int], noisy: bool, sigma_0: float
+) -> tuple[nn.Module, MLPTorso]:
+    """``(encoder, torso)`` of a Q-network: for pixels ``(C, H, W)`` the :class:`NatureEncoder` and
+    FC 512 (paper section 4.3), for state ``(D,)`` ``nn.Identity`` and the MLP of ``hidden``;
+    ``torso.out_features`` is what a head reads. Arguments as :func:`check_network_args` accepts them."""
+    obs_shape, _, hidden = check_network_args(obs_shape, 1, hidden)
+    if len(obs_shape) == 3:
+        encoder = NatureEncoder(*obs_shape)
+        return encoder, MLPTorso(encoder.out_features, (CNN_FC_UNITS,), noisy, sigma_0)
+    return nn.Identity(), MLPTorso(obs_shape[0], hidden, noisy, sigma_0)
+
+
+def scale_observation(obs: torch.Tensor, pixels: bool, channels_last: bool = False) -> torch.Tensor:
+    """A network's input from an observation: uint8 pixels as float in [0, 1] (Mnih et al. 2015),
+    channels-last where ``channels_last``; state as float (see :meth:`QNetwork.scale`)."""
+    if not pixels:
+        return obs.float()
+    # uint8 stays uint8 on the wire and in replay; scale here.
+    if channels_last:
+        # Reorder while still uint8 (a quarter of the bytes); .to() keeps the layout.
+        obs = obs.contiguous(memory_format=torch.channels_last)
+    dtype = torch.float32
+    if torch.is_autocast_enabled(obs.device.type):
+        # Under autocast the first conv would cast to the low dtype anyway: convert once.
+        dtype = torch.get_autocast_dtype(obs.device.type)
+    x = obs.to(dtype)
+    return x.div_(255.0) if x is not obs else x / 255.0  # in place only on our own copy
+
+
 class QNetwork(nn.Module):
     """Q(s, .) for pixel or state observations.
 
@@ -141,36 +197,16 @@ class QNetwork(nn.Module):
         sigma_0: float = DEFAULT_SIGMA_0,
     ) -> None:
         super().__init__()
-        obs_shape = tuple(int(d) for d in obs_shape)
-        if len(obs_shape) not in (1, 3) or any(d < 1 for d in obs_shape):
-            raise ValueError(
-                f"obs_shape={obs_shape} is invalid; allowed: (frame_stack, H, W) for pixels "
-                "or (D,) for state, all sizes >= 1"
-            )
-        if num_actions < 1:
-            raise ValueError(f"num_actions={num_actions} is invalid; allowed: >= 1")
-        hidden = tuple(int(h) for h in hidden)
-        if any(h < 1 for h in hidden):
-            raise ValueError(f"hidden={hidden} is invalid; allowed: sizes >= 1")
+        obs_shape, num_actions, hidden = check_network_args(obs_shape, num_actions, hidden)
         self.obs_shape = obs_shape
-        self.num_actions = int(num_actions)
+        self.num_actions = num_actions
         self.noisy = bool(noisy)
         self.dueling = bool(dueling)
         self.hidden = hidden
         self.sigma_0 = float(sigma_0)
         self.pixels = len(obs_shape) == 3
         self.channels_last = False
-        if self.pixels:
-            c, h, w = obs_shape
-            if h < 36 or w < 36:
-                raise ValueError(
-                    f"obs_shape={obs_shape} is too small for the Nature CNN; allowed: H, W >= 36"
-                )
-            self.encoder: nn.Module = NatureEncoder(c, h, w)
-            self.torso: nn.Module = MLPTorso(self.encoder.out_features, (CNN_FC_UNITS,), noisy, sigma_0)
-        else:
-            self.encoder = nn.Identity()
-            self.torso = MLPTorso(obs_shape[0], hidden, noisy, sigma_0)
+        self.encoder, self.torso = build_torso(obs_shape, hidden, noisy, sigma_0)
         head_cls = DuelingHead if dueling else QHead
         self.head = head_cls(self.torso.out_features, self.num_actions, noisy, sigma_0)
 
@@ -196,18 +232,7 @@ class QNetwork(nn.Module):
         2015), channels-last where the network is; state as float. ``forward(obs)`` is
         ``q_from_scaled(scale(obs))``; a learner that feeds one batch to several forwards (the
         online and target nets over the next observations) scales it once."""
-        if not self.pixels:
-            return obs.float()
-        # uint8 stays uint8 on the wire and in replay; scale here.
-        if self.channels_last:
-            # Reorder while still uint8 (a quarter of the bytes); .to() keeps the layout.
-            obs = obs.contiguous(memory_format=torch.channels_last)
-        dtype = torch.float32
-        if torch.is_autocast_enabled(obs.device.type):
-            # Under autocast the first conv would cast to the low dtype anyway: convert once.
-            dtype = torch.get_autocast_dtype(obs.device.type)
-        x = obs.to(dtype)
-        return x.div_(255.0) if x is not obs else x / 255.0  # in place only on our own copy
+        return scale_observation(obs, self.pixels, self.channels_last)
 
     def q_from_scaled(self, x: torch.Tensor) -> torch.Tensor:
         """Q-values from an input :meth:`scale` made."""
