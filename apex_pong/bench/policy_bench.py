@@ -85,7 +85,8 @@ def _random_policy(obs_type: str, seed: int) -> Any:
 def _observation(policy: Any, seed: int) -> np.ndarray:
     from apex_pong.envs import RefractivePongEnv
 
-    env = RefractivePongEnv(obs_type=policy.obs_type)
+    # the run's own stack: a pixels or state-positions policy may take another than the default
+    env = RefractivePongEnv(obs_type=policy.obs_type, frame_stack=int(policy.config.get("frame_stack", 4)))
     obs, _ = env.reset(seed=seed)
     for _ in range(30):
         obs, *_ = env.step(1)
@@ -108,7 +109,8 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
         with torch.inference_mode():
             return int(module(x)[0][0])
 
-    out: dict[str, Any] = {"obs_shape": list(policy.obs_shape), "target_us": TARGET_US[policy.obs_type]}
+    target = TARGET_US["pixels" if policy.obs_type == "pixels" else "state"]  # state-positions: an MLP
+    out: dict[str, Any] = {"obs_shape": list(policy.obs_shape), "target_us": target}
     fns: dict[str, Callable[[], Any]] = {"torch_module": torch_call}
     fns["load_policy_act"] = lambda: policy.act(obs)
     with tempfile.TemporaryDirectory(prefix="apex-pong-bench-") as tmp:

@@ -96,6 +96,18 @@ def test_positions_export_contract_describes_the_layout_and_the_stack(positions_
     assert np.all(gaps < 1e-5)
 
 
+@pytest.mark.slow  # about 12 s: the bench exports the policy to ONNX
+def test_bench_policy_times_a_positions_checkpoint(positions_run, capsys):
+    from apex_pong.bench.policy_bench import main as bench_main
+
+    capsys.readouterr()
+    assert bench_main(["--checkpoint", positions_run, "--repeats", "5", "--warmup", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    timed = result["state-positions"]
+    assert timed["obs_shape"] == [16] and timed["target_us"] == 50.0
+    assert timed["torch_module"]["median_us"] > 0
+
+
 def test_state_contract_is_unchanged_by_the_new_type():
     from apex_pong.envs import STATE_LAYOUT
     from apex_pong.policy.contract import observation_contract
