@@ -73,8 +73,12 @@ def observation_contract(config: Mapping[str, Any], obs_shape: tuple[int, ...]) 
                 for name in POSITIONS_LAYOUT
             ],
             hidden=(
-                "the ball's velocity and the medium's speed: the policy infers them from the "
-                "positions' change over the stacked frames"
+                "the ball's velocity and the medium's speed: "
+                + (
+                    "one frame, so the input never shows them"
+                    if stack == 1
+                    else "the policy infers them from the positions' change over the stacked frames"
+                )
             ),
             episode_start="every frame of the stack is the episode's first observation",
         )

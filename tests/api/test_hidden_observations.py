@@ -108,6 +108,14 @@ def test_bench_policy_times_a_positions_checkpoint(positions_run, capsys):
     assert timed["torch_module"]["median_us"] > 0
 
 
+def test_one_positions_frame_contract_says_the_speed_is_never_shown():
+    from apex_pong.policy.contract import observation_contract
+
+    contract = observation_contract({"obs": "state-positions", "frame_stack": 1}, (4,))
+    assert contract["frame_stack"] == 1 and contract["input_layout"] == [f"{n}[t]" for n in POSITIONS_LAYOUT]
+    assert "never" in contract["hidden"]
+
+
 def test_state_contract_is_unchanged_by_the_new_type():
     from apex_pong.envs import STATE_LAYOUT
     from apex_pong.policy.contract import observation_contract
