@@ -4,7 +4,8 @@ Layers, as in Dopamine: :class:`SumTree` (the priority sums) -> :class:`StateSto
 :class:`PixelStorage` (arrays; pixels keep each frame once) -> :class:`ReplayBuffer` (FIFO ring,
 sampling, snapshots) -> :class:`UniformReplay` / :class:`PrioritizedReplay` (the sampling
 distribution, IS weights; both are :class:`Replay`) built by :func:`make_replay`;
-:class:`NStepAdder` turns vector-env steps into wire-format batches, which :func:`pack_batch` /
+:class:`NStepAdder` turns vector-env steps into wire-format batches (:class:`SequenceAdder` into
+the recurrent agent's fixed-length sequences), which :func:`pack_batch` /
 :func:`unpack_batch` carry as one bytes object. :func:`save_replay` /
 :func:`load_replay` write a buffer to one ``.npz`` and read it back (``snapshot.py``).
 No Ray and no torch here: the Ray replay actor in ``apex_pong.apex`` wraps these objects.
@@ -16,6 +17,7 @@ from apex_pong.replay.factory import make_replay
 from apex_pong.replay.nstep import NStepAdder
 from apex_pong.replay.pixel_storage import PixelStorage
 from apex_pong.replay.prioritized import PrioritizedReplay
+from apex_pong.replay.sequence import SequenceAdder, sequence_obs
 from apex_pong.replay.snapshot import load_replay, read_replay_header, save_replay
 from apex_pong.replay.state_storage import StateStorage
 from apex_pong.replay.storage import TransitionStorage
@@ -29,6 +31,7 @@ __all__ = [
     "PrioritizedReplay",
     "Replay",
     "ReplayBuffer",
+    "SequenceAdder",
     "StateStorage",
     "SumTree",
     "TransitionStorage",
@@ -41,5 +44,6 @@ __all__ = [
     "pack_batch",
     "read_replay_header",
     "save_replay",
+    "sequence_obs",
     "unpack_batch",
 ]

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["NStepAdder"]
+__all__ = ["NStepAdder", "final_obs_rows"]
 
 
 def _int_at_least(name: str, value: object, low: int) -> int:
@@ -165,7 +165,7 @@ class NStepAdder:
             )
         ended = terminated | truncated
         any_ended = bool(ended.any())
-        final_rows = self._final_rows(final_obs, ended) if any_ended else None
+        final_rows = final_obs_rows(final_obs, ended, self._obs_shape, pixels) if any_ended else None
 
         col = self._t % n
         self._actions[:, col] = action
@@ -271,31 +271,36 @@ class NStepAdder:
             raise ValueError(f"{name} has shape {arr.shape}; allowed: ({self.num_envs},)")
         return arr.astype(dtype, copy=False)
 
-    def _final_rows(self, final_obs: Any, ended: np.ndarray) -> np.ndarray:
-        """The final observations of the envs that ended, ``(M, *obs_shape)`` in env order."""
-        if final_obs is None:
-            raise ValueError("final_obs is None while an env ended; allowed: the env's infos['final_obs']")
-        idx = np.flatnonzero(ended)
-        dtype = np.uint8 if self.obs_type == "pixels" else np.float32
-        if isinstance(final_obs, Sequence) and not isinstance(final_obs, np.ndarray):
-            if len(final_obs) != self.num_envs:
-                raise ValueError(f"final_obs has {len(final_obs)} entries; allowed: {self.num_envs}")
-            rows = np.stack([np.asarray(final_obs[i]) for i in idx])
+
+def final_obs_rows(final_obs: Any, ended: np.ndarray, obs_shape: tuple[int, ...], pixels: bool) -> np.ndarray:
+    """The final observations of the envs that ended (``ended``, bool ``(K,)``) as ``(M, *obs_shape)``
+    in env order, from the env's ``infos['final_obs']`` in any of the forms :class:`NStepAdder`
+    accepts (``(K, *obs_shape)``, ``(M, *obs_shape)``, an object array or a list of K entries);
+    ``ValueError`` for anything else. Shared with :class:`~apex_pong.replay.sequence.SequenceAdder`."""
+    if final_obs is None:
+        raise ValueError("final_obs is None while an env ended; allowed: the env's infos['final_obs']")
+    num_envs = int(ended.shape[0])
+    idx = np.flatnonzero(ended)
+    dtype = np.uint8 if pixels else np.float32
+    if isinstance(final_obs, Sequence) and not isinstance(final_obs, np.ndarray):
+        if len(final_obs) != num_envs:
+            raise ValueError(f"final_obs has {len(final_obs)} entries; allowed: {num_envs}")
+        rows = np.stack([np.asarray(final_obs[i]) for i in idx])
+    else:
+        arr = np.asarray(final_obs)
+        if arr.dtype == object:
+            rows = np.stack([np.asarray(arr[i]) for i in idx])
+        elif arr.shape[0] == num_envs and arr.shape[1:] == obs_shape:
+            rows = arr[idx]
+        elif arr.shape == (idx.size, *obs_shape):
+            rows = arr
         else:
-            arr = np.asarray(final_obs)
-            if arr.dtype == object:
-                rows = np.stack([np.asarray(arr[i]) for i in idx])
-            elif arr.shape[0] == self.num_envs and arr.shape[1:] == self._obs_shape:
-                rows = arr[idx]
-            elif arr.shape == (idx.size, *self._obs_shape):
-                rows = arr
-            else:
-                raise ValueError(
-                    f"final_obs has shape {arr.shape}; allowed: ({self.num_envs}, *obs_shape) or "
-                    f"({idx.size}, *obs_shape) for the envs that ended"
-                )
-        if rows.shape != (idx.size, *self._obs_shape):
-            raise ValueError(f"final_obs rows have shape {rows.shape[1:]}; allowed: {self._obs_shape}")
-        if self.obs_type == "pixels" and rows.dtype != np.uint8:
-            raise ValueError(f"final_obs is {rows.dtype}; allowed: uint8 for pixels")
-        return rows.astype(dtype, copy=False)
+            raise ValueError(
+                f"final_obs has shape {arr.shape}; allowed: ({num_envs}, *obs_shape) or "
+                f"({idx.size}, *obs_shape) for the envs that ended"
+            )
+    if rows.shape != (idx.size, *obs_shape):
+        raise ValueError(f"final_obs rows have shape {rows.shape[1:]}; allowed: {obs_shape}")
+    if pixels and rows.dtype != np.uint8:
+        raise ValueError(f"final_obs is {rows.dtype}; allowed: uint8 for pixels")
+    return rows.astype(dtype, copy=False)
