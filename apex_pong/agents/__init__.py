@@ -1,4 +1,5 @@
-"""Agents: Q-networks, noisy layers, the n-step double-Q loss, the learner core and the actor policy.
+"""Agents: Q-networks, noisy layers, the n-step double-Q loss, the learner core and the actor policy;
+and the recurrent agent's parts (R2D2): its network, its loss and the value rescaling.
 
 No Ray here: ``apex/`` wraps these objects in Ray actors, and the sequential trainer uses them directly.
 
@@ -21,6 +22,15 @@ if TYPE_CHECKING:
     from apex_pong.agents.noisy import NoisyLinear, noisy_sigma_mean, reset_noise
     from apex_pong.agents.numpy_policy import NumpyMLPPolicy
     from apex_pong.agents.policy import Policy
+    from apex_pong.agents.r2d2_loss import (
+        R2D2LossOutput,
+        r2d2_loss,
+        r2d2_td,
+        sequence_priorities,
+        sequence_tensors,
+    )
+    from apex_pong.agents.recurrent import RecurrentQNetwork
+    from apex_pong.agents.value_rescale import inverse_value_rescale, value_rescale
 
 _LAZY = {
     "apex_epsilons": "apex_pong.agents.exploration",
@@ -43,6 +53,14 @@ _LAZY = {
     "reset_noise": "apex_pong.agents.noisy",
     "NumpyMLPPolicy": "apex_pong.agents.numpy_policy",
     "Policy": "apex_pong.agents.policy",
+    "R2D2LossOutput": "apex_pong.agents.r2d2_loss",
+    "r2d2_loss": "apex_pong.agents.r2d2_loss",
+    "r2d2_td": "apex_pong.agents.r2d2_loss",
+    "sequence_priorities": "apex_pong.agents.r2d2_loss",
+    "sequence_tensors": "apex_pong.agents.r2d2_loss",
+    "RecurrentQNetwork": "apex_pong.agents.recurrent",
+    "inverse_value_rescale": "apex_pong.agents.value_rescale",
+    "value_rescale": "apex_pong.agents.value_rescale",
 }
 
 __all__ = [
@@ -56,16 +74,24 @@ __all__ = [
     "Policy",
     "QHead",
     "QNetwork",
+    "R2D2LossOutput",
+    "RecurrentQNetwork",
     "apex_epsilons",
     "batch_tensors",
     "double_q_loss",
     "double_q_td",
     "exp_epsilon",
     "flush_denormals",
+    "inverse_value_rescale",
     "linear_epsilon",
     "noisy_sigma_mean",
+    "r2d2_loss",
+    "r2d2_td",
     "reset_noise",
     "resolve_device",
+    "sequence_priorities",
+    "sequence_tensors",
+    "value_rescale",
 ]
 
 __getattr__, __dir__ = lazy_names(__name__, _LAZY, globals())

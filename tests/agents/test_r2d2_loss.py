@@ -18,7 +18,7 @@ from apex_pong.agents.r2d2_loss import (
     sequence_tensors,
 )
 from apex_pong.agents.recurrent import RecurrentQNetwork
-from apex_pong.replay import concat_batches
+from apex_pong.replay import PrioritizedReplay, SequenceStorage, concat_batches
 from apex_pong.replay.sequence import SequenceAdder
 
 EPS = 1e-3
@@ -360,3 +360,29 @@ def test_bad_batches() -> None:
         r2d2_loss(online, online, batch, burn_in=0, n=1, gamma=G)
     with pytest.raises(ValueError, match=r"sequence batch lacks 'obs'.*allowed"):
         sequence_tensors({"action": np.zeros((1, 2))})
+
+
+def test_one_update_through_the_prioritized_replay() -> None:
+    """Adder -> PrioritizedReplay of SequenceStorage -> sample -> loss -> new priorities back."""
+    adder = SequenceAdder(2, burn_in=2, unroll=3, period=2)
+    net, tgt = small_net(0), small_net(1)
+    replay = PrioritizedReplay(
+        SequenceStorage(16, adder.sequence_length, (3,), net.lstm_size), alpha=0.9, seed=0
+    )
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(2, 3)).astype(np.float32)
+    adder.reset(obs)
+    state = net.initial_state(2)
+    for t in range(20):
+        with torch.no_grad():
+            _, new_state = net.step(torch.from_numpy(obs), state)
+        obs = rng.normal(size=(2, 3)).astype(np.float32)
+        term = np.array([t == 9, False])
+        b = adder.add(rng.integers(0, 2, 2), rng.normal(size=2), term, [False, False], obs, obs, state=state)
+        state = tuple(torch.where(torch.from_numpy(term)[:, None], 0.0, s) for s in new_state)
+        if b is not None:
+            replay.add(b)
+    sample = replay.sample(4)
+    out = r2d2_loss(net, tgt, sequence_tensors(sample), burn_in=adder.burn_in, n=2, gamma=0.99)
+    out.loss.backward()
+    assert replay.update_priorities(sample["indices"], out.priorities.numpy()) == 4
