@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from apex_pong.replay import PrioritizedReplay, UniformReplay, batch_size
+from apex_pong.replay import PrioritizedReplay, UniformReplay, batch_size, pack_batch, unpack_batch
 from apex_pong.replay.sequence import SequenceAdder
 from apex_pong.replay.sequence_storage import SequenceStorage
 
@@ -111,3 +111,13 @@ def test_bad_batches_and_settings() -> None:
         SequenceStorage(8, 5, (3,), 4, obs_type="rgb")
     with pytest.raises(ValueError, match=r"obs_shape=\(3,\) is invalid for pixels"):
         SequenceStorage(8, 5, (3,), 4, obs_type="pixels")
+
+
+def test_the_wire_format_carries_sequences_unchanged() -> None:
+    b = sequences(pixels=True)[0]
+    back = unpack_batch(pack_batch(b))
+    assert set(back) == set(b)
+    for k in b:
+        assert back[k].dtype == b[k].dtype
+        np.testing.assert_array_equal(back[k], b[k])
+    storage(pixels=True).check(back)
