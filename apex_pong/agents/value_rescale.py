@@ -6,8 +6,9 @@ R2D2 loss (:mod:`apex_pong.agents.r2d2_loss`) applies to its n-step targets::
     h(x)    = sign(x) (sqrt(|x| + 1) - 1) + eps x
     h^-1(x) = sign(x) ( ((sqrt(1 + 4 eps (|x| + 1 + eps)) - 1) / (2 eps))^2 - 1 )
 
-with ``eps = 1e-3`` (R2D2, section 2; the inverse is Pohlen et al. 2018, proposition A.2; NGU's
-appendix prints it without the square, which is wrong: the round trip fails).
+with ``eps = 1e-3`` (R2D2, section 2, after Pohlen et al. 2018, who give the inverse). The inverse
+follows from solving ``y = u - 1 + eps (u^2 - 1)`` for ``u = sqrt(|x| + 1)``; the tests check it
+against the printed form in float64 and the round trip in both precisions.
 
 Departure: the formulas are evaluated in an algebraically equal form without cancellation, so
 that the round trip holds to a few float32 ulps *relative* for every magnitude, tiny values

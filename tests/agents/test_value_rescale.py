@@ -20,7 +20,7 @@ def paper_h(x: float, eps: float = 1e-3) -> float:
 
 
 def paper_h_inv(x: float, eps: float = 1e-3) -> float:
-    """sign(x)(((sqrt(1 + 4 eps (|x| + 1 + eps)) - 1) / (2 eps))^2 - 1) (Pohlen et al. 2018, prop. A.2)."""
+    """sign(x)(((sqrt(1 + 4 eps (|x| + 1 + eps)) - 1) / (2 eps))^2 - 1) (Pohlen et al. 2018)."""
     root = (math.sqrt(1.0 + 4.0 * eps * (abs(x) + 1.0 + eps)) - 1.0) / (2.0 * eps)
     return math.copysign(root * root - 1.0, x)
 
