@@ -84,7 +84,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="the paper's figures 4-7 and the actor scaling, with tables and a figure",
         description=(
             "Train every algorithm and seed of one experiment into DIR/<experiment>/, then write "
-            "results.csv, summary.csv (means and 95% bootstrap CIs over seeds), figure.png and, for "
+            "results.csv, summary.csv (means and 95% Student-t CIs over seeds), figure.png and, for "
             "fig7, forgetting.csv. fig4: baseline; fig5: half-speed layer; fig6: changing medium "
             "(random walk clipped to [0.5, 2]; distributed runs on one shared medium); fig7: trained "
             "on the baseline (DIR/fig4's runs when there), then fine-tuned on a double-speed layer; "

@@ -1,6 +1,7 @@
 """The paper's claims against the measured summaries: ``DIR/claims.md``.
 
-Each claim compares two algorithms' means over seeds with their 95% bootstrap intervals from
+Each claim compares two algorithms' means over seeds with their 95% intervals (Student-t, see
+:mod:`apex_pong.experiments.stats`) from
 ``DIR/figN/summary.csv``. A claim is *reproduced* when the intervals are apart in the paper's
 direction, *not reproduced* when they are apart the other way, *not resolved* when they overlap
 or when a level was reached by only some seeds, and *not run* when its experiment, or one of the
@@ -239,7 +240,7 @@ def claim_rows(out: str | Path) -> list[dict[str, str]]:
 
 def claims_markdown(out: str | Path) -> str:
     lines = [
-        "| claim | paper | measure | measured: mean [95% CI] over seeds | verdict |",
+        "| claim | paper | measure | measured: mean [95% Student-t CI] over seeds | verdict |",
         "|---|---|---|---|---|",
     ]
     for r in claim_rows(out):

@@ -1,8 +1,15 @@
 """Statistics of runs: moving averages, the first episode at a level, means and 95% CIs.
 
-Confidence intervals over seeds are stratified percentile bootstraps from ``rliable``
-(Agarwal et al. 2021, "Deep Reinforcement Learning at the Edge of the Statistical Precipice"),
-with a fixed random state so the same runs give the same intervals.
+Confidence intervals over seeds are Student-t intervals by default: mean +- t(0.975, n - 1) s /
+sqrt(n), with ``s`` the sample standard deviation. At the 2-5 seeds a figure here affords, the
+percentile bootstrap (``method="bootstrap"``: ``rliable``'s, Agarwal et al. 2021, "Deep
+Reinforcement Learning at the Edge of the Statistical Precipice", with a fixed random state) is
+too narrow: with 3 seeds it resamples 10 distinct means and its 95% interval is about the middle of
+the seeds' range, so it covers the true mean of normal scores in about 3 of 4 figures (the t
+interval in 19 of 20; ``tests/experiments/test_stats_plots.py`` simulates both). Two invocations of
+a figure with 3 distributed seeds each gave bootstrap intervals that did not overlap. Simulated with
+normal scores, the t interval is on average 2.6x as wide as the bootstrap's at 3 seeds, 1.6x at 5
+and 1.2x at 10 (coverage 0.95 each, the bootstrap's 0.75, 0.83, 0.90).
 """
 
 from __future__ import annotations
@@ -16,6 +23,9 @@ import numpy as np
 #: a few seeds under a second and moves the bounds of the runs here by well under 1%).
 BOOTSTRAP_REPS = 5_000
 CI_SIZE = 0.95
+#: The interval methods of :func:`mean_ci`; the first is the default.
+CI_METHODS = ("t", "bootstrap")
+CI_METHOD = CI_METHODS[0]
 
 
 def moving_average(values: Sequence[float], window: int) -> np.ndarray:
@@ -51,12 +61,16 @@ def final_average(values: Sequence[float], window: int) -> float | None:
     return float(x[-window:].mean())
 
 
-def mean_ci(values: Sequence[float | None], seed: int = 0) -> dict[str, float | int]:
-    """Mean over the values that exist, its 95% bootstrap interval (rliable) and their count.
+def mean_ci(values: Sequence[float | None], seed: int = 0, method: str = CI_METHOD) -> dict[str, float | int]:
+    """Mean over the values that exist, its 95% interval and their count.
 
-    ``None``/NaN entries (a seed that never reached a level) are left out and counted in ``n``
-    against ``of``; with fewer than two values the interval is NaN.
+    ``method``: ``"t"`` (Student-t over the values, the default) or ``"bootstrap"`` (rliable's
+    percentile bootstrap, reproducible through ``seed``). ``None``/NaN entries (a seed that never
+    reached a level) are left out and counted in ``n`` against ``of``; with fewer than two values
+    the interval is NaN.
     """
+    if method not in CI_METHODS:
+        raise ValueError(f"method={method!r} is not an interval method; allowed: {', '.join(CI_METHODS)}")
     present = [float(v) for v in values if v is not None and not math.isnan(float(v))]
     out: dict[str, float | int] = {"n": len(present), "of": len(values)}
     if not present:
@@ -65,6 +79,9 @@ def mean_ci(values: Sequence[float | None], seed: int = 0) -> dict[str, float | 
     mean = float(arr.mean())
     if arr.size < 2:
         return {**out, "mean": mean, "ci_low": math.nan, "ci_high": math.nan}
+    if method == "t":
+        lo, hi = t_interval(arr)
+        return {**out, "mean": mean, "ci_low": lo, "ci_high": hi}
     import warnings
 
     from rliable import library as rly
@@ -87,6 +104,18 @@ def mean_ci(values: Sequence[float | None], seed: int = 0) -> dict[str, float | 
         np.random.set_state(saved)
     lo, hi = interval["x"][:, 0]
     return {**out, "mean": float(point["x"][0]), "ci_low": float(lo), "ci_high": float(hi)}
+
+
+def t_interval(values: Sequence[float], size: float = CI_SIZE) -> tuple[float, float]:
+    """The two-sided Student-t interval of the mean of ``values`` (at least two) at ``size``."""
+    from scipy import stats as scipy_stats
+
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.size < 2:
+        raise ValueError(f"{arr.size} values cannot make an interval; allowed: 2 or more")
+    mean = float(arr.mean())
+    half = float(scipy_stats.t.ppf(0.5 + size / 2, arr.size - 1)) * float(arr.std(ddof=1)) / math.sqrt(arr.size)
+    return mean - half, mean + half
 
 
 def intervals_overlap(a: dict[str, float | int], b: dict[str, float | int]) -> bool | None:

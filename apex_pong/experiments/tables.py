@@ -79,7 +79,7 @@ SUMMARY_METRICS = (
 
 def summary_rows(exp: Experiment, specs: Sequence[RunSpec], forgetting: list[dict[str, Any]] | None = None):
     """Per algorithm (per actor count for scaling; the fine-tuning runs for fig7): means and CIs."""
-    from apex_pong.experiments.stats import mean_ci
+    from apex_pong.experiments.stats import CI_METHOD, mean_ci
 
     window = exp.figure.window
     keep = [s for s in specs if s.phase != "pretrain"]
@@ -100,6 +100,7 @@ def summary_rows(exp: Experiment, specs: Sequence[RunSpec], forgetting: list[dic
             "samples_per_insert": _same([m["samples_per_insert"] for m in per_run]),
             "episodes_mean": sum(m["episodes"] for m in per_run) / len(per_run),
             "window": window,
+            "ci_method": CI_METHOD,
         }
         for key in SUMMARY_METRICS:
             ci = mean_ci([m[key] for m in per_run])

@@ -29,7 +29,7 @@ def test_help_has_no_doubled_percent_sign(capsys, argv):
 
 def test_experiment_help_names_the_confidence_level(capsys):
     text = " ".join(_help(capsys, ["experiment"]).split())
-    assert "95% bootstrap CIs" in text
+    assert "95% Student-t CIs" in text
 
 
 def _flags(text: str) -> set[str]:

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from apex_pong.experiments import plots
-from apex_pong.experiments.stats import final_average, first_reach, intervals_overlap, mean_ci, moving_average
+from apex_pong.experiments.stats import (
+    final_average,
+    first_reach,
+    intervals_overlap,
+    mean_ci,
+    moving_average,
+    t_interval,
+)
 
 
 def trailing_mean(values, window):
@@ -43,10 +50,45 @@ def test_final_average_takes_the_last_window():
     assert final_average([], 10) is None
 
 
-def test_mean_ci_brackets_the_mean_and_is_reproducible():
+def test_mean_ci_is_a_student_t_interval_by_default():
+    # 3 seeds: mean 16, s = 2, t(0.975, 2) = 4.302653: half-width 4.302653 * 2 / sqrt(3) = 4.968275.
+    ci = mean_ci([14.0, 16.0, 18.0])
+    assert ci["mean"] == pytest.approx(16.0)
+    assert ci["ci_low"] == pytest.approx(16.0 - 4.968275, abs=1e-5)
+    assert ci["ci_high"] == pytest.approx(16.0 + 4.968275, abs=1e-5)
+    # Two seeds: t(0.975, 1) = 12.7062; equal values: a zero-width interval at the mean.
+    two = mean_ci([1.0, 3.0])
+    assert two["ci_high"] - two["mean"] == pytest.approx(12.7062 * math.sqrt(2) / math.sqrt(2), abs=1e-3)
+    same = mean_ci([5.0, 5.0, 5.0])
+    assert same["ci_low"] == same["ci_high"] == 5.0
+    with pytest.raises(ValueError, match="method='normal'"):
+        mean_ci([1.0, 2.0], method="normal")
+
+
+def _bootstrap_interval(x, rng, reps=400):
+    means = rng.choice(x, size=(reps, x.size), replace=True).mean(axis=1)
+    return np.percentile(means, [2.5, 97.5])
+
+
+def test_the_t_interval_covers_at_small_n_where_the_percentile_bootstrap_does_not():
+    # Normal scores of 3 seeds, 2,000 figures: how often does each interval hold the true mean?
+    rng = np.random.default_rng(0)
+    t_hits = boot_hits = 0
+    trials = 2000
+    for _ in range(trials):
+        x = rng.normal(10.0, 3.0, size=3)
+        lo, hi = t_interval(x)
+        t_hits += lo <= 10.0 <= hi
+        blo, bhi = _bootstrap_interval(x, rng)
+        boot_hits += blo <= 10.0 <= bhi
+    assert 0.93 <= t_hits / trials <= 0.97
+    assert boot_hits / trials < 0.85
+
+
+def test_the_bootstrap_method_brackets_the_mean_and_is_reproducible():
     values = [3.0, 9.0, 4.0, 12.0, 7.0]
     np.random.seed(1)
-    ci = mean_ci(values)
+    ci = mean_ci(values, method="bootstrap")
     assert ci["mean"] == pytest.approx(np.mean(values))
     assert min(values) <= ci["ci_low"] < ci["mean"] < ci["ci_high"] <= max(values)
     # The same interval whatever numpy's global generator holds (rliable resamples from it),
@@ -54,7 +96,7 @@ def test_mean_ci_brackets_the_mean_and_is_reproducible():
     np.random.seed(2)
     expected_next = np.random.random()
     np.random.seed(2)
-    assert mean_ci(values) == ci
+    assert mean_ci(values, method="bootstrap") == ci
     assert np.random.random() == expected_next
     # Seeds that never reached a level are counted, not averaged.
     part = mean_ci([10.0, None, 30.0, math.nan])
