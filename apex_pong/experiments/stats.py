@@ -114,7 +114,8 @@ def t_interval(values: Sequence[float], size: float = CI_SIZE) -> tuple[float, f
     if arr.size < 2:
         raise ValueError(f"{arr.size} values cannot make an interval; allowed: 2 or more")
     mean = float(arr.mean())
-    half = float(scipy_stats.t.ppf(0.5 + size / 2, arr.size - 1)) * float(arr.std(ddof=1)) / math.sqrt(arr.size)
+    quantile = float(scipy_stats.t.ppf(0.5 + size / 2, arr.size - 1))
+    half = quantile * float(arr.std(ddof=1)) / math.sqrt(arr.size)
     return mean - half, mean + half
 
 

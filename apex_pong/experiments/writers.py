@@ -113,10 +113,10 @@ def write_outputs(
       machine, and how long the last invocation took;
     - ``results.csv``: every episode of every run (``algorithm,seed,[num_actors,][phase,]episode,
       reward,length,env_steps,wall_time_s,medium_speed``);
-    - ``summary.csv``: per algorithm, over seeds, the mean and 95% interval (Student-t; :mod:`apex_pong.experiments.stats`) of
-      the final average reward, the episodes, env steps and wall time to a 10-episode average of
-      +10 (over the seeds that reached it: ``*_reached`` says how many), the run's wall time and
-      its greedy evaluation;
+    - ``summary.csv``: per algorithm, over seeds, the mean and 95% interval (Student-t, see
+      :mod:`apex_pong.experiments.stats`) of the final average reward, the episodes, env steps
+      and wall time to a 10-episode average of +10 (over the seeds that reached it: ``*_reached``
+      says how many), the run's wall time and its greedy evaluation;
     - ``figure.png`` (see :mod:`apex_pong.experiments.plots`); fig7 also ``forgetting.csv``.
     """
     from apex_pong.experiments import plots
