@@ -148,7 +148,7 @@ def test_help_shows_choices_defaults_once_an_example_and_the_version(capsys):
         if command == "train":
             assert "--algo {dqn,noisy}" in text
             assert "--env-preset {baseline,half-speed,double-speed,changing}" in text
-            assert "--obs {state,pixels}" in text
+            assert "--obs {state,state-positions,pixels}" in text
             options = re.split(r"\n  (?=--)", text)
             assert all(chunk.count("default") <= 1 for chunk in options)
             assert "(default: on)" in text and "(default: 256,256)" in text
