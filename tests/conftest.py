@@ -57,6 +57,8 @@ def pytest_sessionfinish(session, exitstatus):
 # minutes cold on 2 cores) is built in the background from the end of collection, while the other
 # tests run; the test's own build then finds it in the cache and only imports it. Only when the
 # compose test was collected and could run (root, the tools on PATH); its fixture waits for this.
+# CI runs the fast tests first, two at a time (pytest-xdist), then the rest, this one among them,
+# in a second pytest: only that second one selects it, so only it builds.
 OFFLINE_ROOT_BUILD = pytest.StashKey["subprocess.Popen"]()
 OFFLINE_CACHE_MADE = pytest.StashKey[str]()
 
@@ -69,6 +71,12 @@ def pytest_collection_finish(session) -> None:
     from pathlib import Path
 
     if not any(item.get_closest_marker("compose") for item in session.items):
+        return
+    # Under pytest-xdist every worker collects the whole selection (the controller collects
+    # nothing): one worker, gw0, builds, so the build runs once; a compose test that lands on
+    # another worker finds no early build and its fixture builds everything itself.
+    worker = getattr(session.config, "workerinput", {}).get("workerid")
+    if worker not in (None, "gw0"):
         return
     tools = ("debootstrap", "chroot", "dockerd", "docker-compose")
     if os.geteuid() != 0 or any(shutil.which(t) is None for t in tools):
