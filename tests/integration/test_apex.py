@@ -197,6 +197,26 @@ def test_a_state_actor_process_never_loads_torch(ray_runtime, tmp_path):
             ray.kill(handle)
 
 
+def test_one_actor_on_state_positions_trains_and_loads_as_that_policy(ray_runtime, tmp_path):
+    """``--obs state-positions --num-actors 1``: a numpy actor sends vectors of 4 positions per
+    stacked frame, the shard stores them as vectors, the learner's MLP trains on them, and the
+    checkpoint loads as a state-positions policy."""
+    from apex_pong.apex.actor_setup import actor_policy_class
+    from apex_pong.policy.greedy import load_policy
+
+    cfg = _cfg(
+        tmp_path, obs="state-positions", frame_stack=4, num_actors=1, env_steps=4000,
+        learning_starts=500, eval_episodes=1,
+    )  # fmt: skip
+    assert actor_policy_class(cfg).__name__ == "NumpyMLPPolicy"
+    summary = run_training(prepare_run(cfg))
+    assert summary["error"] is None and not summary["interrupted"]
+    assert summary["env_steps"] == 4000 and summary["learner_updates"] > 50
+    assert summary["replay_inserts"] > 2000 and summary["eval"]["episodes"] == 1
+    policy = load_policy(cfg.run_dir)
+    assert policy.obs_type == "state-positions" and policy.obs_shape == (16,)
+
+
 def test_weights_reach_actors_with_bounded_lag(two_actor_run):
     cfg, _, summary = two_actor_run
     final = summary["weights_version"]
