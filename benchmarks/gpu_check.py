@@ -28,8 +28,8 @@ can take them as wheels: ``--site DIR`` unpacks every ``DIR/*.whl`` into a tempo
 puts it first on the steps' ``PYTHONPATH`` (nothing is installed). ``benchmarks/gpu_bundle.sh``
 makes such a folder here for Python 3.12 on x86-64 Linux.
 
-``--device cpu --quick`` runs the same three steps in about a minute on a CPU (tiny sizes): the
-tests run it that way.
+``--device cpu --quick`` runs the same three steps in about a minute on a CPU (tiny sizes: batch
+8, a run of 1,000 env steps at one sample per insert): the tests run it that way.
 """
 
 from __future__ import annotations
@@ -221,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
         train = [
             "--env-steps", str(min(args.env_steps, 1000)), "--learning-starts", "250", "--batch-size", "16",
             "--replay-capacity", "2000", "--points-to-win", "2", "--envs", "4",
+            # One sample per insert: some 750 pixel updates at 16 took about 2 of this mode's 3
+            # minutes on a loaded 2-core CPU; at 1 the learner still trains (~50 updates).
+            "--samples-per-insert", "1",
         ]  # fmt: skip
     else:
         sweep = ["--seconds", "3", "--rounds", "3"]
