@@ -786,13 +786,15 @@ def test_distributed_noisy_net_beats_the_scripted_opponent(ray_runtime, tmp_path
 # The trainer's learning defaults (a target copy every 100 updates, 16 samples per insert, batch
 # 64, MLP 256-256, full games) on two actors of 8 games: fig4's Distributed Noisy runs (the same
 # defaults, 16 games an actor) won their greedy games at 150,000 env steps by +18.4 to +19.5.
+# 60,000 env steps: with a greedy evaluation every 10,000, seeds 1, 2 and 3 played +19.0, +19.2
+# and +11.4 at 30,000 (-14, +6.4 and -17.2 at 20,000) and ended at +19.6, +19.6 and +19.8.
 LEARNING_SETTINGS = {
     "algo": "noisy",
     "num_actors": 2,
     "envs": 8,
     "hidden": [256, 256],
     "points_to_win": 20,
-    "env_steps": 120_000,
+    "env_steps": 60_000,
     "learning_starts": 2000,
     "replay_capacity": 100_000,
     "batch_size": 64,
