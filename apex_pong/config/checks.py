@@ -24,6 +24,7 @@ __all__ = [
     "at_least",
     "at_most",
     "check_medium_sync",
+    "check_r2d2",
     "choice",
     "in_open_range",
     "in_range",
@@ -137,7 +138,47 @@ def validate_settings(cfg: Any) -> None:
     check_medium_sync(cfg)
     if cfg.init_from is not None and (not isinstance(cfg.init_from, str) or not cfg.init_from):
         raise ValueError(f"init_from={cfg.init_from!r} is invalid; allowed: a run directory or checkpoint")
+    check_r2d2(cfg)
     replay_fits(cfg)
+
+
+#: The largest sequence settings (a sequence of burn_in + unroll steps is one replay item).
+MAX_SEQUENCE = 10_000
+MAX_LSTM = 65_536
+
+
+def check_r2d2(cfg: Any) -> None:
+    """The recurrent agent's settings (checked whatever the algo: a config file carries them all);
+    ``noisy`` only with r2d2 (DQN's noisy net is ``algo = "noisy"``)."""
+    int_at_least("burn_in", cfg.burn_in, 0)
+    int_at_least("unroll", cfg.unroll, 1)
+    int_at_least("period", cfg.period, 1)
+    int_at_least("lstm_size", cfg.lstm_size, 0)
+    for name in ("burn_in", "unroll"):
+        at_most(name, getattr(cfg, name), MAX_SEQUENCE)
+    at_most("lstm_size", cfg.lstm_size, MAX_LSTM)
+    if cfg.period > cfg.unroll:
+        raise ValueError(
+            f"period={cfg.period!r} is out of range; allowed: an integer in 1..unroll={cfg.unroll} "
+            "(a longer period leaves steps that no sequence trains on)"
+        )
+    in_range("priority_eta", cfg.priority_eta, 0.0, 1.0)
+    if not isinstance(cfg.noisy, bool):
+        raise ValueError(f"noisy={cfg.noisy!r} is invalid; allowed: true or false")
+    if cfg.noisy and cfg.algo != "r2d2":
+        raise ValueError(
+            f"noisy=True is not allowed with algo={cfg.algo!r}; allowed: algo='r2d2' (a noisy DQN is "
+            "algo='noisy')"
+        )
+    if cfg.algo != "r2d2":
+        return
+    if cfg.num_actors != 0:
+        raise ValueError(
+            f"num_actors={cfg.num_actors!r} is not yet allowed with algo='r2d2'; allowed: 0 (the "
+            "sequential trainer; Ape-X R2D2 is not wired in yet)"
+        )
+    if cfg.compile_learner:
+        raise ValueError("compile_learner=True is not allowed with algo='r2d2'; allowed: false")
 
 
 def choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
@@ -178,6 +219,15 @@ def at_most(name: str, value: Any, high: float) -> None:
 
 def replay_fits(cfg: Any) -> None:
     """A replay that can never hold a batch (or ``learning_starts`` transitions) never learns."""
+    if cfg.algo == "r2d2":
+        need = max(cfg.batch_size * cfg.period, cfg.learning_starts)
+        if cfg.replay_capacity < need:
+            raise ValueError(
+                f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= {need} "
+                f"(r2d2 holds replay_capacity/period={cfg.period} sequences; batch_size={cfg.batch_size} "
+                f"sequences, learning_starts={cfg.learning_starts}: learning would never start)"
+            )
+        return
     need = max(cfg.batch_size, cfg.learning_starts)
     if cfg.replay_capacity < need:
         raise ValueError(

@@ -13,7 +13,7 @@ def package_version() -> str:
         return "0+unknown"
 
 
-ALGOS = ("dqn", "noisy")
+ALGOS = ("dqn", "noisy", "r2d2")
 OBS_TYPES = ("state", "state-positions", "pixels")
 #: Observation types that are one float32 vector: an MLP's input, the replay's "state" storage.
 #: ``state-positions`` is the state without its velocities, ``frame_stack`` frames of it.

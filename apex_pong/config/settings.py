@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -35,10 +36,32 @@ class TrainConfig:
     """
 
     # --- algorithm
-    algo: str = _f("dqn", "dqn (epsilon-greedy) or noisy (noisy-net, greedy on the noisy net)", "algorithm")
+    algo: str = _f(
+        "dqn",
+        "dqn (epsilon-greedy), noisy (noisy-net, greedy on the noisy net) or r2d2 (recurrent: an LSTM "
+        "over replayed sequences, epsilon-greedy or --noisy)",
+        "algorithm",
+    )
     dueling: bool = _f(True, "dueling Q head (Ape-X uses one)", "algorithm")
     hidden: list = _f([256, 256], "MLP hidden sizes for state observations", "algorithm")
     noisy_sigma0: float = _f(0.5, "NoisyLinear sigma_0 (Fortunato et al. 2017)", "algorithm")
+    # --- R2D2 (Kapturowski et al. 2019; algo r2d2 only): the sequences and the LSTM.
+    noisy: bool = _f(
+        False,
+        "r2d2 only: noisy layers, greedy on the noisy net (DQN's noisy net is --algo noisy)",
+        "algorithm",
+    )
+    lstm_size: int = _f(0, "r2d2: LSTM units (0: 128 for state observations, 512 for pixels)", "algorithm")
+    burn_in: int = _f(
+        20, "r2d2: steps a sequence replays to rebuild the LSTM state before its unroll", "algorithm"
+    )
+    unroll: int = _f(40, "r2d2: steps of a sequence the loss trains on", "algorithm")
+    period: int = _f(
+        20, "r2d2: steps between the starts of a game's sequences (1..unroll; they overlap)", "algorithm"
+    )
+    priority_eta: float = _f(
+        0.9, "r2d2: a sequence's priority, eta max|TD| + (1 - eta) mean|TD| (R2D2: 0.9)", "algorithm"
+    )
     # --- learning rule
     n_step: int = _f(3, "n of n-step double Q-learning (Ape-X: 3)", "learning rule")
     double_q: bool = _f(True, "double Q-learning targets (false: plain DQN's max target)", "learning rule")
@@ -48,7 +71,7 @@ class TrainConfig:
     # both (benchmarks/README.md, "A learning rate of 1e-3 with a target copy every 100 updates").
     lr: float = _f(1e-3, "Adam learning rate", "learning rule")
     adam_eps: float = _f(1.5e-4, "Adam epsilon (Rainbow's value)", "learning rule")
-    batch_size: int = _f(64, "learner batch size (transitions)", "learning rule")
+    batch_size: int = _f(64, "learner batch size (transitions; r2d2: sequences)", "learning rule")
     grad_clip: float = _f(10.0, "gradient-norm clip (Ape-X: 40; 10 here, smaller nets)", "learning rule")
     target_update_interval: int = _f(100, "learner updates between target-network copies", "learning rule")
     # Measured (noisy, state, seed 0, 150k env steps; docs/internals.md "Replay ratio"): a 10-game
@@ -57,10 +80,13 @@ class TrainConfig:
     samples_per_insert: float = _f(
         16.0,
         "replay ratio of both trainers: transitions the learner samples per inserted transition "
-        "(sequential: batch_size/this env steps per update; Ape-X: the rate limiter, 0 turns it off)",
+        "(sequential: batch_size/this env steps per update; Ape-X: the rate limiter, 0 turns it off; "
+        "r2d2 counts a sampled sequence as unroll transitions, an inserted one as period)",
         "learning rule",
     )
-    learning_starts: int = _f(2000, "transitions in replay before the first update", "learning rule")
+    learning_starts: int = _f(
+        2000, "transitions in replay before the first update (r2d2: sequences x period)", "learning rule"
+    )
     # --- exploration (DQN only)
     epsilon_schedule: str = _f(
         "exp", "exp: the paper's eps0*exp(-t/k); linear: eps0 -> floor over k", "exploration"
@@ -75,7 +101,12 @@ class TrainConfig:
     apex_epsilon_base: float = _f(0.4, "Ape-X per-actor eps_i = base^(1 + alpha*i/(N-1))", "exploration")
     apex_epsilon_alpha: float = _f(7.0, "alpha of the Ape-X per-actor epsilons", "exploration")
     # --- replay
-    replay_capacity: int = _f(100_000, "replay capacity in transitions (paper: 100,000)", "replay")
+    replay_capacity: int = _f(
+        100_000,
+        "replay capacity in transitions (paper: 100,000); r2d2: in steps played, held as "
+        "replay_capacity/period sequences",
+        "replay",
+    )
     prioritized: bool = _f(True, "prioritized replay (False: uniform)", "replay")
     priority_alpha: float = _f(0.6, "priority exponent alpha (Ape-X: 0.6)", "replay")
     priority_beta0: float = _f(
@@ -203,6 +234,23 @@ class TrainConfig:
     progress: bool = _f(True, "progress bar on a terminal (a log line otherwise)", "run")
 
     # ------------------------------------------------------------------ helpers
+    @property
+    def noisy_net(self) -> bool:
+        """True when the network has noisy layers: ``algo = "noisy"``, or r2d2 with ``noisy``."""
+        return self.algo == "noisy" or (self.algo == "r2d2" and bool(self.noisy))
+
+    @property
+    def recurrent(self) -> bool:
+        """True for the recurrent agent (``algo = "r2d2"``)."""
+        return self.algo == "r2d2"
+
+    def replay_slots(self) -> int:
+        """The replay's capacity in its own items: transitions, or for r2d2 sequences, one per
+        ``period`` steps of ``replay_capacity`` (so ``replay_capacity`` counts steps played)."""
+        if self.recurrent:
+            return max(1, math.ceil(self.replay_capacity / self.period))
+        return self.replay_capacity
+
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (TOML- and msgpack-able); None values are left out."""
         return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
@@ -277,7 +325,6 @@ OTHER_NAMES: dict[str, tuple[str, str]] = {
     "prioritized_replay_beta": ("priority_beta0", "RLlib's name: the initial exponent, annealed to 1"),
     "prioritized_replay_eps": ("priority_eps", "RLlib's name"),
     "sigma0": ("noisy_sigma0", "RLlib's name"),
-    "noisy": ("algo", 'a noisy net is algo = "noisy"'),
     "num_workers": ("num_actors", "RLlib's name: Ape-X actors"),
     "num_env_runners": ("num_actors", "RLlib's name: Ape-X actors"),
     "num_steps_sampled_before_learning_starts": ("learning_starts", "RLlib's name"),
