@@ -24,13 +24,18 @@ def network_spec(cfg: TrainConfig) -> tuple[tuple[int, ...], int]:
 
 def network_kwargs(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int) -> dict[str, Any]:
     """The network a run with ``cfg`` builds, as ``DQNLearnerCore`` records it (``network``)."""
-    return {
+    kwargs: dict[str, Any] = {
         "obs_shape": [int(d) for d in obs_shape],
         "num_actions": int(num_actions),
-        "noisy": cfg.algo == "noisy",
+        "noisy": cfg.noisy_net,
         "dueling": bool(cfg.dueling),
         "hidden": [int(h) for h in cfg.hidden],
     }
+    if cfg.recurrent:
+        from apex_pong.agents.r2d2_learner import RECURRENT, resolve_lstm_size
+
+        kwargs.update(kind=RECURRENT, lstm_size=resolve_lstm_size(cfg.lstm_size, obs_shape))
+    return kwargs
 
 
 def make_learner(
@@ -40,15 +45,27 @@ def make_learner(
     *,
     device: str | None = None,
 ) -> Any:
-    """The run's :class:`~apex_pong.agents.learner.DQNLearnerCore` (``device``: ``cfg.device``)."""
+    """The run's :class:`~apex_pong.agents.learner.DQNLearnerCore`, or for r2d2 its
+    :class:`~apex_pong.agents.r2d2_learner.R2D2LearnerCore` (``device``: ``cfg.device``)."""
     from apex_pong.agents.learner import DQNLearnerCore, resolve_device
 
     if obs_shape is None or num_actions is None:
         obs_shape, num_actions = network_spec(cfg)
+    if cfg.recurrent:
+        from apex_pong.agents.r2d2_learner import R2D2LearnerCore
+
+        return R2D2LearnerCore(
+            obs_shape=obs_shape, num_actions=num_actions, noisy=cfg.noisy_net, dueling=cfg.dueling,
+            hidden=tuple(cfg.hidden), sigma_0=cfg.noisy_sigma0, lstm_size=cfg.lstm_size,
+            burn_in=cfg.burn_in, n=cfg.n_step, gamma=cfg.gamma, eta=cfg.priority_eta, lr=cfg.lr,
+            adam_eps=cfg.adam_eps, grad_clip=cfg.grad_clip,
+            target_update_interval=cfg.target_update_interval,
+            device=str(resolve_device(device or cfg.device)), precision=cfg.precision, seed=cfg.seed,
+        )  # fmt: skip
     return DQNLearnerCore(
         obs_shape=obs_shape,
         num_actions=num_actions,
-        noisy=cfg.algo == "noisy",
+        noisy=cfg.noisy_net,
         dueling=cfg.dueling,
         hidden=tuple(cfg.hidden),
         sigma_0=cfg.noisy_sigma0,

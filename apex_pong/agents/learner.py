@@ -386,8 +386,11 @@ class DQNLearnerCore:
         self._weights_cache = None
 
     @classmethod
-    def network_from_state_dict(cls, state: Mapping[str, Any], device: str = "cpu") -> QNetwork:
-        """A QNetwork (eval mode) with the checkpoint's online weights, e.g. for greedy evaluation."""
-        net = QNetwork(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in state["network"].items()})
+    def network_from_state_dict(cls, state: Mapping[str, Any], device: str = "cpu") -> torch.nn.Module:
+        """A QNetwork or RecurrentQNetwork (eval mode) with the checkpoint's online weights, e.g.
+        for greedy evaluation."""
+        from apex_pong.agents.r2d2_learner import network_from_record  # it imports this module
+
+        net = network_from_record(state["network"])  # a QNetwork, or RecurrentQNetwork for r2d2
         net.load_state_dict(state["online"])
         return net.to(resolve_device(device)).eval()
