@@ -45,8 +45,11 @@ class ActingLoop:
 
     Args:
         venv: a reset-able vector env of K games (``RefractivePongVectorEnv``).
-        policy: a :class:`~apex_pong.agents.Policy` (``act(obs, epsilon)``).
-        adder: an :class:`~apex_pong.replay.NStepAdder` for the K games.
+        policy: a :class:`~apex_pong.agents.Policy` (``act(obs, epsilon)``), or a
+            :class:`~apex_pong.agents.recurrent_policy.RecurrentPolicy` (``recurrent``: its
+            ``state`` goes to the adder with each step, ``episodes_ended`` after it).
+        adder: an :class:`~apex_pong.replay.NStepAdder` for the K games (a
+            :class:`~apex_pong.replay.sequence.SequenceAdder` with a recurrent policy).
         seed: seed of the first reset.
         medium: a shared medium the env reads (it has a ``step`` counter, ``t``), or None.
         vector_steps: vector steps already played (a resumed run's clock).
@@ -60,8 +63,13 @@ class ActingLoop:
         self.adder = adder
         self.medium = medium
         self.num_envs = k = int(venv.num_envs)
+        # A recurrent policy (r2d2) hands the adder the state entering each step and is told
+        # which games ended; its sequence adder takes ``state=``.
+        self.recurrent = bool(getattr(policy, "recurrent", False))
         self.obs, _ = venv.reset(seed=seed)
         adder.reset(self.obs)
+        if self.recurrent:
+            policy.reset_state()
         self.ep_reward = np.zeros(k, dtype=np.float64)
         self.ep_length = np.zeros(k, dtype=np.int64)
         self.vector_steps = int(vector_steps)
@@ -77,6 +85,7 @@ class ActingLoop:
 
     def step(self, epsilon: float | np.ndarray) -> dict[str, np.ndarray] | None:
         """One vector step; returns the n-step transitions it completed (or None)."""
+        extra = {"state": self.policy.state} if self.recurrent else {}  # the state entering the step
         actions = self.policy.act(self.obs, epsilon)
         obs, reward, terminated, truncated, info = self.venv.step(actions)
         self.obs = obs
@@ -87,8 +96,10 @@ class ActingLoop:
         self.ep_length += 1
         done = terminated | truncated
         if not done.any():
-            return self.adder.add(actions, reward, terminated, truncated, obs, None)
-        batch = self.adder.add(actions, reward, terminated, truncated, obs, info["final_obs"])
+            return self.adder.add(actions, reward, terminated, truncated, obs, None, **extra)
+        batch = self.adder.add(actions, reward, terminated, truncated, obs, info["final_obs"], **extra)
+        if self.recurrent:  # the next episode starts from the zero state
+            self.policy.episodes_ended(done)
         speeds = np.asarray(info["final_info"]["medium_speed"], dtype=np.float64)
         now = time.perf_counter()
         medium_step = self.medium_step
