@@ -14,7 +14,7 @@ No Ray and no torch here: the Ray replay actor in ``apex_pong.apex`` wraps these
 
 from apex_pong.replay.batches import batch_size, concat_batches, decode_pixels
 from apex_pong.replay.buffer import Replay, ReplayBuffer
-from apex_pong.replay.factory import make_replay
+from apex_pong.replay.factory import make_replay, make_sequence_replay
 from apex_pong.replay.nstep import NStepAdder
 from apex_pong.replay.pixel_storage import PixelStorage
 from apex_pong.replay.prioritized import PrioritizedReplay
@@ -44,6 +44,7 @@ __all__ = [
     "decode_pixels",
     "load_replay",
     "make_replay",
+    "make_sequence_replay",
     "pack_batch",
     "read_replay_header",
     "save_replay",

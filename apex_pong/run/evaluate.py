@@ -2,17 +2,20 @@
 
 Evaluation plays `episodes` games at once in a vector env with the mean weights (noisy layers in
 eval mode, no epsilon) and returns each game's total reward. Used by both trainers and by
-`apex-pong eval`.
+`apex-pong eval`. A recurrent network (r2d2) carries each game's LSTM state from step to step,
+from the zero state at the game's start.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from apex_pong.agents.recurrent_policy import GreedyStepper, is_recurrent
 from apex_pong.envs import RefractivePongEnv
 from apex_pong.envs.vector import RefractivePongVectorEnv
 
@@ -21,6 +24,15 @@ from apex_pong.envs.vector import RefractivePongVectorEnv
 def greedy_actions(network: torch.nn.Module, obs: np.ndarray, device: torch.device) -> np.ndarray:
     q = network(torch.as_tensor(obs, device=device))
     return q.argmax(dim=1).cpu().numpy()
+
+
+def _actor(network: torch.nn.Module, games: int, device: torch.device) -> Callable[[np.ndarray], np.ndarray]:
+    """Greedy actions of ``games`` games from their observations: a recurrent network's state
+    carried from step to step (each game played once from its reset: no episode restarts)."""
+    if is_recurrent(network):
+        stepper = GreedyStepper(network, games, device)
+        return stepper.actions
+    return lambda obs: greedy_actions(network, obs, device)
 
 
 def evaluate(
@@ -42,8 +54,9 @@ def evaluate(
         rewards = np.zeros(episodes, dtype=np.float64)
         lengths = np.zeros(episodes, dtype=np.int64)
         done = np.zeros(episodes, dtype=bool)
+        act = _actor(network, episodes, device)
         while not done.all():
-            actions = greedy_actions(network, obs, device)
+            actions = act(obs)
             obs, reward, terminated, truncated, _ = venv.step(actions)
             live = ~done
             rewards[live] += reward[live]
@@ -113,8 +126,9 @@ def record_video(
     try:
         obs, info = env.reset(seed=seed)
         add(env.render(), 0)
+        act = _actor(network, 1, device)
         while not done and (max_frames == 0 or steps + 1 < max_frames):
-            action = int(greedy_actions(network, obs[None], device)[0])
+            action = int(act(obs[None])[0])
             obs, reward, terminated, truncated, info = env.step(action)
             total += float(reward)
             steps += 1

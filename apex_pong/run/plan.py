@@ -36,6 +36,9 @@ __all__ = [
 
 # Settings that shape the network: a resumed run keeps them (its checkpoint holds that network).
 NETWORK_SETTINGS = ("algo", "obs", "hidden", "dueling", "frame_stack", "noisy_sigma0")
+# R2D2's network and sequences (its replay holds sequences of burn_in + unroll steps): part of an
+# r2d2 run's identity only, so the identities of DQN runs (and their hashes) stay as they were.
+R2D2_SETTINGS = ("noisy", "lstm_size", "burn_in", "unroll", "period")
 IDENTITY_TABLE = "identity"
 
 
@@ -63,6 +66,8 @@ class RunPlan:
 def identity_settings(cfg: TrainConfig) -> dict[str, Any]:
     """What defines a run's network and game: the network settings and the env's arguments."""
     values = {name: getattr(cfg, name) for name in NETWORK_SETTINGS}
+    if cfg.algo == "r2d2":
+        values.update({name: getattr(cfg, name) for name in R2D2_SETTINGS})
     values.update({f"env.{k}": v for k, v in cfg.env_kwargs().items()})
     return json.loads(json.dumps(values, sort_keys=True, default=str))  # lists, not tuples
 

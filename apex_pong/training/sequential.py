@@ -1,4 +1,4 @@
-"""The sequential trainer (`apex-pong train --num-actors 0`): the paper's "DQN" and "Noisy".
+"""The sequential trainer (`apex-pong train --num-actors 0`): the paper's "DQN" and "Noisy", and R2D2.
 
 One process, no Ray: a vector env of `envs` games, the n-step adder, a (prioritized) replay and
 the learner core, the very objects the Ape-X actors and learner wrap. The learner samples
@@ -6,6 +6,12 @@ the learner core, the very objects the Ape-X actors and learner wrap. The learne
 update of `batch_size` per `batch_size / samples_per_insert` inserts; priorities go back to the replay; the
 target network is copied every `target_update_interval` updates; a greedy evaluation runs every
 `eval_interval` env steps and at the end.
+
+R2D2 (``--algo r2d2``) runs the same loop over sequences: the sequence adder, a replay of
+sequences, the recurrent learner core and a recurrent acting policy. Its replay ratio counts in
+transitions: a sampled sequence trains ``unroll`` of them, an inserted one brings ``period`` new
+ones, so an update of ``batch_size`` sequences comes every ``batch_size * unroll / (R * period)``
+inserted sequences (``R`` = ``samples_per_insert``); ``learning_starts`` counts ``period`` a sequence.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from apex_pong.agents.acting import ActingLoop
 from apex_pong.agents.build import make_learner
 from apex_pong.config import TrainConfig, is_vector_obs, replay_obs_type
 from apex_pong.envs.vector import RefractivePongVectorEnv
-from apex_pong.replay import NStepAdder, make_replay
+from apex_pong.replay import NStepAdder, SequenceAdder, make_replay, make_sequence_replay
 from apex_pong.run.lifecycle import RunLifecycle
 from apex_pong.run.records import StopFlag
 
@@ -35,13 +41,18 @@ def learner_threads(cfg: TrainConfig) -> int:
     return 1 if is_vector_obs(cfg.obs) else max(1, torch.get_num_threads())
 
 
-def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Policy:
-    """One process: act with the learner's own online network (no weight copies).
+def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Any:
+    """One process: act with the learner's own online network (no weight copies); r2d2's
+    :class:`~apex_pong.agents.recurrent_policy.RecurrentPolicy` keeps the games' LSTM states.
 
     The acting noise and epsilon draws get a stream of their own, spawned from the run's seed
     (the learner's noise is seeded ``seed + 1`` by the learner core): acting must not replay the
     learner's noise draws.
     """
+    if cfg.recurrent:
+        from apex_pong.agents.recurrent_policy import RecurrentPolicy
+
+        return RecurrentPolicy(learner.online, cfg.envs, seed=acting_seed(cfg.seed))
     return Policy.sharing(learner.online, seed=acting_seed(cfg.seed))
 
 
@@ -50,7 +61,22 @@ def acting_seed(seed: int) -> int:
     return int(np.random.SeedSequence([int(seed), 0xAC7]).generate_state(1)[0])
 
 
-def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int | None = None, seed: int = 0):
+def make_run_replay(
+    cfg: TrainConfig,
+    obs_shape: tuple[int, ...],
+    capacity: int | None = None,
+    seed: int = 0,
+    state_size: int = 0,
+):
+    """The run's replay: transitions, or for r2d2 ``cfg.replay_slots()`` sequences of
+    ``burn_in + unroll`` steps with LSTM states of ``state_size``."""
+    if cfg.recurrent:
+        return make_sequence_replay(
+            obs_type=replay_obs_type(cfg.obs), capacity=capacity or cfg.replay_slots(),
+            sequence_length=cfg.burn_in + cfg.unroll, obs_shape=obs_shape, state_size=state_size,
+            prioritized=cfg.prioritized, alpha=cfg.priority_alpha, beta0=cfg.priority_beta0,
+            eps=cfg.priority_eps, seed=seed,
+        )  # fmt: skip
     return make_replay(
         obs_type=replay_obs_type(cfg.obs),
         capacity=capacity or cfg.replay_capacity,
@@ -64,8 +90,25 @@ def make_run_replay(cfg: TrainConfig, obs_shape: tuple[int, ...], capacity: int 
     )
 
 
+def make_run_adder(cfg: TrainConfig) -> Any:
+    """The run's adder: n-step transitions, or r2d2's sequences."""
+    if cfg.recurrent:
+        return SequenceAdder(
+            cfg.envs, burn_in=cfg.burn_in, unroll=cfg.unroll, period=cfg.period,
+            obs_type=replay_obs_type(cfg.obs), frame_stack=cfg.frame_stack,
+        )  # fmt: skip
+    return NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, replay_obs_type(cfg.obs), cfg.frame_stack)
+
+
+def replay_units(cfg: TrainConfig) -> tuple[int, int]:
+    """What one replay item counts as in the replay ratio: ``(transitions a sampled item
+    trains, transitions an inserted item adds)``; a transition is 1 and 1, an r2d2 sequence
+    ``unroll`` and ``period`` (the steps it trains on, the new steps it brings)."""
+    return (cfg.unroll, cfg.period) if cfg.recurrent else (1, 1)
+
+
 def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
-    if cfg.algo == "noisy":
+    if cfg.noisy_net:
         return 0.0
     if cfg.epsilon_schedule == "exp":
         return exp_epsilon(env_steps, cfg.epsilon0, cfg.epsilon_decay_steps, cfg.epsilon_floor)
@@ -97,14 +140,15 @@ class _Sequential:
         obs_shape = tuple(venv.single_observation_space.shape)
         self.learner = learner = make_learner(cfg, obs_shape, int(venv.single_action_space.n))
         life.load_learner(learner)  # a resume's state, or a fine-tuning source's weights
-        self.replay = make_run_replay(cfg, obs_shape, seed=cfg.seed)
+        state_size = int(learner.policy_kwargs().get("lstm_size", 0))
+        self.replay = make_run_replay(cfg, obs_shape, seed=cfg.seed, state_size=state_size)
         snapshot = life.replay_to_restore()
         if snapshot is not None:  # the buffer as it was at the checkpoint, priorities included
             from apex_pong.replay.snapshot import load_replay
 
             info = load_replay(snapshot, self.replay)
             life.say(f"apex-pong: resume: replay restored from {snapshot.name} ({info['size']} transitions)")
-        adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, replay_obs_type(cfg.obs), cfg.frame_stack)
+        adder = make_run_adder(cfg)
         self.env_steps = life.start_env_steps
         self.loop = ActingLoop(
             venv, make_acting_policy(cfg, learner), adder, seed=cfg.seed + 1000 * life.resumes,
@@ -146,7 +190,9 @@ class _Sequential:
         metrics = life.metrics
         beta_horizon = max(1, cfg.env_steps)
         update_credit = 0.0
-        updates_per_insert = cfg.samples_per_insert / cfg.batch_size
+        per_sample, per_insert = replay_units(cfg)  # transitions per replay item (r2d2: sequences)
+        updates_per_insert = cfg.samples_per_insert * per_insert / (cfg.batch_size * per_sample)
+        starts = max(-(-cfg.learning_starts // per_insert), cfg.batch_size)
         next_eval = self.env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
         next_ckpt = self.env_steps + cfg.checkpoint_interval
         learning = False
@@ -170,7 +216,7 @@ class _Sequential:
                         [life.wall_offset + ep.time - life.t0 for ep in ended],
                     )  # fmt: skip
                 if not learning:
-                    learning = len(replay) >= max(cfg.learning_starts, cfg.batch_size)
+                    learning = len(replay) >= starts
                 if learning:
                     update_credit += inserted * updates_per_insert
                     replay.set_beta_progress(env_steps / beta_horizon)
@@ -188,7 +234,7 @@ class _Sequential:
                     metrics.actor_epsilon(0, epsilon)
                     metrics.replay(len(replay), replay.inserts, replay.samples)
                     metrics.weights(learner.weights_version)
-                    if cfg.algo == "noisy":
+                    if cfg.noisy_net:
                         metrics.noisy_sigma(learner.noisy_sigma_mean())
                     life.progress.update(env_steps, learner.num_updates, life.dir.avg_reward_10)
                 if life.run_log.due(env_steps):
