@@ -3,7 +3,8 @@
 :func:`observation_contract` is a JSON-able dict: obs type, shape, dtype, scaling, the state
 vector's layout, the frame stack's order, the action meanings and which paddle the policy moves
 (the right one); for ``state-positions`` also each input entry's name and frame, what the
-observation hides and how an episode's first stack is filled.
+observation hides and how an episode's first stack is filled; for a recurrent policy (r2d2) its
+state inputs and outputs and how to carry them.
 :class:`~apex_pong.policy.greedy.GreedyPolicy` carries it, and
 :mod:`apex_pong.policy.export` writes it beside the exported file. Nothing here imports torch.
 """
@@ -21,8 +22,13 @@ CONTRACT_VERSION = 1
 FORMATS = ("onnx", "torchscript")
 
 
-def observation_contract(config: Mapping[str, Any], obs_shape: tuple[int, ...]) -> dict[str, Any]:
-    """What a consumer of the policy must feed it and what its outputs mean (a JSON-able dict)."""
+def observation_contract(
+    config: Mapping[str, Any], obs_shape: tuple[int, ...], state_size: int = 0
+) -> dict[str, Any]:
+    """What a consumer of the policy must feed it and what its outputs mean (a JSON-able dict).
+
+    ``state_size`` > 0: a recurrent policy (r2d2), which takes its LSTM state ``h, c`` beside the
+    observation and returns the next one (``recurrent_state`` says how)."""
     from apex_pong.envs.pong import POSITIONS_DIM, POSITIONS_LAYOUT, STATE_LAYOUT
 
     obs_type = str(config.get("obs", "state"))
@@ -46,6 +52,22 @@ def observation_contract(config: Mapping[str, Any], obs_shape: tuple[int, ...]) 
             "refraction_speed": config.get("refraction_speed"),
         },
     }
+    if state_size:
+        h = int(state_size)
+        contract["inputs"] = {
+            "obs": f"the observation, [batch, {', '.join(str(int(d)) for d in obs_shape)}]",
+            "h": f"float32 [batch, {h}]: the LSTM's hidden state entering this step",
+            "c": f"float32 [batch, {h}]: the LSTM's cell state entering this step",
+        }
+        contract["outputs"].update(
+            h_next=f"float32 [batch, {h}]: h after this step; feed it back with the next observation",
+            c_next=f"float32 [batch, {h}]: c after this step; feed it back with the next observation",
+        )
+        contract["recurrent_state"] = {
+            "size": h,
+            "initial": "zeros at every game's first observation (also after a game ends)",
+            "carry": "each step's h_next, c_next are the next step's h, c, per row of the batch",
+        }
     if obs_type == "pixels":
         contract.update(
             dtype="uint8",

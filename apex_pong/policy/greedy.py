@@ -10,6 +10,11 @@ carry the noisy layers' ``mu`` (``weight_mu`` -> ``weight``): the same function 
 in eval mode, with half the parameters and no noise buffers, so an exported file is small.
 
 Every policy carries its observation contract (:mod:`apex_pong.policy.contract`).
+
+An r2d2 run's policy is recurrent (``recurrent`` True): :meth:`GreedyPolicy.step` takes the LSTM
+state ``(h, c)`` with the observation and returns the next one (zeros at a game's start, from
+:meth:`GreedyPolicy.initial_state`); :meth:`GreedyPolicy.act` carries it between calls itself
+(:meth:`GreedyPolicy.reset` at a new game).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from apex_pong.agents.networks import QNetwork
+from apex_pong.agents.recurrent_policy import is_recurrent
 from apex_pong.config.constants import VECTOR_OBS_TYPES
 from apex_pong.policy.contract import observation_contract
 
@@ -38,11 +43,12 @@ def _mean_weights(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return out
 
 
-def greedy_network(learner_state: Mapping[str, Any]) -> QNetwork:
-    """A plain QNetwork (eval mode, CPU) computing the checkpoint's greedy Q-values."""
-    kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in learner_state["network"].items()}
-    kwargs["noisy"] = False
-    net = QNetwork(**kwargs)
+def greedy_network(learner_state: Mapping[str, Any]) -> torch.nn.Module:
+    """A plain QNetwork, or for r2d2 a RecurrentQNetwork (eval mode, CPU, no noisy layers)
+    computing the checkpoint's greedy Q-values."""
+    from apex_pong.agents.r2d2_learner import network_from_record
+
+    net = network_from_record({**dict(learner_state["network"]), "noisy": False})
     net.load_state_dict(_mean_weights(learner_state["online"]))
     return net.eval()
 
@@ -52,7 +58,7 @@ class GreedyPolicy:
 
     def __init__(
         self,
-        network: QNetwork,
+        network: torch.nn.Module,
         config: Mapping[str, Any],
         device: str | torch.device = "cpu",
         source: str = "",
@@ -66,7 +72,11 @@ class GreedyPolicy:
         self.obs_type = "pixels" if network.pixels else (saved if saved in VECTOR_OBS_TYPES else "state")
         self.dtype = np.uint8 if network.pixels else np.float32
         self.source = source
-        self.contract = observation_contract(self.config, self.obs_shape)
+        #: A recurrent network (r2d2) takes its LSTM state with each observation (:meth:`step`).
+        self.recurrent = is_recurrent(network)
+        self.state_size = int(network.lstm_size) if self.recurrent else 0
+        self.contract = observation_contract(self.config, self.obs_shape, self.state_size)
+        self._state: tuple[torch.Tensor, torch.Tensor] | None = None  # act()'s carried state
 
     def _batch(self, obs: Any) -> tuple[torch.Tensor, bool]:
         arr = np.asarray(obs)
@@ -85,18 +95,70 @@ class GreedyPolicy:
             arr = arr.astype(self.dtype)
         return torch.as_tensor(np.ascontiguousarray(arr), device=self.device), single
 
+    # ------------------------------------------------------------------ recurrent state
+    def initial_state(self, batch: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """A recurrent policy's state at a game's start: zeros ``(h, c)``, each float32
+        ``(batch, state_size)``."""
+        if not self.recurrent:
+            raise ValueError("this policy is not recurrent; allowed: initial_state() of an r2d2 policy")
+        zeros = np.zeros((int(batch), self.state_size), dtype=np.float32)
+        return zeros, zeros.copy()
+
+    def reset(self) -> None:
+        """Start :meth:`act`'s carried state again from zeros (a new game)."""
+        self._state = None
+
+    def _state_tensors(self, state: Any, rows: int) -> tuple[torch.Tensor, torch.Tensor]:
+        if state is None:
+            return self.network.initial_state(rows, self.device)
+        h, c = (np.asarray(s, dtype=np.float32).reshape(rows, self.state_size) for s in state)
+        return torch.as_tensor(h, device=self.device), torch.as_tensor(c, device=self.device)
+
+    @torch.inference_mode()
+    def step(self, obs: Any, state: Any = None) -> tuple[Any, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """A recurrent policy's greedy step: ``(action, q_values, (h, c))`` for ``obs`` and the state
+        entering it (``(h, c)``, each ``(N, state_size)``, or ``(state_size,)`` for one
+        observation; None: a game's first step, zeros). Feed the returned state back next step."""
+        if not self.recurrent:
+            raise ValueError("this policy is not recurrent; allowed: step() of an r2d2 policy (else act())")
+        x, single = self._batch(obs)
+        q, (h, c) = self.network.step(x, self._state_tensors(state, int(x.shape[0])))
+        qn = q.float().cpu().numpy()
+        actions = qn.argmax(axis=1).astype(np.int64)
+        hn, cn = h.cpu().numpy(), c.cpu().numpy()
+        if single:
+            return int(actions[0]), qn[0], (hn[0], cn[0])
+        return actions, qn, (hn, cn)
+
+    def _carried(self, x: torch.Tensor, advance: bool) -> torch.Tensor:
+        rows = int(x.shape[0])
+        if self._state is None or int(self._state[0].shape[0]) != rows:
+            self._state = self.network.initial_state(rows, self.device)
+        q, state = self.network.step(x, self._state)
+        if advance:
+            self._state = state
+        return q
+
+    # ------------------------------------------------------------------ greedy actions
     @torch.inference_mode()
     def q_values(self, obs: Any) -> np.ndarray:
-        """Q-values, ``(num_actions,)`` for one observation or ``(N, num_actions)`` for a batch."""
+        """Q-values, ``(num_actions,)`` for one observation or ``(N, num_actions)`` for a batch (a
+        recurrent policy's from :meth:`act`'s carried state, which this call does not advance)."""
         x, single = self._batch(obs)
-        q = self.network(x).float().cpu().numpy()
+        q = self._carried(x, advance=False) if self.recurrent else self.network(x)
+        q = q.float().cpu().numpy()
         return q[0] if single else q
 
     @torch.inference_mode()
     def act(self, obs: Any) -> int | np.ndarray:
-        """The greedy action: an int for one observation, an int64 array ``(N,)`` for a batch."""
+        """The greedy action: an int for one observation, an int64 array ``(N,)`` for a batch.
+
+        A recurrent policy carries its state from call to call (zeros at the first call, after
+        :meth:`reset` and when the batch size changes): call :meth:`reset` when a game starts, or
+        use :meth:`step`, which takes and returns the state."""
         x, single = self._batch(obs)
-        actions = self.network(x).argmax(dim=1).cpu().numpy().astype(np.int64)
+        q = self._carried(x, advance=True) if self.recurrent else self.network(x)
+        actions = q.argmax(dim=1).cpu().numpy().astype(np.int64)
         return int(actions[0]) if single else actions
 
     def __call__(self, obs: Any) -> int | np.ndarray:
