@@ -88,8 +88,12 @@ def pytest_collection_finish(session) -> None:
         os.environ["APEX_PONG_OFFLINE_CACHE"] = cache
         session.config.stash[OFFLINE_CACHE_MADE] = cache
     log = open(Path(cache) / "root-build.log", "w")  # noqa: SIM115 (closed with the session)
+    # At the lowest CPU priority (nice 19, inherited by debootstrap, pip and the chroot): it takes
+    # the cores the tests leave idle (Ray starting, runs waiting) instead of slowing them. Beside
+    # the experiments' e2e tests at nice 0 it made them 4.6x slower (fig4, fig6 and fig7: 230 s
+    # instead of 50 alone); at nice 19 they took 116 s and the build 241 s instead of 213.
     session.config.stash[OFFLINE_ROOT_BUILD] = subprocess.Popen(
-        [str(script), "--cache", cache, "--root-only"],
+        ["nice", "-n", "19", str(script), "--cache", cache, "--root-only"],
         env={**os.environ, "PYTHON": sys.executable},
         stdout=log,
         stderr=subprocess.STDOUT,
