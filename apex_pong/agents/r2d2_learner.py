@@ -34,7 +34,7 @@ RECURRENT = "recurrent"
 
 
 def resolve_lstm_size(lstm_size: int, obs_shape: Sequence[int]) -> int:
-    """``lstm_size``, or for 0 the default of the observation (512 for pixels, 128 for state)."""
+    """``lstm_size``, or for 0 the default of the observation (512 for pixels, 64 for state)."""
     if lstm_size:
         return int(lstm_size)
     return DEFAULT_LSTM_PIXELS if len(obs_shape) == 3 else DEFAULT_LSTM_STATE

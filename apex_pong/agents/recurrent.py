@@ -16,9 +16,11 @@ starts every episode from the zero state). ``step(obs (B, *obs_shape), state, re
 
 Choices and departures from the paper (R2D2, section 2 and its appendix):
 
-- LSTM size: 512 for pixels (the paper's, Atari); 128 for state observations (this project's
+- LSTM size: 512 for pixels (the paper's, Atari); 64 for state observations (this project's
   choice: the MLP torso has 256 features and a state vector has a handful of numbers; a memory
-  of 128 is ample to infer velocities from positions, at about an eighth of the weights of 512).
+  of 64 infers velocities from positions: the sequential trainer's state and state-positions
+  runs learned with it, measured in docs/reference.md, "R2D2"; 128 cost about 1.4x the update
+  time at 16 sequences of 60 steps for about the same progress per update).
   ``lstm_size`` overrides either.
 - The LSTM reads the torso's features: for pixels FC 512 after the convs, as QNetwork (the paper
   feeds the conv stack's output), which keeps the torso QNetwork's and the LSTM's input 512 wide
@@ -58,7 +60,7 @@ __all__ = ["DEFAULT_LSTM_PIXELS", "DEFAULT_LSTM_STATE", "LSTMState", "RecurrentQ
 # Kapturowski et al. 2019 (Atari): an LSTM of 512 units after the conv stack.
 DEFAULT_LSTM_PIXELS = 512
 # This project's choice for state vectors (see the module docstring).
-DEFAULT_LSTM_STATE = 128
+DEFAULT_LSTM_STATE = 64
 
 LSTMState = tuple[torch.Tensor, torch.Tensor]
 
@@ -72,7 +74,7 @@ class RecurrentQNetwork(nn.Module):
         noisy: NoisyLinear for the torso's and the head's fully connected layers.
         dueling: dueling head (R2D2's); False: one linear layer.
         hidden: MLP hidden sizes (state observations only; pixels have FC 512).
-        lstm_size: LSTM units (>= 1); None: 512 for pixels, 128 for state.
+        lstm_size: LSTM units (>= 1); None: 512 for pixels, 64 for state.
         sigma_0: NoisyLinear sigma_0 (Fortunato et al. 2017: 0.5).
     """
 

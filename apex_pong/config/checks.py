@@ -154,6 +154,8 @@ def check_r2d2(cfg: Any) -> None:
     int_at_least("unroll", cfg.unroll, 1)
     int_at_least("period", cfg.period, 1)
     int_at_least("lstm_size", cfg.lstm_size, 0)
+    int_at_least("sequence_batch", cfg.sequence_batch, 1)
+    at_most("sequence_batch", cfg.sequence_batch, MAXIMA["batch_size"])
     for name in ("burn_in", "unroll"):
         at_most(name, getattr(cfg, name), MAX_SEQUENCE)
     at_most("lstm_size", cfg.lstm_size, MAX_LSTM)
@@ -220,12 +222,12 @@ def at_most(name: str, value: Any, high: float) -> None:
 def replay_fits(cfg: Any) -> None:
     """A replay that can never hold a batch (or ``learning_starts`` transitions) never learns."""
     if cfg.algo == "r2d2":
-        need = max(cfg.batch_size * cfg.period, cfg.learning_starts)
+        need = max(cfg.sequence_batch * cfg.period, cfg.learning_starts)
         if cfg.replay_capacity < need:
             raise ValueError(
                 f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= {need} "
-                f"(r2d2 holds replay_capacity/period={cfg.period} sequences; batch_size={cfg.batch_size} "
-                f"sequences, learning_starts={cfg.learning_starts}: learning would never start)"
+                f"(r2d2 holds replay_capacity/period={cfg.period} sequences; sequence_batch="
+                f"{cfg.sequence_batch}, learning_starts={cfg.learning_starts}: learning would never start)"
             )
         return
     need = max(cfg.batch_size, cfg.learning_starts)

@@ -51,14 +51,17 @@ class TrainConfig:
         "r2d2 only: noisy layers, greedy on the noisy net (DQN's noisy net is --algo noisy)",
         "algorithm",
     )
-    lstm_size: int = _f(0, "r2d2: LSTM units (0: 128 for state observations, 512 for pixels)", "algorithm")
+    lstm_size: int = _f(0, "r2d2: LSTM units (0: 64 for state observations, 512 for pixels)", "algorithm")
+    # 10 + 20 steps a sequence every 10 (a quarter of R2D2's Atari 40 + 80 every 40) and batches
+    # of 16 sequences: measured on state, seed 0, with an LSTM of 64 (docs/reference.md, "R2D2").
     burn_in: int = _f(
-        20, "r2d2: steps a sequence replays to rebuild the LSTM state before its unroll", "algorithm"
+        10, "r2d2: steps a sequence replays to rebuild the LSTM state before its unroll", "algorithm"
     )
-    unroll: int = _f(40, "r2d2: steps of a sequence the loss trains on", "algorithm")
+    unroll: int = _f(20, "r2d2: steps of a sequence the loss trains on", "algorithm")
     period: int = _f(
-        20, "r2d2: steps between the starts of a game's sequences (1..unroll; they overlap)", "algorithm"
+        10, "r2d2: steps between the starts of a game's sequences (1..unroll; they overlap)", "algorithm"
     )
+    sequence_batch: int = _f(16, "r2d2: sequences per learner batch (batch_size is DQN's)", "algorithm")
     priority_eta: float = _f(
         0.9, "r2d2: a sequence's priority, eta max|TD| + (1 - eta) mean|TD| (R2D2: 0.9)", "algorithm"
     )
@@ -71,7 +74,7 @@ class TrainConfig:
     # both (benchmarks/README.md, "A learning rate of 1e-3 with a target copy every 100 updates").
     lr: float = _f(1e-3, "Adam learning rate", "learning rule")
     adam_eps: float = _f(1.5e-4, "Adam epsilon (Rainbow's value)", "learning rule")
-    batch_size: int = _f(64, "learner batch size (transitions; r2d2: sequences)", "learning rule")
+    batch_size: int = _f(64, "learner batch size in transitions (r2d2: sequence_batch)", "learning rule")
     grad_clip: float = _f(10.0, "gradient-norm clip (Ape-X: 40; 10 here, smaller nets)", "learning rule")
     target_update_interval: int = _f(100, "learner updates between target-network copies", "learning rule")
     # Measured (noisy, state, seed 0, 150k env steps; docs/internals.md "Replay ratio"): a 10-game

@@ -10,7 +10,7 @@ target network is copied every `target_update_interval` updates; a greedy evalua
 R2D2 (``--algo r2d2``) runs the same loop over sequences: the sequence adder, a replay of
 sequences, the recurrent learner core and a recurrent acting policy. Its replay ratio counts in
 transitions: a sampled sequence trains ``unroll`` of them, an inserted one brings ``period`` new
-ones, so an update of ``batch_size`` sequences comes every ``batch_size * unroll / (R * period)``
+ones, so an update of ``sequence_batch`` sequences comes every ``sequence_batch * unroll / (R * period)``
 inserted sequences (``R`` = ``samples_per_insert``); ``learning_starts`` counts ``period`` a sequence.
 """
 
@@ -191,8 +191,9 @@ class _Sequential:
         beta_horizon = max(1, cfg.env_steps)
         update_credit = 0.0
         per_sample, per_insert = replay_units(cfg)  # transitions per replay item (r2d2: sequences)
-        updates_per_insert = cfg.samples_per_insert * per_insert / (cfg.batch_size * per_sample)
-        starts = max(-(-cfg.learning_starts // per_insert), cfg.batch_size)
+        batch_size = cfg.sequence_batch if cfg.recurrent else cfg.batch_size
+        updates_per_insert = cfg.samples_per_insert * per_insert / (batch_size * per_sample)
+        starts = max(-(-cfg.learning_starts // per_insert), batch_size)
         next_eval = self.env_steps + cfg.eval_interval if cfg.eval_interval else math.inf
         next_ckpt = self.env_steps + cfg.checkpoint_interval
         learning = False
@@ -223,7 +224,7 @@ class _Sequential:
                     while update_credit >= 1.0 and not flag.stop:
                         update_credit -= 1.0
                         t_s = time.perf_counter()
-                        sample = replay.sample(cfg.batch_size)
+                        sample = replay.sample(batch_size)
                         t_u = time.perf_counter()
                         self.stats = stats = learner.update(sample)
                         replay.update_priorities(sample["indices"], stats["priorities"])

@@ -38,7 +38,7 @@ def reference_unroll(net: RecurrentQNetwork, obs, state, reset):
 
 def test_default_lstm_sizes() -> None:
     assert DEFAULT_LSTM_PIXELS == 512  # Kapturowski et al. 2019 (Atari)
-    assert RecurrentQNetwork((5,), 3).lstm_size == DEFAULT_LSTM_STATE == 128
+    assert RecurrentQNetwork((5,), 3).lstm_size == DEFAULT_LSTM_STATE == 64
     assert RecurrentQNetwork(PIXELS, 3).lstm_size == 512
 
 

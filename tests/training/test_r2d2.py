@@ -18,7 +18,7 @@ from apex_pong.run.rundir import load_checkpoint
 RUN = [
     "--algo", "r2d2", "--num-actors", "0", "--obs", "state-positions", "--frame-stack", "1",
     "--envs", "4", "--points-to-win", "3", "--hidden", "32,32", "--lstm-size", "16",
-    "--learning-starts", "400", "--batch-size", "8", "--eval-interval", "2000", "--eval-episodes", "2",
+    "--learning-starts", "400", "--sequence-batch", "8", "--eval-interval", "2000", "--eval-episodes", "2",
     "--checkpoint-interval", "2000", "--metrics-port", "0", "--no-progress", "--seed", "3",
 ]  # fmt: skip
 
@@ -29,12 +29,12 @@ RUN = [
         ({"burn_in": -1}, r"burn_in=-1 is out of range; allowed: an integer >= 0"),
         ({"unroll": 0}, r"unroll=0 is out of range; allowed: an integer >= 1"),
         ({"period": 0}, r"period=0 is out of range; allowed: an integer >= 1"),
-        ({"period": 41}, r"period=41 is out of range; allowed: an integer in 1..unroll=40"),
+        ({"period": 21}, r"period=21 is out of range; allowed: an integer in 1..unroll=20"),
         ({"lstm_size": -1}, r"lstm_size=-1 is out of range; allowed: an integer >= 0"),
         ({"lstm_size": 10**6}, r"lstm_size=1000000 is out of range; allowed: at most 65536"),
         ({"priority_eta": 1.5}, r"priority_eta=1.5 is out of range; allowed: \[0.0, 1.0\]"),
         ({"num_actors": 2}, r"num_actors=2 is not yet allowed with algo='r2d2'; allowed: 0"),
-        ({"batch_size": 64, "replay_capacity": 1000}, r"replay_capacity=1000 is out of range.*>= 2000"),
+        ({"sequence_batch": 64, "replay_capacity": 500}, r"replay_capacity=500 is out of range.*>= 2000"),
     ],
 )
 def test_r2d2_settings_are_checked(setting, message):
@@ -48,9 +48,9 @@ def test_r2d2_settings_and_noisy():
     assert not TrainConfig(algo="r2d2").noisy_net and TrainConfig(algo="noisy").noisy_net
     with pytest.raises(ValueError, match=r"noisy=True is not allowed with algo='dqn'; allowed: algo='r2d2'"):
         TrainConfig(algo="dqn", noisy=True).validate()
-    assert TrainConfig(algo="r2d2", replay_capacity=100_000, period=20).replay_slots() == 5000
+    assert TrainConfig(algo="r2d2", replay_capacity=100_000, period=20, unroll=40).replay_slots() == 5000
     # The sequence settings are an r2d2 run's identity, and no part of a DQN run's.
-    assert identity_settings(TrainConfig(algo="r2d2"))["unroll"] == 40
+    assert identity_settings(TrainConfig(algo="r2d2"))["unroll"] == 20
     assert "unroll" not in identity_settings(TrainConfig(algo="dqn"))
 
 
@@ -72,7 +72,7 @@ def test_r2d2_trains_resumes_evaluates_and_exports(tmp_path, capsys):
     assert resumed["env_steps"] >= 5000 and resumed["learner_updates"] > summary["learner_updates"]
     capsys.readouterr()
     # Another LSTM or sequence is another run: refused on --resume, before anything is touched.
-    for flag, value in (("--lstm-size", "32"), ("--unroll", "20")):
+    for flag, value in (("--lstm-size", "32"), ("--unroll", "30")):
         code = main(["train", "--resume", str(run), "--env-steps", "6000", flag, value, "--no-progress"])
         assert code == 2
         assert flag.removeprefix("--").replace("-", "_") in capsys.readouterr().err
