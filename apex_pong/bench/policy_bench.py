@@ -98,21 +98,30 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
     """Latency figures of one policy (see the module docstring)."""
     import torch
 
-    from apex_pong.policy.export import GreedyModule, export_policy_module
+    from apex_pong.policy.export import export_policy_module, policy_module
 
     obs = _observation(policy, seed)
     x = torch.as_tensor(obs[None])
-    module = GreedyModule(policy.network).eval()
-    module.requires_grad_(False)
+    module = policy_module(policy)  # a recurrent policy's also takes its state (zeros: a first step)
+    args: tuple[Any, ...] = (x,)
+    feed: dict[str, np.ndarray] = {"obs": obs[None]}
+    if policy.recurrent:
+        h0, c0 = policy.initial_state(1)
+        args = (x, torch.from_numpy(h0), torch.from_numpy(c0))
+        feed.update(h=h0, c=c0)
 
     def torch_call() -> int:
         with torch.inference_mode():
-            return int(module(x)[0][0])
+            return int(module(*args)[0][0])
+
+    def first_act() -> int:  # a recurrent policy from a game's start, as the exported files are fed
+        policy.reset()
+        return policy.act(obs)
 
     target = TARGET_US["pixels" if policy.obs_type == "pixels" else "state"]  # state-positions: an MLP
     out: dict[str, Any] = {"obs_shape": list(policy.obs_shape), "target_us": target}
     fns: dict[str, Callable[[], Any]] = {"torch_module": torch_call}
-    fns["load_policy_act"] = lambda: policy.act(obs)
+    fns["load_policy_act"] = first_act
     with tempfile.TemporaryDirectory(prefix="apex-pong-bench-") as tmp:
         ts_path = Path(tmp) / "policy.pt"
         export_policy_module(module, policy, ts_path, "torchscript")
@@ -120,7 +129,7 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
 
         def ts_call() -> int:
             with torch.inference_mode():
-                return int(scripted(x)[0][0])
+                return int(scripted(*args)[0][0])
 
         fns["torchscript"] = ts_call
         try:
@@ -136,9 +145,8 @@ def measure(policy: Any, repeats: int, warmup: int, seed: int = 0) -> dict[str, 
             opts.inter_op_num_threads = 1
             opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
             session = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
-            feed = {"obs": obs[None]}
             actions = session.run(["action"], feed)[0]
-            assert int(actions[0]) == policy.act(obs), "the exported policy picked another action"
+            assert int(actions[0]) == first_act(), "the exported policy picked another action"
             fns["onnxruntime"] = lambda: session.run(["action"], feed)
             out["onnxruntime_version"] = ort.__version__
         out.update(_time_interleaved(fns, repeats, warmup))

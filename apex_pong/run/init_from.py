@@ -46,20 +46,11 @@ class InitSource:
 
 
 def expected_network(cfg: TrainConfig) -> dict[str, Any]:
-    """The learner's network kwargs a run with ``cfg`` builds (as ``DQNLearnerCore`` records them)."""
-    from apex_pong.envs import RefractivePongEnv
+    """The learner's network kwargs a run with ``cfg`` builds (as its learner core records them;
+    r2d2's with ``kind`` and ``lstm_size``)."""
+    from apex_pong.agents.build import network_kwargs, network_spec
 
-    probe = RefractivePongEnv(**cfg.env_kwargs())
-    shape = [int(d) for d in probe.observation_space.shape]
-    actions = int(probe.action_space.n)
-    probe.close()
-    return {
-        "obs_shape": shape,
-        "num_actions": actions,
-        "noisy": cfg.algo == "noisy",
-        "dueling": bool(cfg.dueling),
-        "hidden": [int(h) for h in cfg.hidden],
-    }
+    return network_kwargs(cfg, *network_spec(cfg))
 
 
 def resolve_init_from(cfg: TrainConfig) -> InitSource:

@@ -75,8 +75,27 @@ def _obs_bytes(cfg: TrainConfig) -> int:
     return _vector_dim(cfg) * 4 if is_vector_obs(cfg.obs) else cfg.frame_stack * FRAME[0] * FRAME[1]
 
 
+def _sequence_bytes(cfg: TrainConfig) -> int:
+    """One r2d2 sequence in SequenceStorage: its observations (pixels: ``L + S`` frames, each
+    once), five per-step columns, the two LSTM states and its start."""
+    length = cfg.burn_in + cfg.unroll
+    lstm = cfg.lstm_size or (512 if cfg.obs == "pixels" else 64)  # r2d2_learner.resolve_lstm_size
+    if is_vector_obs(cfg.obs):
+        obs = (length + 1) * _vector_dim(cfg) * 4
+    else:
+        obs = (length + cfg.frame_stack) * FRAME[0] * FRAME[1]
+    return obs + length * (8 + 4 + 1 + 1 + 1) + 2 * lstm * 4 + 8
+
+
 def _replay_bytes(cfg: TrainConfig, capacity: int, producers: int) -> int:
-    """The nbytes of one :func:`make_replay` buffer of ``capacity`` fed by ``producers`` adders."""
+    """The nbytes of one :func:`make_replay` buffer of ``capacity`` fed by ``producers`` adders
+    (for r2d2: one of ``capacity`` steps, ``capacity / period`` sequences)."""
+    if cfg.algo == "r2d2":
+        c = max(1, math.ceil(int(capacity) / cfg.period))
+        total = c * (_sequence_bytes(cfg) + 8)  # the sequences and their insert ids
+        if cfg.prioritized:
+            total += 2 * (1 << max(0, c - 1).bit_length()) * 8
+        return total
     c = int(capacity)
     total = c * (8 + 4 + 4)  # action int64, reward and discount float32 (TransitionStorage)
     if is_vector_obs(cfg.obs):
@@ -94,7 +113,10 @@ def _replay_bytes(cfg: TrainConfig, capacity: int, producers: int) -> int:
 
 
 def _sample_bytes(cfg: TrainConfig) -> int:
-    """One sample's output arrays (ReplayBuffer.sample): obs and next_obs, five columns."""
+    """One sample's output arrays (ReplayBuffer.sample): obs and next_obs, five columns (r2d2:
+    ``sequence_batch`` sequences)."""
+    if cfg.algo == "r2d2":
+        return cfg.sequence_batch * (_sequence_bytes(cfg) + 12)
     per_obs = _obs_bytes(cfg)
     return cfg.batch_size * (2 * per_obs + 8 + 4 + 4 + 4 + 8)
 
