@@ -63,6 +63,12 @@ OFFLINE_ROOT_BUILD = pytest.StashKey["subprocess.Popen"]()
 OFFLINE_CACHE_MADE = pytest.StashKey[str]()
 
 
+def pytest_collection_modifyitems(config, items) -> None:
+    """The compose test last (the others keep their order): its image root, built at the lowest
+    priority from the end of collection, then has had every idle moment of the run to finish."""
+    items.sort(key=lambda item: item.get_closest_marker("compose") is not None)
+
+
 def pytest_collection_finish(session) -> None:
     import shutil
     import subprocess
