@@ -146,7 +146,7 @@ def test_help_shows_choices_defaults_once_an_example_and_the_version(capsys):
         text = capsys.readouterr().out
         assert "examples:\n  apex-pong " + command in text, command
         if command == "train":
-            assert "--algo {dqn,noisy}" in text
+            assert "--algo {dqn,noisy,r2d2}" in text
             assert "--env-preset {baseline,half-speed,double-speed,changing}" in text
             assert "--obs {state,state-positions,pixels}" in text
             options = re.split(r"\n  (?=--)", text)
