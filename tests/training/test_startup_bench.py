@@ -79,7 +79,10 @@ def test_the_bench_times_a_real_two_actor_run_beside_the_floor(capsys: pytest.Ca
     (run,) = result["rounds"]
     assert run["exit_status"] == 130 and result["reached"] == "1/1"  # stopped by Ctrl-C
     assert 0 < run["ray_up_s"] < run["first_row_s"] <= run["target_s"] == result["median_target_s"]
-    assert run["target_env_steps"] == 2000 and run["evals"][0]["env_steps"] == 2000
+    # The first evaluation the evaluator takes: at 2,000 env steps, or a later multiple of 2,000 when
+    # it was still starting (on a loaded machine it once took the snapshot at 4,000).
+    first = run["evals"][0]["env_steps"]
+    assert run["target_env_steps"] == first and first % 2000 == 0 and first < 50_000
     assert run["stopped_at_s"] >= run["target_s"]  # stopped once seen, as after a Ctrl-C
     assert run["interrupted"] is True and run["env_steps"] < 50_000
     assert result["median_own_startup_s"] == pytest.approx(run["first_row_s"] - floor["floor_s"], abs=1e-3)
