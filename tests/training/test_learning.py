@@ -5,7 +5,8 @@ evaluation after the budget must win on average (mean reward > 0) and lie far ab
 policy evaluated on the same games. Noisy-net learning is checked distributed
 (``tests/integration/test_apex.py::test_distributed_noisy_net_beats_the_scripted_opponent``: the
 same learner core and policy, fed by two Ray actors); a sequential noisy run of this budget took
-another 3-6 minutes of CI for the same learner code.
+another 3-6 minutes of CI for the same learner code. The sequential R2D2 (``--algo r2d2``) must
+win its greedy games by +15 or more on state and on one frame of positions (85 s and 78 s here).
 """
 
 from __future__ import annotations
@@ -55,3 +56,35 @@ def test_sequential_agent_beats_the_opponent(tmp_path, capsys, algo, budget):
     assert random_mean < -10, random_mean
     assert summary["eval"]["mean_reward"] > 0, summary
     assert summary["eval"]["mean_reward"] > random_mean + 15, (summary, random_mean)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("obs", "frame_stack", "budget"),
+    [
+        # R2D2's defaults (sequences of 10 + 20 steps every 10, 16 a batch, an LSTM of 64, n = 3,
+        # 16 samples per insert counted in transitions), seed 0. The budget sets the IS-weight
+        # annealing (beta reaches 1 at it), so each budget is its own run; these exact runs, with
+        # greedy games every 10,000 env steps (which do not change them), went: state -15.6 at
+        # 40,000, +10.6 at 50,000, +15.2 at 80,000, +18.8 at 90,000, +19 at 100,000 (4,904
+        # updates); state-positions with one frame (the ball's velocity never in the input: the
+        # LSTM infers it) -15.6 at 50,000, +15.2, +19.6, +20, +14 at 60,000-90,000, +20 at
+        # 100,000. Greedy scores swing before they settle (a 120,000 state-positions run:
+        # +16.6, -13.4, +18.4, -9.8 at 60,000-90,000, then +12.8, +20, +20), so a budget that
+        # stops earlier is not a safe test.
+        ("state", 1, 100_000),
+        ("state-positions", 1, 100_000),
+    ],
+)
+def test_sequential_r2d2_beats_the_opponent(tmp_path, capsys, obs, frame_stack, budget):
+    run_dir = tmp_path / f"r2d2-{obs}"
+    args = [
+        "train", "--algo", "r2d2", "--num-actors", "0", "--obs", obs, "--frame-stack", str(frame_stack),
+        "--env-preset", "baseline", "--env-steps", str(budget), "--seed", "0", "--run-dir", str(run_dir),
+        "--metrics-port", "0", "--eval-interval", "0", "--eval-episodes", str(EVAL_EPISODES),
+        "--no-progress",
+    ]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["env_steps"] >= budget
+    assert summary["eval"]["mean_reward"] >= 15, summary
