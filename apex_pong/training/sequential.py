@@ -147,7 +147,8 @@ class _Sequential:
             from apex_pong.replay.snapshot import load_replay
 
             info = load_replay(snapshot, self.replay)
-            life.say(f"apex-pong: resume: replay restored from {snapshot.name} ({info['size']} transitions)")
+            items = "sequences" if cfg.recurrent else "transitions"
+            life.say(f"apex-pong: resume: replay restored from {snapshot.name} ({info['size']} {items})")
         adder = make_run_adder(cfg)
         self.env_steps = life.start_env_steps
         self.loop = ActingLoop(
