@@ -10,6 +10,8 @@ observation per game and keeps each game's recurrent state ``(h, c)`` between ca
   every episode from the zero state); the acting loop calls it after each step.
 - Actions: epsilon-greedy with one epsilon for all games or one per game (as Ape-X's actors), or,
   for a noisy net, greedy on the noisy net with the noise resampled every call (epsilon ignored).
+- :meth:`RecurrentPolicy.initial_priorities`: the priorities an actor would send with its
+  sequences (not yet used: Ape-X R2D2 is not wired in).
 
 :class:`GreedyStepper` is the greedy counterpart for evaluation: a network in eval mode, its state
 carried across the steps of K games (``reset`` on a game's first step).
@@ -24,6 +26,7 @@ import numpy as np
 import torch
 
 from apex_pong.agents.exploration import epsilon_greedy
+from apex_pong.agents.r2d2_loss import DEFAULT_PRIORITY_ETA, r2d2_td, sequence_priorities, sequence_tensors
 
 __all__ = ["GreedyStepper", "RecurrentPolicy", "is_recurrent"]
 
@@ -116,6 +119,30 @@ class RecurrentPolicy:
         if self.noisy:
             return greedy
         return epsilon_greedy(greedy, epsilon, self._rng, self.num_actions)
+
+    def initial_priorities(
+        self,
+        batch: Mapping[str, np.ndarray],
+        *,
+        burn_in: int,
+        n: int,
+        gamma: float,
+        eta: float = DEFAULT_PRIORITY_ETA,
+        frame_stack: int = 4,
+    ) -> np.ndarray:
+        """Priorities float32 ``(M,)`` of a batch of the adder's sequences with this policy's
+        network as online and target network (noisy layers on their mean weights): R2D2's
+        eta-mix of the unroll's |TD| (:func:`~apex_pong.agents.r2d2_loss.r2d2_td`), what an Ape-X
+        actor would send its shard with the sequences."""
+        t = sequence_tensors(batch, self.device, frame_stack)
+        was_training = self.net.training
+        self.net.eval()
+        try:
+            with torch.inference_mode():
+                delta, _, mask = r2d2_td(self.net, self.net, t, burn_in=burn_in, n=n, gamma=gamma)
+                return sequence_priorities(delta.abs(), mask, eta).cpu().numpy().astype(np.float32)
+        finally:
+            self.net.train(was_training)
 
 
 class GreedyStepper:

@@ -101,3 +101,18 @@ def test_sequential_replay_ratio_counts_transitions(tmp_path):
     # Transitions sampled (updates x 4 sequences x unroll 4) per transition inserted (period 2).
     ratio = summary["learner_updates"] * 4 * 4 / (learning_inserts * 2)
     assert ratio == pytest.approx(4.0, rel=0.1), summary
+
+
+def test_acting_policy_initial_priorities_are_the_loss_priorities_of_one_network():
+    from apex_pong.agents.r2d2_loss import r2d2_loss, sequence_tensors
+    from apex_pong.agents.recurrent_policy import RecurrentPolicy
+
+    core = R2D2LearnerCore((4,), 3, hidden=(16,), lstm_size=8, burn_in=2, noisy=True, device="cpu", seed=0)
+    batch = sequences(core, count=6)
+    policy = RecurrentPolicy(core.online, 3, seed=0)
+    got = policy.initial_priorities(batch, burn_in=2, n=3, gamma=0.99)
+    assert got.shape == (6,) and got.dtype == np.float32 and core.online.training  # mode restored
+    core.online.eval()
+    with torch.no_grad():
+        want = r2d2_loss(core.online, core.online, sequence_tensors(batch), burn_in=2, n=3, gamma=0.99)
+    np.testing.assert_allclose(got, want.priorities.numpy(), rtol=1e-5, atol=1e-7)
