@@ -6,7 +6,7 @@ policy evaluated on the same games. Noisy-net learning is checked distributed
 (``tests/integration/test_apex.py::test_distributed_noisy_net_beats_the_scripted_opponent``: the
 same learner core and policy, fed by two Ray actors); a sequential noisy run of this budget took
 another 3-6 minutes of CI for the same learner code. The sequential R2D2 (``--algo r2d2``) must
-win its greedy games by +15 or more on state and on one frame of positions (85 s and 78 s here).
+win its greedy games by +15 or more on one frame of positions (78 s here).
 """
 
 from __future__ import annotations
@@ -71,8 +71,8 @@ def test_sequential_agent_beats_the_opponent(tmp_path, capsys, algo, budget):
         # LSTM infers it) -15.6 at 50,000, +15.2, +19.6, +20, +14 at 60,000-90,000, +20 at
         # 100,000. Greedy scores swing before they settle (a 120,000 state-positions run:
         # +16.6, -13.4, +18.4, -9.8 at 60,000-90,000, then +12.8, +20, +20), so a budget that
-        # stops earlier is not a safe test.
-        ("state", 1, 100_000),
+        # stops earlier is not a safe test. The state run (+19 at 100,000, seed 0; +19.8 seed 1)
+        # is in docs/reference.md: CI runs the hidden case only, the one the agent is for.
         ("state-positions", 1, 100_000),
     ],
 )
