@@ -38,7 +38,7 @@ class ApexActor:
         from apex_pong.apex.placement import pin_this_process
 
         pin_this_process(cpus)  # before torch starts threads: they inherit the CPU set
-        if cfg.get("obs") == "pixels":  # vector-obs actors act in numpy and never import torch
+        if cfg.get("obs") == "pixels" or cfg.get("algo") == "r2d2":  # DQN on vectors acts in numpy
             import torch
 
             torch.set_num_threads(1)  # many actors share the cores; batch-K inference is small

@@ -1,4 +1,5 @@
-"""The Ape-X actor's body: its games and policy copy, batched n-step adds with initial priorities."""
+"""The Ape-X actor's body: its games and policy copy, batched n-step adds (r2d2: sequences) with
+initial priorities."""
 
 from __future__ import annotations
 
@@ -10,10 +11,11 @@ from typing import Any
 import numpy as np
 
 from apex_pong.agents.acting import ActingLoop
-from apex_pong.apex.actor_setup import actor_epsilons, actor_policy_class, actor_seed
+from apex_pong.agents.build import make_run_adder, replay_units
+from apex_pong.apex.actor_setup import actor_epsilons, actor_priorities, actor_seed, make_actor_policy
 from apex_pong.apex.actor_transport import ActorTransport
-from apex_pong.config import TrainConfig, config_from_dict, replay_obs_type
-from apex_pong.replay import NStepAdder, batch_size, concat_batches
+from apex_pong.config import TrainConfig, config_from_dict
+from apex_pong.replay import batch_size, concat_batches
 from apex_pong.replay.batches import FrameSender
 
 __all__ = ["ActorCore"]
@@ -43,7 +45,12 @@ class ActorCore:
     (:func:`~apex_pong.apex.actor_setup.actor_epsilons`).
 
     The acting itself (policy, vector env, n-step adder, episode bookkeeping) is
-    :class:`apex_pong.agents.acting.ActingLoop`, the loop the sequential trainer runs too.
+    :class:`apex_pong.agents.acting.ActingLoop`, the loop the sequential trainer runs too. For
+    r2d2 the same body plays the recurrent policy (torch, its games' LSTM states;
+    :func:`~apex_pong.apex.actor_setup.make_actor_policy`) into the sequence adder
+    (:func:`~apex_pong.agents.build.make_run_adder`) and stamps the sequences with their
+    priorities (:func:`~apex_pong.apex.actor_setup.actor_priorities`): "transitions" below are
+    then sequences, and ``transitions_sent`` counts ``period`` env steps a sequence.
 
     Args:
         cfg: the run's settings (``envs``, ``n_step``, ``gamma``, ``actor_batch``,
@@ -79,16 +86,10 @@ class ActorCore:
         self.venv = RefractivePongVectorEnv(cfg.envs, **env_kwargs)
         self.num_envs = int(cfg.envs)
         obs_shape = tuple(self.venv.single_observation_space.shape)
-        self.policy = actor_policy_class(cfg)(
-            obs_shape,
-            int(self.venv.single_action_space.n),
-            noisy=cfg.algo == "noisy",
-            dueling=cfg.dueling,
-            hidden=tuple(cfg.hidden),
-            sigma_0=cfg.noisy_sigma0,
-            seed=self.seed,
-        )
-        self.adder = NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, replay_obs_type(cfg.obs), cfg.frame_stack)
+        self.policy = make_actor_policy(cfg, obs_shape, int(self.venv.single_action_space.n), self.seed)
+        self.initial_priorities = actor_priorities(cfg, self.policy)
+        self.adder = make_run_adder(cfg)  # n-step transitions, or r2d2's sequences
+        self._steps_per_item = replay_units(cfg)[1]  # env steps an item brings (r2d2: period)
         self.epsilon = actor_epsilons(cfg, actor_id, num_actors)
         self.loop = ActingLoop(self.venv, self.policy, self.adder, seed=self.seed, medium=self.medium)
         self._pending: list[dict[str, np.ndarray]] = []
@@ -123,8 +124,10 @@ class ActorCore:
     # ------------------------------------------------------------------ sending
     def open_transitions(self) -> int:
         """Env steps played whose transitions have not been sent: batched ones and n-step
-        windows still waiting for their future steps (at most ``(n - 1) * envs`` of those)."""
-        return int(self.env_steps - self.transitions_sent)
+        windows still waiting for their future steps (at most ``(n - 1) * envs`` of those).
+        For r2d2 an estimate: a sent sequence counts ``period`` steps (an episode's tail
+        sequences bring fewer), never below 0."""
+        return max(0, int(self.env_steps - self.transitions_sent))
 
     def progress(self) -> dict[str, Any]:
         """The chunk so far, sent with every add: if this process dies, the replay shard still
@@ -152,10 +155,10 @@ class ActorCore:
         batch = self._pending[0] if len(self._pending) == 1 else concat_batches(self._pending)
         self._pending = []
         self._pending_n = 0
-        batch["priority"] = self.policy.initial_priorities(batch)
+        batch["priority"] = self.initial_priorities(batch)
         n = batch_size(batch)
         batch = self.frame_sender.strip(batch)  # after the priorities: they need every frame
-        self.transitions_sent += n
+        self.transitions_sent += n * self._steps_per_item
         self.batches_sent += 1
         transport.send(batch, self.progress())
 

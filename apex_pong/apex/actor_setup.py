@@ -1,13 +1,25 @@
-"""What sets actor i of N apart: its games' epsilons, its seed, the policy class it acts with."""
+"""What sets actor i of N apart: its games' epsilons, its seed, the policy it acts with and the
+initial priorities it sends (an n-step transition's |TD|, or r2d2's sequence priorities)."""
 
 from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
 
 from apex_pong.agents.exploration import apex_epsilons
 from apex_pong.config import TrainConfig, is_vector_obs
 
-__all__ = ["actor_epsilons", "actor_policy_class", "actor_seed", "mean_epsilon"]
+__all__ = [
+    "actor_epsilons",
+    "actor_policy_class",
+    "actor_priorities",
+    "actor_seed",
+    "make_actor_policy",
+    "mean_epsilon",
+]
 
 
 def mean_epsilon(cfg: TrainConfig) -> float:
@@ -24,7 +36,7 @@ def actor_epsilons(cfg: TrainConfig, actor_id: int, num_actors: int) -> np.ndarr
     g = i K + j (one epsilon per row of ``Policy.act``). Noisy-net actors act greedily on their
     own noise (the policy's seed differs per actor and per restart: :func:`actor_seed`)."""
     k = int(cfg.envs)
-    if cfg.algo == "noisy":
+    if cfg.noisy_net:  # algo noisy, or a noisy r2d2
         return np.zeros(k)
     spread = apex_epsilons(num_actors * k, cfg.apex_epsilon_base, cfg.apex_epsilon_alpha)
     return spread[actor_id * k : (actor_id + 1) * k].copy()
@@ -46,6 +58,37 @@ def actor_policy_class(cfg: TrainConfig) -> type:
     from apex_pong.agents.policy import Policy
 
     return Policy
+
+
+def make_actor_policy(cfg: TrainConfig, obs_shape: tuple[int, ...], num_actions: int, seed: int) -> Any:
+    """The actor's policy copy over its ``cfg.envs`` games: :func:`actor_policy_class`'s, or for
+    r2d2 the torch :class:`~apex_pong.agents.recurrent_policy.RecurrentPolicy` (on every
+    observation type: it carries the games' LSTM states), built by
+    :func:`apex_pong.agents.build.make_policy`."""
+    if cfg.recurrent:
+        from apex_pong.agents.build import make_policy
+
+        return make_policy(cfg, obs_shape, num_actions, num_envs=cfg.envs, seed=seed)
+    return actor_policy_class(cfg)(
+        obs_shape,
+        num_actions,
+        noisy=cfg.algo == "noisy",
+        dueling=cfg.dueling,
+        hidden=tuple(cfg.hidden),
+        sigma_0=cfg.noisy_sigma0,
+        seed=seed,
+    )
+
+
+def actor_priorities(cfg: TrainConfig, policy: Any) -> Callable[[Mapping[str, np.ndarray]], np.ndarray]:
+    """``batch -> priorities`` the actor stamps its adds with: the policy's n-step |TD|, or for
+    r2d2 its sequence priorities with the run's burn-in, n-step, gamma and eta."""
+    if not cfg.recurrent:
+        return policy.initial_priorities
+    return functools.partial(
+        policy.initial_priorities, burn_in=cfg.burn_in, n=cfg.n_step, gamma=cfg.gamma,
+        eta=cfg.priority_eta, frame_stack=cfg.frame_stack,
+    )  # fmt: skip
 
 
 def actor_seed(cfg: TrainConfig, actor_id: int, incarnation: int = 0) -> int:

@@ -43,7 +43,7 @@ class ApexLearner:
         import ray
         import torch
 
-        from apex_pong.agents.build import make_learner
+        from apex_pong.agents.build import learner_batch, make_learner
 
         torch.set_num_threads(max(1, int(torch_threads)))
         self.cfg: TrainConfig = config_from_dict(dict(cfg))
@@ -58,7 +58,7 @@ class ApexLearner:
         self.loop = LearnerLoop(
             self.core,
             self.transport,
-            batch_size=self.cfg.batch_size,
+            batch_size=learner_batch(self.cfg),  # transitions, or r2d2's sequences
             prefetch=max(2, self.cfg.replay_shards),
             publish_interval=self.cfg.weights_publish_interval,
             batches_per_request=self.cfg.sample_batches,

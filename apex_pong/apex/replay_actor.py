@@ -2,8 +2,10 @@
 
 This module owns :class:`ReplayShard`, the body of the Ape-X replay actor, and
 :func:`replay_shard_actor`, its Ray shell (``num_cpus=0``, placed on the learner's node). The
-buffer itself is :func:`apex_pong.replay.make_replay` (the sequential trainer's, unchanged); the
-shard only adds the rate limiter, beta annealing driven by the learner, and counters.
+buffer itself is :func:`apex_pong.agents.build.make_run_replay` (the sequential trainer's,
+unchanged: transitions, or for r2d2 sequences, one item each); the shard only adds the rate
+limiter, beta annealing driven by the learner, and counters. "Transitions" below are the
+buffer's items: an r2d2 shard counts, parks and samples sequences.
 
 Calls (all return at once; nothing here blocks):
 
@@ -42,10 +44,10 @@ from typing import Any
 
 import numpy as np
 
+from apex_pong.agents.build import learner_batch, make_run_replay, replay_units, state_size
 from apex_pong.apex.rate_limiter import SampleToInsertRatio, error_buffer_for
-from apex_pong.config import TrainConfig, replay_obs_type
+from apex_pong.config import TrainConfig
 from apex_pong.replay import batch_size as transitions_in
-from apex_pong.replay import make_replay
 from apex_pong.replay.snapshot import load_replay, save_replay
 from apex_pong.replay.wire import unpack_batch, unpack_priorities
 
@@ -60,20 +62,29 @@ __all__ = [
 
 
 def shard_capacity(cfg: TrainConfig) -> int:
-    """Each shard's capacity: the run's replay capacity split evenly."""
-    return max(1, math.ceil(cfg.replay_capacity / cfg.replay_shards))
+    """Each shard's capacity in replay items: the run's (:meth:`TrainConfig.replay_slots`:
+    transitions, or r2d2's sequences) split evenly."""
+    return max(1, math.ceil(cfg.replay_slots() / cfg.replay_shards))
 
 
 def shard_min_size(cfg: TrainConfig) -> int:
-    """Transitions a shard holds before its first sample (``learning_starts`` split evenly)."""
-    return max(1, math.ceil(max(cfg.learning_starts, cfg.batch_size) / cfg.replay_shards))
+    """Items a shard holds before its first sample: ``learning_starts`` (r2d2: ``period``
+    transitions a sequence) and at least one learner batch, split evenly."""
+    per_insert = replay_units(cfg)[1]
+    starts = max(-(-cfg.learning_starts // per_insert), learner_batch(cfg))
+    return max(1, math.ceil(starts / cfg.replay_shards))
 
 
 def make_shard_limiter(cfg: TrainConfig) -> SampleToInsertRatio:
-    """The rate limiter of one shard from the run's settings."""
+    """The rate limiter of one shard from the run's settings, in replay items: for r2d2 the
+    ratio ``samples_per_insert`` (transitions) is ``samples_per_insert x period / unroll``
+    sequences sampled per sequence inserted (a sampled sequence trains ``unroll`` transitions,
+    an inserted one brings ``period`` new ones), its minimum size and buffer in sequences."""
+    per_sample, per_insert = replay_units(cfg)
+    ratio = cfg.samples_per_insert * per_insert / per_sample
     min_size = shard_min_size(cfg)
-    buffer = error_buffer_for(cfg.samples_per_insert, min_size, cfg.samples_per_insert_tolerance)
-    return SampleToInsertRatio(cfg.samples_per_insert, min_size, buffer, min_buffer=cfg.batch_size)
+    buffer = error_buffer_for(ratio, min_size, cfg.samples_per_insert_tolerance)
+    return SampleToInsertRatio(ratio, min_size, buffer, min_buffer=learner_batch(cfg))
 
 
 class ReplayShard:
@@ -99,19 +110,14 @@ class ReplayShard:
 
             cfg = config_from_dict(dict(cfg))
         self.shard_id = int(shard_id)
-        self.replay = make_replay(
-            obs_type=replay_obs_type(cfg.obs),
-            capacity=shard_capacity(cfg),
-            obs_shape=tuple(obs_shape),
-            prioritized=cfg.prioritized,
-            alpha=cfg.priority_alpha,
-            beta0=cfg.priority_beta0,
-            eps=cfg.priority_eps,
-            seed=cfg.seed * 1000 + 17 + self.shard_id,
-            frame_stack=cfg.frame_stack,
-        )
+        shape = tuple(obs_shape)
+        self.replay = make_run_replay(
+            cfg, shape, capacity=shard_capacity(cfg), seed=cfg.seed * 1000 + 17 + self.shard_id,
+            state_size=state_size(cfg, shape),
+        )  # fmt: skip
         self.limiter = make_shard_limiter(cfg)
-        self._pixels = cfg.obs == "pixels"
+        # Pixel transitions go out in the sampled frames format; a sequence carries its frames.
+        self._pixels = cfg.obs == "pixels" and not cfg.recurrent
         self.refused_inserts = 0  # adds that had to be parked
         self.refused_samples = 0
         self._parked: collections.deque[Mapping[str, np.ndarray]] = collections.deque()

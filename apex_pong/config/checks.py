@@ -174,11 +174,6 @@ def check_r2d2(cfg: Any) -> None:
         )
     if cfg.algo != "r2d2":
         return
-    if cfg.num_actors != 0:
-        raise ValueError(
-            f"num_actors={cfg.num_actors!r} is not yet allowed with algo='r2d2'; allowed: 0 (the "
-            "sequential trainer; Ape-X R2D2 is not wired in yet)"
-        )
     if cfg.compile_learner:
         raise ValueError("compile_learner=True is not allowed with algo='r2d2'; allowed: false")
 
@@ -228,6 +223,14 @@ def replay_fits(cfg: Any) -> None:
                 f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= {need} "
                 f"(r2d2 holds replay_capacity/period={cfg.period} sequences; sequence_batch="
                 f"{cfg.sequence_batch}, learning_starts={cfg.learning_starts}: learning would never start)"
+            )
+        shards = max(1, cfg.replay_shards)
+        per_shard = math.ceil(math.ceil(cfg.replay_capacity / cfg.period) / shards)
+        if cfg.num_actors >= 1 and per_shard < cfg.sequence_batch:
+            raise ValueError(
+                f"replay_capacity={cfg.replay_capacity!r} is out of range; allowed: an integer >= "
+                f"{cfg.sequence_batch * cfg.period * shards} (each of the {shards} replay shards must "
+                f"hold sequence_batch={cfg.sequence_batch} sequences of period={cfg.period} steps)"
             )
         return
     need = max(cfg.batch_size, cfg.learning_starts)

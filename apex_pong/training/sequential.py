@@ -25,10 +25,9 @@ import torch
 
 from apex_pong.agents import DQNLearnerCore, Policy, exp_epsilon, flush_denormals, linear_epsilon
 from apex_pong.agents.acting import ActingLoop
-from apex_pong.agents.build import make_learner
-from apex_pong.config import TrainConfig, is_vector_obs, replay_obs_type
+from apex_pong.agents.build import learner_batch, make_learner, make_run_adder, make_run_replay, replay_units
+from apex_pong.config import TrainConfig, is_vector_obs
 from apex_pong.envs.vector import RefractivePongVectorEnv
-from apex_pong.replay import NStepAdder, SequenceAdder, make_replay, make_sequence_replay
 from apex_pong.run.lifecycle import RunLifecycle
 from apex_pong.run.records import StopFlag
 
@@ -59,52 +58,6 @@ def make_acting_policy(cfg: TrainConfig, learner: DQNLearnerCore) -> Any:
 def acting_seed(seed: int) -> int:
     """The sequential trainer's acting seed: an independent stream of the run's ``seed``."""
     return int(np.random.SeedSequence([int(seed), 0xAC7]).generate_state(1)[0])
-
-
-def make_run_replay(
-    cfg: TrainConfig,
-    obs_shape: tuple[int, ...],
-    capacity: int | None = None,
-    seed: int = 0,
-    state_size: int = 0,
-):
-    """The run's replay: transitions, or for r2d2 ``cfg.replay_slots()`` sequences of
-    ``burn_in + unroll`` steps with LSTM states of ``state_size``."""
-    if cfg.recurrent:
-        return make_sequence_replay(
-            obs_type=replay_obs_type(cfg.obs), capacity=capacity or cfg.replay_slots(),
-            sequence_length=cfg.burn_in + cfg.unroll, obs_shape=obs_shape, state_size=state_size,
-            prioritized=cfg.prioritized, alpha=cfg.priority_alpha, beta0=cfg.priority_beta0,
-            eps=cfg.priority_eps, seed=seed,
-        )  # fmt: skip
-    return make_replay(
-        obs_type=replay_obs_type(cfg.obs),
-        capacity=capacity or cfg.replay_capacity,
-        obs_shape=obs_shape,
-        prioritized=cfg.prioritized,
-        alpha=cfg.priority_alpha,
-        beta0=cfg.priority_beta0,
-        eps=cfg.priority_eps,
-        seed=seed,
-        frame_stack=cfg.frame_stack,
-    )
-
-
-def make_run_adder(cfg: TrainConfig) -> Any:
-    """The run's adder: n-step transitions, or r2d2's sequences."""
-    if cfg.recurrent:
-        return SequenceAdder(
-            cfg.envs, burn_in=cfg.burn_in, unroll=cfg.unroll, period=cfg.period,
-            obs_type=replay_obs_type(cfg.obs), frame_stack=cfg.frame_stack,
-        )  # fmt: skip
-    return NStepAdder(cfg.envs, cfg.n_step, cfg.gamma, replay_obs_type(cfg.obs), cfg.frame_stack)
-
-
-def replay_units(cfg: TrainConfig) -> tuple[int, int]:
-    """What one replay item counts as in the replay ratio: ``(transitions a sampled item
-    trains, transitions an inserted item adds)``; a transition is 1 and 1, an r2d2 sequence
-    ``unroll`` and ``period`` (the steps it trains on, the new steps it brings)."""
-    return (cfg.unroll, cfg.period) if cfg.recurrent else (1, 1)
 
 
 def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
@@ -192,7 +145,7 @@ class _Sequential:
         beta_horizon = max(1, cfg.env_steps)
         update_credit = 0.0
         per_sample, per_insert = replay_units(cfg)  # transitions per replay item (r2d2: sequences)
-        batch_size = cfg.sequence_batch if cfg.recurrent else cfg.batch_size
+        batch_size = learner_batch(cfg)
         updates_per_insert = cfg.samples_per_insert * per_insert / (batch_size * per_sample)
         starts = max(-(-cfg.learning_starts // per_insert), batch_size)
         next_eval = self.env_steps + cfg.eval_interval if cfg.eval_interval else math.inf

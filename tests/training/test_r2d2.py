@@ -33,7 +33,11 @@ RUN = [
         ({"lstm_size": -1}, r"lstm_size=-1 is out of range; allowed: an integer >= 0"),
         ({"lstm_size": 10**6}, r"lstm_size=1000000 is out of range; allowed: at most 65536"),
         ({"priority_eta": 1.5}, r"priority_eta=1.5 is out of range; allowed: \[0.0, 1.0\]"),
-        ({"num_actors": 2}, r"num_actors=2 is not yet allowed with algo='r2d2'; allowed: 0"),
+        (
+            {"num_actors": 2, "replay_shards": 2, "replay_capacity": 200, "learning_starts": 100},
+            r"replay_capacity=200 is out of range; allowed: an integer >= 320 \(each of the 2 replay shards",
+        ),
+        ({"compile_learner": True}, r"compile_learner=True is not allowed with algo='r2d2'; allowed: false"),
         ({"sequence_batch": 64, "replay_capacity": 500}, r"replay_capacity=500 is out of range.*>= 2000"),
     ],
 )
