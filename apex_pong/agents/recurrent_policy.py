@@ -10,8 +10,8 @@ observation per game and keeps each game's recurrent state ``(h, c)`` between ca
   every episode from the zero state); the acting loop calls it after each step.
 - Actions: epsilon-greedy with one epsilon for all games or one per game (as Ape-X's actors), or,
   for a noisy net, greedy on the noisy net with the noise resampled every call (epsilon ignored).
-- :meth:`RecurrentPolicy.initial_priorities`: the priorities an actor would send with its
-  sequences (not yet used: Ape-X R2D2 is not wired in).
+- :meth:`RecurrentPolicy.initial_priorities`: the priorities an Ape-X R2D2 actor sends with its
+  sequences (:func:`apex_pong.apex.actor_setup.actor_priorities` binds the run's settings).
 
 :class:`GreedyStepper` is the greedy counterpart for evaluation: a network in eval mode, its state
 carried across the steps of K games (``reset`` on a game's first step).
@@ -133,7 +133,7 @@ class RecurrentPolicy:
         """Priorities float32 ``(M,)`` of a batch of the adder's sequences with this policy's
         network as online and target network (noisy layers on their mean weights): R2D2's
         eta-mix of the unroll's |TD| (:func:`~apex_pong.agents.r2d2_loss.r2d2_td`), what an Ape-X
-        actor would send its shard with the sequences."""
+        actor sends its shard with the sequences."""
         t = sequence_tensors(batch, self.device, frame_stack)
         was_training = self.net.training
         self.net.eval()

@@ -44,7 +44,7 @@ class LearnerLoop:
     Args:
         core: the learner core (networks, optimizer, target sync).
         transport: shards and weight publication.
-        batch_size: transitions per update.
+        batch_size: replay items per update (transitions, or r2d2's sequences).
         prefetch: sample requests kept in flight (>= 1; 2 or more hides the round trip).
         publish_interval: updates between weight publications (>= 1).
         idle_s: first and largest pause before asking a refusing shard again.
