@@ -158,7 +158,9 @@ class TrainConfig:
         0.5, "rate limiter error buffer, as a fraction of samples_per_insert x min size", "distributed"
     )
     actor_batch: int = _f(
-        50, "n-step transitions an actor batches before one replay call (Ape-X: 50)", "distributed"
+        50,
+        "n-step transitions (r2d2: sequences) an actor batches before one replay call (Ape-X: 50)",
+        "distributed",
     )
     actor_ray_budget: float = _f(
         0.05,
