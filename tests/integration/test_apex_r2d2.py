@@ -105,3 +105,18 @@ def test_checkpoint_is_recurrent_and_the_run_resumes(r2d2_run, tmp_path):
     assert resumed["error"] is None and resumed["env_steps"] == cfg.env_steps + 4000
     assert resumed["learner_updates"] > summary["learner_updates"]
     assert load_checkpoint(copy)["counters"]["resumes"] == 1
+
+
+@pytest.mark.slow
+def test_distributed_r2d2_beats_the_scripted_opponent(ray_runtime, tmp_path):
+    """`apex-pong train --algo r2d2 --num-actors 2 --obs state-positions --frame-stack 1`, defaults
+    otherwise, seed 0, 200,000 env steps: greedy +20 (measured: +19.6 from 120,000 on, 146 s of
+    this 2-core machine; docs/reference.md, Ape-X R2D2)."""
+    cfg = TrainConfig(
+        algo="r2d2", obs="state-positions", frame_stack=1, num_actors=2, env_preset="baseline",
+        env_steps=200_000, seed=0, eval_interval=0, eval_episodes=5, metrics_port=0, progress=False,
+        run_dir=str(tmp_path / "run"),
+    ).validate()  # fmt: skip
+    summary = run_training(prepare_run(cfg))
+    assert summary["error"] is None and summary["env_steps"] == cfg.env_steps
+    assert summary["eval"]["mean_reward"] >= 15, summary
