@@ -389,7 +389,7 @@ class DQNLearnerCore:
     def network_from_state_dict(cls, state: Mapping[str, Any], device: str = "cpu") -> torch.nn.Module:
         """A QNetwork or RecurrentQNetwork (eval mode) with the checkpoint's online weights, e.g.
         for greedy evaluation."""
-        from apex_pong.agents.r2d2_learner import network_from_record  # it imports this module
+        from apex_pong.agents.recurrent import network_from_record
 
         net = network_from_record(state["network"])  # a QNetwork, or RecurrentQNetwork for r2d2
         net.load_state_dict(state["online"])

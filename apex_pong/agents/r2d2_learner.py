@@ -21,16 +21,20 @@ import numpy as np
 import torch
 
 from apex_pong.agents.learner import PRECISIONS, DQNLearnerCore, resolve_device
-from apex_pong.agents.networks import DEFAULT_HIDDEN, QNetwork
+from apex_pong.agents.networks import DEFAULT_HIDDEN
 from apex_pong.agents.noisy import DEFAULT_SIGMA_0
 from apex_pong.agents.r2d2_loss import DEFAULT_PRIORITY_ETA, r2d2_loss, sequence_tensors
-from apex_pong.agents.recurrent import DEFAULT_LSTM_PIXELS, DEFAULT_LSTM_STATE, RecurrentQNetwork
+from apex_pong.agents.recurrent import (
+    DEFAULT_LSTM_PIXELS,
+    DEFAULT_LSTM_STATE,
+    RECURRENT,
+    network_from_record,
+)
 from apex_pong.replay.sequence import DEFAULT_BURN_IN
 
 __all__ = ["RECURRENT", "R2D2LearnerCore", "network_from_record", "resolve_lstm_size"]
 
 #: The ``kind`` of a recurrent network's record (a feed-forward record has no ``kind``).
-RECURRENT = "recurrent"
 
 
 def resolve_lstm_size(lstm_size: int, obs_shape: Sequence[int]) -> int:
@@ -38,15 +42,6 @@ def resolve_lstm_size(lstm_size: int, obs_shape: Sequence[int]) -> int:
     if lstm_size:
         return int(lstm_size)
     return DEFAULT_LSTM_PIXELS if len(obs_shape) == 3 else DEFAULT_LSTM_STATE
-
-
-def network_from_record(record: Mapping[str, Any]) -> torch.nn.Module:
-    """A fresh network of a checkpoint's ``network`` record: RecurrentQNetwork for ``kind =
-    "recurrent"``, QNetwork otherwise (lists read as tuples)."""
-    kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in record.items()}
-    if kwargs.pop("kind", None) == RECURRENT:
-        return RecurrentQNetwork(**kwargs)
-    return QNetwork(**kwargs)
 
 
 class R2D2LearnerCore(DQNLearnerCore):

@@ -39,7 +39,8 @@ Choices and departures from the paper (R2D2, section 2 and its appendix):
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -48,6 +49,7 @@ from apex_pong.agents.networks import (
     DEFAULT_HIDDEN,
     DuelingHead,
     QHead,
+    QNetwork,
     build_torso,
     check_network_args,
     scale_observation,
@@ -55,7 +57,14 @@ from apex_pong.agents.networks import (
 from apex_pong.agents.noisy import DEFAULT_SIGMA_0
 from apex_pong.agents.noisy import reset_noise as _reset_noise
 
-__all__ = ["DEFAULT_LSTM_PIXELS", "DEFAULT_LSTM_STATE", "LSTMState", "RecurrentQNetwork"]
+__all__ = [
+    "DEFAULT_LSTM_PIXELS",
+    "DEFAULT_LSTM_STATE",
+    "RECURRENT",
+    "LSTMState",
+    "RecurrentQNetwork",
+    "network_from_record",
+]
 
 # Kapturowski et al. 2019 (Atari): an LSTM of 512 units after the conv stack.
 DEFAULT_LSTM_PIXELS = 512
@@ -202,3 +211,16 @@ class RecurrentQNetwork(nn.Module):
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         """Resample the noise of every noisy layer (no-op for a plain network)."""
         _reset_noise(self, generator)
+
+
+#: The ``kind`` of a recurrent network in a checkpoint's ``network`` record.
+RECURRENT = "recurrent"
+
+
+def network_from_record(record: Mapping[str, Any]) -> torch.nn.Module:
+    """A fresh network of a checkpoint's ``network`` record: RecurrentQNetwork for ``kind =
+    "recurrent"``, QNetwork otherwise (lists read as tuples)."""
+    kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in record.items()}
+    if kwargs.pop("kind", None) == RECURRENT:
+        return RecurrentQNetwork(**kwargs)
+    return QNetwork(**kwargs)
