@@ -36,7 +36,16 @@ from apex_pong.agents.losses import batch_tensors, double_q_td
 from apex_pong.agents.networks import DEFAULT_HIDDEN, QNetwork
 from apex_pong.agents.noisy import DEFAULT_SIGMA_0
 
-__all__ = ["Policy", "apex_epsilons", "exp_epsilon", "linear_epsilon"]
+__all__ = ["Policy", "apex_epsilons", "exp_epsilon", "linear_epsilon", "load_numpy_weights"]
+
+
+def load_numpy_weights(net: torch.nn.Module, weights: Mapping[str, np.ndarray]) -> None:
+    """Load numpy arrays by parameter name (a learner's ``get_weights()``) into ``net``, strictly."""
+    with warnings.catch_warnings():
+        # Arrays decoded from msgpack are read-only; load_state_dict only reads them (it copies).
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        state = {k: torch.from_numpy(np.asarray(v)) for k, v in weights.items()}
+        net.load_state_dict(state, strict=True)
 
 
 class Policy:
@@ -102,11 +111,7 @@ class Policy:
 
     def set_weights(self, weights: Mapping[str, np.ndarray], version: int) -> None:
         """Load weights from ``DQNLearnerCore.get_weights()`` (numpy arrays by parameter name)."""
-        with warnings.catch_warnings():
-            # Arrays decoded from msgpack are read-only; load_state_dict only reads them (it copies).
-            warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
-            state = {k: torch.from_numpy(np.asarray(v)) for k, v in weights.items()}
-            self.net.load_state_dict(state, strict=True)
+        load_numpy_weights(self.net, weights)
         self._version = int(version)
 
     def get_weights(self) -> dict[str, np.ndarray]:

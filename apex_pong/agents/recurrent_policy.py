@@ -19,13 +19,13 @@ carried across the steps of K games (``reset`` on a game's first step).
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping
 
 import numpy as np
 import torch
 
 from apex_pong.agents.exploration import epsilon_greedy
+from apex_pong.agents.policy import load_numpy_weights
 from apex_pong.agents.r2d2_loss import DEFAULT_PRIORITY_ETA, r2d2_td, sequence_priorities, sequence_tensors
 
 __all__ = ["GreedyStepper", "RecurrentPolicy", "is_recurrent"]
@@ -71,10 +71,7 @@ class RecurrentPolicy:
 
     def set_weights(self, weights: Mapping[str, np.ndarray], version: int) -> None:
         """Load weights from a learner's ``get_weights()`` (numpy arrays by parameter name)."""
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
-            state = {k: torch.from_numpy(np.asarray(v)) for k, v in weights.items()}
-            self.net.load_state_dict(state, strict=True)
+        load_numpy_weights(self.net, weights)
         self._version = int(version)
 
     # ------------------------------------------------------------------ state

@@ -34,13 +34,23 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["NStepAdder", "final_obs_rows"]
+__all__ = ["NStepAdder", "final_obs_rows", "pixel_obs"]
 
 
 def _int_at_least(name: str, value: object, low: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
         raise ValueError(f"{name}={value!r} is invalid; allowed: an integer >= {low}")
     return int(value)
+
+
+def pixel_obs(obs: npt.ArrayLike, num_envs: int, frame_stack: int) -> np.ndarray:
+    """``obs`` as K stacks of pixel frames, uint8 ``(K, frame_stack, H, W)``; ValueError otherwise."""
+    arr = np.asarray(obs)
+    if arr.ndim != 4 or arr.shape[:2] != (num_envs, frame_stack) or arr.dtype != np.uint8:
+        raise ValueError(
+            f"obs is {arr.dtype} {arr.shape}; allowed: uint8 ({num_envs}, {frame_stack}, H, W) for pixels"
+        )
+    return arr
 
 
 class NStepAdder:
@@ -105,12 +115,7 @@ class NStepAdder:
         """Start all K episodes from ``obs`` ``(K, *obs_shape)``; drops anything pending."""
         k, n = self.num_envs, self.n
         if self.obs_type == "pixels":
-            arr = np.asarray(obs)
-            if arr.ndim != 4 or arr.shape[:2] != (k, self.frame_stack) or arr.dtype != np.uint8:
-                raise ValueError(
-                    f"obs is {arr.dtype} {arr.shape}"
-                    f"; allowed: uint8 ({k}, {self.frame_stack}, H, W) for pixels"
-                )
+            arr = pixel_obs(obs, k, self.frame_stack)
             self._obs_shape = tuple(arr.shape[1:])
             s = self.frame_stack
             self._window = s + n  # frames a pending transition can need: its obs .. the newest obs

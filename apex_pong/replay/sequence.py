@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from apex_pong.replay.nstep import final_obs_rows
+from apex_pong.replay.nstep import final_obs_rows, pixel_obs
 
 __all__ = [
     "DEFAULT_BURN_IN",
@@ -174,12 +174,7 @@ class SequenceAdder:
         """Start all K episodes from ``obs`` ``(K, *obs_shape)``; drops every pending sequence."""
         k, length = self.num_envs, self.sequence_length
         if self.obs_type == "pixels":
-            arr = np.asarray(obs)
-            if arr.ndim != 4 or arr.shape[:2] != (k, self.frame_stack) or arr.dtype != np.uint8:
-                raise ValueError(
-                    f"obs is {arr.dtype} {arr.shape}"
-                    f"; allowed: uint8 ({k}, {self.frame_stack}, H, W) for pixels"
-                )
+            arr = pixel_obs(obs, k, self.frame_stack)
             self._obs_shape = tuple(arr.shape[1:])
             # Frame number f of an episode at slot f % (L + S): obs of step u is frames u .. u + S - 1.
             self._frames = np.zeros((k, length + self.frame_stack, *arr.shape[2:]), dtype=np.uint8)
