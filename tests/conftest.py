@@ -57,15 +57,27 @@ def pytest_sessionfinish(session, exitstatus):
 # minutes cold on 2 cores) is built in the background from the end of collection, while the other
 # tests run; the test's own build then finds it in the cache and only imports it. Only when the
 # compose test was collected and could run (root, the tools on PATH); its fixture waits for this.
-# CI runs the fast tests first, two at a time (pytest-xdist), then the rest, this one among them,
-# in a second pytest: only that second one selects it, so only it builds.
+# CI runs the fast tests first, two at a time (pytest-xdist), then the slow ones, this one among
+# them, in a second pytest: only that second one selects it, so only it builds.
 OFFLINE_ROOT_BUILD = pytest.StashKey["subprocess.Popen"]()
 OFFLINE_CACHE_MADE = pytest.StashKey[str]()
 
 
 def pytest_collection_modifyitems(config, items) -> None:
     """The compose test last (the others keep their order): its image root, built at the lowest
-    priority from the end of collection, then has had every idle moment of the run to finish."""
+    priority from the end of collection, then has had every idle moment of the run to finish.
+
+    A ``serial`` test must also be ``slow`` or ``integration``: CI's second selection, the slow
+    ones two at a time, leaves out ``serial`` and its third runs only ``serial``; one marked
+    ``serial`` alone would run twice (the fast selection takes it too)."""
+    loose = [
+        item.nodeid
+        for item in items
+        if item.get_closest_marker("serial")
+        and not (item.get_closest_marker("slow") or item.get_closest_marker("integration"))
+    ]
+    if loose:
+        raise pytest.UsageError(f"marked serial but neither slow nor integration: {', '.join(loose)}")
     items.sort(key=lambda item: item.get_closest_marker("compose") is not None)
 
 

@@ -84,6 +84,7 @@ def test_a_local_ray_records_no_task_of_the_hot_calls(monkeypatch) -> None:
     import ray
     from ray.util.state import list_tasks
 
+    from apex_pong.apex.session import refresh_ray_token
     from apex_pong.config import TrainConfig
 
     if ray.is_initialized():
@@ -91,6 +92,9 @@ def test_a_local_ray_records_no_task_of_the_hot_calls(monkeypatch) -> None:
     temp = tempfile.mkdtemp(prefix="apex-te-", dir="/tmp")  # short: Ray's socket paths
     monkeypatch.setenv("RAY_AUTH_MODE", "token")  # no token file written outside the temp dir
     monkeypatch.setenv("RAY_AUTH_TOKEN", secrets.token_hex(32))
+    # Ray caches the token it read first in a process: a test before this one in the same
+    # process (another pytest-xdist file) may have had it read an older one.
+    refresh_ray_token()
     ray.init(
         num_cpus=2, include_dashboard=True, dashboard_host="127.0.0.1", _node_ip_address="127.0.0.1",
         _temp_dir=temp, log_to_driver=False,
@@ -127,6 +131,8 @@ def test_a_local_ray_records_no_task_of_the_hot_calls(monkeypatch) -> None:
     finally:
         ray.shutdown()
         shutil.rmtree(temp, ignore_errors=True)
+        monkeypatch.undo()
+        refresh_ray_token()  # the next Ray of this process reads the environment's own again
 
 
 def test_local_ray_caps_the_gcs_task_store() -> None:

@@ -961,6 +961,7 @@ def test_checkpoint_replay_resumes_every_shard_from_its_buffer(ray_runtime, tmp_
     assert sum(sh["size"] for sh in resumed["shards"].values()) > first["env_steps"] * 0.5
 
 
+@pytest.mark.serial  # its rates against the run's own mean: no other test's load beside it
 def test_training_goes_on_while_the_evaluator_plays(ray_runtime, tmp_path):
     """Periodic greedy evaluations play in the evaluator actor: over the wall time of each one
     (from its snapshot to its end, evals.csv) env steps and learner updates advance at no less
