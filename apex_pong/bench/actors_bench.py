@@ -18,7 +18,8 @@ cores and one number would hide which part is short:
    the CPU kept for the learner; the learner itself unpinned.
 
 ``--with-learner`` adds rows of N actors with the learner training beside them (the training
-layout; on 2 cores the actors then share one core). The rate limiter is off
+layout; on 2 cores the actors then share one core); its row for one actor is ``with_one_actor``'s
+window, measured once. The rate limiter is off
 (``samples_per_insert 0``): this measures capacity, not a ratio. Machines are shared and noisy:
 compare the ratios of one run.
 """
@@ -266,7 +267,12 @@ def run_actors_benchmark(
         acting = [bench.with_actors(n, seconds, warmup, with_learner=False) for n in counts]
         solo_before = bench.solo(seconds, warmup)
         one = bench.with_actors(1, seconds, warmup, with_learner=True)
-        training = [bench.with_actors(n, seconds, warmup, True) for n in counts] if with_learner else []
+        # One actor beside the training learner is the same setting as ``one``: measured once.
+        training = (
+            [dict(one) if n == 1 else bench.with_actors(n, seconds, warmup, True) for n in counts]
+            if with_learner
+            else []
+        )
         solo_after = bench.solo(seconds, warmup)
     finally:
         if started:

@@ -82,4 +82,7 @@ def test_actors_benchmark_on_pixels_times_a_learner_that_trains(ray_runtime):
     assert learner["with_one_actor_updates_per_s"] > 0
     (row,) = result["with_learner"]
     assert row["learner_updates_per_s"] > 0 and row["inserts_per_s"] > 0
+    # One actor beside the training learner is with_one_actor's window, not a second one.
+    assert row["window_s"] == learner["one_actor"]["window_s"]
+    assert row["learner_updates_per_s"] == learner["with_one_actor_updates_per_s"]
     assert 0 <= row["ray_call_share_mean"] < 1  # 0 when no 2,000-step chunk ends in a 2 s window
