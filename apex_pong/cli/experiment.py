@@ -88,7 +88,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "fig7, forgetting.csv. fig4: baseline; fig5: half-speed layer; fig6: changing medium "
             "(random walk clipped to [0.5, 2]; distributed runs on one shared medium); fig7: trained "
             "on the baseline (DIR/fig4's runs when there), then fine-tuned on a double-speed layer; "
-            "scaling: time to a 10-episode average of +10 against --num-actors. Run it again with "
+            "scaling: time to a 10-episode average of +10 against --num-actors; pomdp: the medium "
+            "hidden (positions only, no velocities; R2D2 on one frame with its LSTM, DQN and "
+            "noisy-net on 4 stacked frames) in the changing medium, then fine-tuned on a "
+            "double-speed layer (also pretrain.png). Run it again with "
             "the same DIR to skip finished runs and resume cut-off ones."
         ),
         # argparse %-formats a description or epilog only when it holds "%(prog)": no escaping here.
@@ -125,7 +128,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=_algos,
         default=None,
         metavar="A,A",
-        help=f"algorithms, of {', '.join(ALGORITHM_KEYS)} (default all four; scaling: noisy-apex)",
+        help=f"algorithms, of {', '.join(ALGORITHM_KEYS)} (default the paper's four, dqn, noisy, "
+        "dqn-apex and noisy-apex; pomdp: those and r2d2, r2d2-apex; scaling: noisy-apex)",
     )
     p.add_argument(
         "--env-steps", type=int, default=None, metavar="N", help="override the budget's env steps a run"
@@ -196,7 +200,8 @@ def run(args: argparse.Namespace) -> int:
         if args.num_actors is not None and len(args.num_actors) != 1:
             raise CliError("--num-actors takes one count here (a list is for scaling)")
         kw["num_actors"] = (args.num_actors or [2])[0]
-        kw["algos"] = tuple(args.algos or ALGORITHM_KEYS)
+        if args.algos:  # else the experiment's own (pomdp adds r2d2 and r2d2-apex)
+            kw["algos"] = tuple(args.algos)
     try:
         kw["extra"] = parse_settings(args.set)
         exp = make_experiment(args.experiment, args.out, args.budget, **kw).validate()

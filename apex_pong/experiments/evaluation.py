@@ -37,7 +37,9 @@ def evaluate_run(path: Path, preset: str, games: int, seed: int = EVAL_SEED) -> 
 
 def forgetting_rows(exp: Experiment, specs: Sequence[RunSpec], log: Callable[[str], None]):
     """Per algorithm and seed: greedy scores before/after fine-tuning on both media, the
-    forgetting on the baseline, and the fine-tuning episodes to 90% of the pre-shift score."""
+    forgetting on the medium trained on first, and the fine-tuning episodes to 90% of the
+    pre-shift score. ``baseline_*`` are on that first medium (fig7: the baseline; pomdp: the
+    changing medium, also written as ``changing_*``)."""
     from apex_pong.experiments.stats import first_reach
 
     pre = {(s.algorithm, s.seed): s for s in specs if s.phase == "pretrain"}
@@ -60,6 +62,8 @@ def forgetting_rows(exp: Experiment, specs: Sequence[RunSpec], log: Callable[[st
                 "baseline_before": before_base,
                 "baseline_after": after_base,
                 "forgetting": before_base - after_base,
+                f"{base}_before": before_base,
+                f"{base}_after": after_base,
                 f"{new}_before": before_new,
                 f"{new}_after": after_new,
                 "target_90pct": threshold if before_base > 0 else math.nan,
@@ -68,7 +72,7 @@ def forgetting_rows(exp: Experiment, specs: Sequence[RunSpec], log: Callable[[st
             }
         )
         log(
-            f"{ft.label} seed {ft.seed}: baseline {before_base:+.1f} -> {after_base:+.1f} after "
+            f"{ft.label} seed {ft.seed}: {base} {before_base:+.1f} -> {after_base:+.1f} after "
             f"fine-tuning; {new} {before_new:+.1f} -> {after_new:+.1f}"
         )
     return rows

@@ -41,9 +41,13 @@ ALGORITHMS: dict[str, Algorithm] = {
         Algorithm("noisy", "Noisy", "noisy", False),
         Algorithm("dqn-apex", "Distributed", "dqn", True),
         Algorithm("noisy-apex", "Distributed Noisy", "noisy", True),
+        Algorithm("r2d2", "R2D2", "r2d2", False),
+        Algorithm("r2d2-apex", "Distributed R2D2", "r2d2", True),
     )
 }
 ALGORITHM_KEYS = tuple(ALGORITHMS)
+#: The paper's four agents: every figure's default (``pomdp`` adds R2D2's two).
+PAPER_ALGORITHMS = ("dqn", "noisy", "dqn-apex", "noisy-apex")
 #: The distributed algorithms' names before they followed the run directories' (still read).
 OLD_KEYS = {"apex-dqn": "dqn-apex", "apex-noisy": "noisy-apex"}
 
@@ -77,6 +81,19 @@ class Figure:
     title: str
     pretrain_preset: str | None = None  # fig7: trained on this first, then fine-tuned
     shared_medium: bool = False  # fig6: distributed runs share one medium
+    algos: tuple[str, ...] = PAPER_ALGORITHMS  # the default --algos
+    # The observations its runs see, per the experiment's --obs (state or pixels): the same by
+    # default; pomdp: the positions only for state (the medium's speed must be inferred).
+    observations: dict[str, str] = field(default_factory=dict)
+    # Frames stacked per TrainConfig.algo (empty: train's default for every algorithm).
+    frame_stack: dict[str, int] = field(default_factory=dict)
+    # Its pretraining runs are results of their own (pomdp: the changing medium is its first
+    # question), summarized and drawn beside the fine-tuning; fig7's are fig4's.
+    summarize_pretrain: bool = False
+
+    def obs_of(self, obs: str) -> str:
+        """The observation type its runs train on when the experiment's ``--obs`` is ``obs``."""
+        return self.observations.get(obs, obs)
 
 
 FIGURES: dict[str, Figure] = {
@@ -99,6 +116,22 @@ FIGURES: dict[str, Figure] = {
             pretrain_preset="baseline",
         ),
         Figure("scaling", "baseline", 10, "Scaling: actors vs time to a 10-episode average of +10"),
+        # The full POMDP the paper leaves for later: the medium changes and the observations hide
+        # its speed (state: positions only, no velocities; pixels as they are). R2D2 sees one frame
+        # and keeps an LSTM state; DQN and noisy-net see 4 stacked frames, the paper's fix for a
+        # hidden velocity. Then figure 7's question: fine-tuned on a double-speed layer.
+        Figure(
+            "pomdp",
+            "double-speed",
+            10,
+            "POMDP: the medium hidden, trained on the changing medium, fine-tuned on a double-speed layer",
+            pretrain_preset="changing",
+            shared_medium=True,
+            algos=("dqn", "noisy", "r2d2", "dqn-apex", "noisy-apex", "r2d2-apex"),
+            observations={"state": "state-positions"},
+            frame_stack={"dqn": 4, "noisy": 4, "r2d2": 1},
+            summarize_pretrain=True,
+        ),
     )
 }
 EXPERIMENTS = tuple(FIGURES)

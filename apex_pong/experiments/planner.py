@@ -25,7 +25,7 @@ class Experiment:
     seeds: int = 1
     obs: str | None = None  # None: the budget's (``pixels``), else state
     num_actors: int = 2
-    algos: tuple[str, ...] = tuple(ALGORITHMS)
+    algos: tuple[str, ...] | None = None  # None: the figure's (the paper's four; pomdp adds R2D2)
     actor_counts: tuple[int, ...] = (1, 2, 4, 10)
     env_steps: int | None = None  # overrides the budget's env steps
     samples_per_insert: float | None = None
@@ -41,6 +41,9 @@ class Experiment:
     def __post_init__(self) -> None:
         if self.obs is None:
             self.obs = self.budget.obs or "state"
+        if self.algos is None:
+            figure = FIGURES.get(self.name)
+            self.algos = figure.algos if figure else ()
 
     @property
     def figure(self) -> Figure:
@@ -100,6 +103,8 @@ class Experiment:
         names = ["results.csv", "summary.csv", "figure.png"]
         if self.figure.pretrain_preset:
             names.append("forgetting.csv")
+        if self.figure.summarize_pretrain:
+            names.append("pretrain.png")
         return [self.folder / n for n in names]
 
     def _check_outputs(self) -> None:
@@ -114,7 +119,7 @@ class Experiment:
     def common_overrides(self) -> dict[str, Any]:
         from apex_pong.experiments.paper import RUN_DEFAULTS
 
-        out = {**RUN_DEFAULTS, **self.budget.overrides, "obs": self.obs, **self.extra}
+        out = {**RUN_DEFAULTS, **self.budget.overrides, "obs": self.figure.obs_of(self.obs), **self.extra}
         if self.samples_per_insert is not None:
             out["samples_per_insert"] = float(self.samples_per_insert)
         if self.ray_address:
@@ -134,7 +139,9 @@ class Experiment:
         phase: str,
     ) -> RunSpec:
         a = ALGORITHMS[algorithm]
+        stacked = self.figure.frame_stack.get(a.algo)
         overrides = {
+            **({"frame_stack": stacked} if stacked is not None and "frame_stack" not in self.extra else {}),
             **self.common_overrides(),
             "algo": a.algo,
             "num_actors": num_actors,
@@ -240,6 +247,12 @@ class Experiment:
         return ident
 
     def _fig4_reusable(self) -> bool:
+        """fig7 pretrains as fig4 trains: DIR/fig4's runs are its pretraining when that folder's
+        settings are this one's (a figure that pretrains elsewhere, or with other observations
+        or frames per algorithm, trains its own)."""
+        fig4, mine_fig = FIGURES["fig4"], self.figure
+        if mine_fig.pretrain_preset != fig4.env_preset or mine_fig.observations or mine_fig.frame_stack:
+            return False
         saved = read_identity(self.out / "fig4")
         if saved is None:
             return False

@@ -78,24 +78,28 @@ SUMMARY_METRICS = (
 
 
 def summary_rows(exp: Experiment, specs: Sequence[RunSpec], forgetting: list[dict[str, Any]] | None = None):
-    """Per algorithm (per actor count for scaling; the fine-tuning runs for fig7): means and CIs."""
+    """Per algorithm (per actor count for scaling; the fine-tuning runs for fig7, and for pomdp
+    its pretraining runs too, a row per phase): means and CIs."""
     from apex_pong.experiments.stats import CI_METHOD, mean_ci
 
     window = exp.figure.window
-    keep = [s for s in specs if s.phase != "pretrain"]
-    groups: dict[tuple[str, int], list[RunSpec]] = {}
+    both = exp.figure.summarize_pretrain
+    keep = [s for s in specs if both or s.phase != "pretrain"]
+    groups: dict[tuple[str, int, str], list[RunSpec]] = {}
     for s in keep:
-        groups.setdefault((s.algorithm, s.num_actors), []).append(s)
+        groups.setdefault((s.algorithm, s.num_actors, s.phase), []).append(s)
     out = []
-    for (algorithm, n), mine in groups.items():
+    for (algorithm, n, phase), mine in groups.items():
         per_run = [run_metrics(s, window) for s in mine]
         row: dict[str, Any] = {
             "algorithm": algorithm,
+            **({"phase": phase} if both else {}),
             "label": ALGORITHMS[algorithm].label,
             "num_actors": n,
             "seeds": len(mine),
             "budget": exp.budget.name,
-            "obs": exp.obs,
+            "obs": exp.figure.obs_of(exp.obs or "state"),
+            "frame_stack": _same([_frame_stack_of(s) for s in mine]),
             "env_steps_budget": mine[0].env_steps,
             "samples_per_insert": _same([m["samples_per_insert"] for m in per_run]),
             "episodes_mean": sum(m["episodes"] for m in per_run) / len(per_run),
@@ -108,7 +112,7 @@ def summary_rows(exp: Experiment, specs: Sequence[RunSpec], forgetting: list[dic
             row[f"{key}_ci_low"] = ci["ci_low"]
             row[f"{key}_ci_high"] = ci["ci_high"]
             row[f"{key}_n"] = f"{ci['n']}/{ci['of']}"
-        if forgetting is not None:
+        if forgetting is not None and phase == "finetune":
             mine_f = [f for f in forgetting if f["algorithm"] == algorithm]
             for key in ("forgetting", "episodes_to_90pct", "baseline_before", "baseline_after"):
                 ci = mean_ci([f[key] for f in mine_f])
@@ -128,6 +132,10 @@ def _speedups(rows: list[dict[str, Any]]) -> None:
         base = min((r for r in rows if r["algorithm"] == row["algorithm"]), key=lambda r: r["num_actors"])
         a, b = float(base["wall_time_to_target_s_mean"]), float(row["wall_time_to_target_s_mean"])
         row["speedup_vs_fewest_actors"] = a / b if a == a and b == b and b > 0 else math.nan
+
+
+def _frame_stack_of(spec: RunSpec) -> int:
+    return int(spec.overrides.get("frame_stack", TrainConfig.frame_stack))
 
 
 def _same(values: list[Any]) -> Any:

@@ -135,15 +135,11 @@ def write_outputs(
     if exp.name == "scaling":
         fig = plots.draw_scaling(summary, exp.figure.title)
     else:
-        shown = [r for r in rows if r.get("phase", "train") != "pretrain"]
-        groups = plots.groups_from_results(shown, {k: a.label for k, a in ALGORITHMS.items()})
-        evals: plots.EvalGroups = {}
-        for spec in specs:  # the same runs, in the same order, as their games above
-            if spec.phase != "pretrain":
-                evals.setdefault(ALGORITHMS[spec.algorithm].label, []).append(plots.evals_of(spec.path))
-        fig = plots.draw_episodes(groups, exp.figure.window, figure_title(exp), evals=evals)
+        fig = _draw_phase(exp, specs, rows, pretrain=False)
     drawn = plots.lines_of(fig)
     plots.save(fig, folder / "figure.png")
+    if exp.figure.summarize_pretrain:
+        plots.save(_draw_phase(exp, specs, rows, pretrain=True), folder / "pretrain.png")
     runs_wall = sum(float((load_summary(s.path) or {}).get("wall_time_s") or 0.0) for s in specs)
     write_experiment_json(
         exp, specs, {"status": "finished", "invocation_wall_s": invocation_wall_s, "runs_wall_s": runs_wall}
@@ -151,6 +147,7 @@ def write_outputs(
     log(
         f"wrote {folder / 'results.csv'}, summary.csv, figure.png"
         + (", forgetting.csv" if forgetting else "")
+        + (", pretrain.png" if exp.figure.summarize_pretrain else "")
     )
     return {
         "folder": str(folder),
@@ -161,9 +158,38 @@ def write_outputs(
     }
 
 
+def _draw_phase(exp: Experiment, specs: Sequence[RunSpec], rows: list[dict[str, Any]], pretrain: bool):
+    """The figure of the fine-tuning (or only) runs, or with ``pretrain`` of the pretraining ones:
+    every game's reward as a moving average, the greedy evaluations beside it."""
+    from apex_pong.experiments import plots
+
+    def shown(phase: str) -> bool:
+        return (phase == "pretrain") == pretrain
+
+    groups = plots.groups_from_results(
+        [r for r in rows if shown(r.get("phase", "train"))], {k: a.label for k, a in ALGORITHMS.items()}
+    )
+    evals: plots.EvalGroups = {}
+    for spec in specs:  # the same runs, in the same order, as their games above
+        if shown(spec.phase):
+            evals.setdefault(ALGORITHMS[spec.algorithm].label, []).append(plots.evals_of(spec.path))
+    title = figure_title(exp)
+    if pretrain:
+        first = f"{exp.figure.title}: pretraining on {exp.figure.pretrain_preset}"
+        title = title.replace(exp.figure.title, first)
+    return plots.draw_episodes(groups, exp.figure.window, title, evals=evals)
+
+
 def figure_title(exp: Experiment) -> str:
+    stacks = exp.figure.frame_stack
+    frames = (
+        " (" + ", ".join(f"{algo} {n} frame{'s' if n > 1 else ''}" for algo, n in stacks.items()) + ")"
+        if stacks and "frame_stack" not in exp.extra
+        else ""
+    )
+    obs = exp.figure.obs_of(exp.obs or "state")
     return (
-        f"{exp.figure.title}\n{exp.obs} observations, budget {exp.budget.name}, "
+        f"{exp.figure.title}\n{obs} observations{frames}, budget {exp.budget.name}, "
         f"{exp.seeds} seed{'s' if exp.seeds > 1 else ''}"
         + (
             f", {exp.num_actors} actors for the distributed runs"

@@ -210,6 +210,56 @@ def test_the_pixels_budget_plans_pixel_runs_at_its_ratio_and_refuses_state(capsy
     )
 
 
+def test_the_figures_default_to_the_papers_four_and_pomdp_adds_r2d2():
+    from apex_pong.experiments.paper import PAPER_ALGORITHMS
+
+    assert PAPER_ALGORITHMS == ("dqn", "noisy", "dqn-apex", "noisy-apex")
+    for name in ("fig4", "fig5", "fig6", "fig7"):
+        assert make_experiment(name, "/tmp/x", "short").algos == PAPER_ALGORITHMS
+    pomdp = make_experiment("pomdp", "/tmp/x", "short")
+    assert pomdp.algos == ("dqn", "noisy", "r2d2", "dqn-apex", "noisy-apex", "r2d2-apex")
+    assert make_experiment("fig4", "/tmp/x", "short", algos=("r2d2",)).plan()[0].overrides["algo"] == "r2d2"
+
+
+def test_pomdp_hides_the_velocities_gives_r2d2_one_frame_and_fine_tunes_its_own_pretraining(tmp_path):
+    """pomdp: the positions only (state) in the changing medium, R2D2 on one frame against DQN and
+    noisy-net on 4 (pixels: the frames as they are, the same stacks), the distributed runs on one
+    shared medium; each fine-tunes its own pretraining run (never fig4's, which saw another
+    medium) on the double-speed layer."""
+    from apex_pong.experiments.planner import chains
+    from apex_pong.experiments.writers import write_experiment_json
+
+    # A fig4 folder of the same settings beside it (fig7 would reuse it) is not its pretraining.
+    fig4 = make_experiment("fig4", tmp_path, "short", seeds=3)
+    fig4.folder.mkdir()
+    write_experiment_json(fig4, fig4.plan(), {"status": "finished"})
+    assert make_experiment("fig7", tmp_path, "short", seeds=3)._fig4_reusable()
+    exp = make_experiment("pomdp", tmp_path, "short", seeds=3).validate()
+    specs = exp.plan()
+    assert len(specs) == 6 * 3 * 2 and all(len(c) == 2 for c in chains(specs))
+    for s in specs:
+        cfg = TrainConfig(**s.overrides)
+        a = ALGORITHMS[s.algorithm]
+        assert cfg.obs == "state-positions" and cfg.algo == a.algo
+        assert cfg.frame_stack == (1 if a.algo == "r2d2" else 4)
+        assert cfg.num_actors == (2 if a.distributed else 0)
+        if s.phase == "pretrain":
+            assert cfg.env_preset == "changing" and s.path.parent == tmp_path / "pomdp" / "pretrain"
+            assert cfg.medium_sync == ("shared" if a.distributed else "none")
+            assert s.env_steps == BUDGETS["short"].env_steps
+        else:
+            assert cfg.env_preset == "double-speed" and s.path.parent == tmp_path / "pomdp"
+            assert cfg.init_from == str(tmp_path / "pomdp" / "pretrain" / f"{s.algorithm}__seed{s.seed}")
+            assert s.env_steps == BUDGETS["short"].finetune_env_steps
+    assert exp.outputs()[-1].name == "pretrain.png"
+    pixels = make_experiment("pomdp", tmp_path, "pixels", algos=("r2d2", "noisy")).plan()
+    assert {(s.algorithm, s.overrides["obs"], s.overrides["frame_stack"]) for s in pixels} == {
+        ("r2d2", "pixels", 1), ("noisy", "pixels", 4)
+    }  # fmt: skip
+    stacked = make_experiment("pomdp", tmp_path, "smoke", algos=("r2d2",), extra={"frame_stack": 2}).plan()
+    assert {s.overrides["frame_stack"] for s in stacked} == {2}  # the user's --set wins
+
+
 def test_scaling_plans_each_actor_count_and_zero_is_the_sequential_counterpart():
     exp = make_experiment(
         "scaling", "/tmp/x", "smoke", seeds=2, actor_counts=(0, 1, 10), algos=("noisy-apex",)
@@ -226,7 +276,7 @@ def test_the_distributed_algorithms_are_named_as_their_runs_and_the_old_names_ar
     from apex_pong.experiments.paper import ALGORITHM_KEYS, algorithm_key
     from apex_pong.run.rundir import default_run_dir
 
-    assert ALGORITHM_KEYS == ("dqn", "noisy", "dqn-apex", "noisy-apex")
+    assert ALGORITHM_KEYS == ("dqn", "noisy", "dqn-apex", "noisy-apex", "r2d2", "r2d2-apex")
     for key, a in ALGORITHMS.items():
         run = default_run_dir(TrainConfig(algo=a.algo, num_actors=2 if a.distributed else 0))
         assert run.name.split("__")[1] == (f"{key}2" if a.distributed else key)

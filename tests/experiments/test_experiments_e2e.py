@@ -17,7 +17,7 @@ import pytest
 
 from apex_pong.config import load_toml
 from apex_pong.experiments.executor import ExperimentInterrupted
-from apex_pong.experiments.paper import ALGORITHMS
+from apex_pong.experiments.paper import ALGORITHMS, PAPER_ALGORITHMS
 from apex_pong.experiments.planner import make_experiment
 from apex_pong.experiments.runner import run_experiment
 
@@ -100,7 +100,7 @@ def fig4(ray_runtime, tmp_path_factory):
 
 def test_fig4_runs_all_four_algorithms_and_writes_its_tables(fig4):
     out, result = fig4
-    check_experiment(out, "fig4", result, list(ALGORITHMS))
+    check_experiment(out, "fig4", result, list(PAPER_ALGORITHMS))
     cfg = load_toml(out / "fig4" / "noisy-apex__seed0" / "config.toml")
     assert (cfg["algo"], cfg["num_actors"], cfg["env_preset"]) == ("noisy", 2, "baseline")
 
@@ -109,31 +109,31 @@ def test_plot_draws_any_runs(fig4, tmp_path):
     from apex_pong.cli import main
 
     out, _ = fig4
-    runs = [str(out / "fig4" / f"{a}__seed0") for a in ALGORITHMS]
+    runs = [str(out / "fig4" / f"{a}__seed0") for a in PAPER_ALGORITHMS]
     assert main(["plot", *runs, "--out", str(tmp_path / "p.png")]) == 0
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_fig7_fine_tunes_fig4s_runs_and_measures_forgetting(fig4):
     out, _ = fig4
-    before = {a: (out / "fig4" / f"{a}__seed0" / "summary.json").stat().st_mtime_ns for a in ALGORITHMS}
+    before = {a: (out / "fig4" / f"{a}__seed0" / "summary.json").stat().st_mtime_ns for a in PAPER_ALGORITHMS}
     logs: list[str] = []
     result = run_experiment(make_experiment("fig7", out, "smoke", seeds=1, num_actors=2), log=logs.append)
-    results, _, _ = check_experiment(out, "fig7", result, list(ALGORITHMS), phase="finetune")
+    results, _, _ = check_experiment(out, "fig7", result, list(PAPER_ALGORITHMS), phase="finetune")
     # fig4's runs were the pretraining: reused, not trained again.
     assert before == {
-        a: (out / "fig4" / f"{a}__seed0" / "summary.json").stat().st_mtime_ns for a in ALGORITHMS
+        a: (out / "fig4" / f"{a}__seed0" / "summary.json").stat().st_mtime_ns for a in PAPER_ALGORITHMS
     }
     assert sum("finished, skipped" in m for m in logs) == 4
     assert {r["phase"] for r in results} == {"pretrain", "finetune"}
-    for algo in ALGORITHMS:
+    for algo in PAPER_ALGORITHMS:
         cfg = load_toml(out / "fig7" / f"{algo}__seed0__finetune" / "config.toml")
         assert cfg["env_preset"] == "double-speed"
         pretrained = (out / "fig4" / f"{algo}__seed0").resolve()
         # config.toml names where the weights came from: the run or its checkpoint file.
         assert Path(cfg["init_from"]).resolve() in (pretrained, pretrained / "checkpoint.pt")
     forgetting = read(out / "fig7" / "forgetting.csv")
-    assert sorted(r["algorithm"] for r in forgetting) == sorted(ALGORITHMS)
+    assert sorted(r["algorithm"] for r in forgetting) == sorted(PAPER_ALGORITHMS)
     for row in forgetting:
         assert int(row["games"]) >= 10
         for key in ("baseline_before", "baseline_after", "double-speed_before", "double-speed_after"):
@@ -161,7 +161,7 @@ def test_fig5_trains_on_the_half_speed_layer(ray_runtime, tmp_path):
 
 def test_fig6_trains_all_four_in_the_changing_medium(ray_runtime, tmp_path):
     result = run_experiment(make_experiment("fig6", tmp_path, "smoke", seeds=1), log=lambda m: None)
-    results, _, info = check_experiment(tmp_path, "fig6", result, list(ALGORITHMS), window=100)
+    results, _, info = check_experiment(tmp_path, "fig6", result, list(PAPER_ALGORITHMS), window=100)
     speeds = [float(r["medium_speed"]) for r in results]
     assert all(0.5 <= s <= 2.0 for s in speeds) and len(set(speeds)) > 1
     assert info["medium_sync"] == "shared"
@@ -288,3 +288,41 @@ def test_ctrl_c_stops_parallel_runs_and_the_same_command_resumes_both(tmp_path):
         assert not done["interrupted"] and done["env_steps"] >= 6000
         episodes = read(run / "episodes.csv")
         assert [int(r["episode"]) for r in episodes] == list(range(1, len(episodes) + 1))
+
+
+def test_pomdp_trains_r2d2_beside_dqn_on_hidden_observations_and_fine_tunes_both(ray_runtime, tmp_path):
+    """pomdp at the smoke budget, R2D2 sequential and on two actors beside DQN: its runs see the
+    positions only (R2D2 one frame, DQN 4), pretrain in the changing medium, fine-tune on the
+    double-speed layer; summary.csv has a row per algorithm and phase, forgetting.csv one per
+    fine-tuned run, and both figures are drawn from results.csv."""
+    algos = ("dqn", "r2d2", "r2d2-apex")
+    result = run_experiment(
+        make_experiment("pomdp", tmp_path, "smoke", seeds=1, algos=algos), log=lambda m: None
+    )
+    results, _, info = check_experiment(tmp_path, "pomdp", result, algos, phase="finetune")
+    assert info["medium_sync"] == "shared" and info["pretrain_preset"] == "changing"
+    for algo in algos:
+        pre = load_toml(tmp_path / "pomdp" / "pretrain" / f"{algo}__seed0" / "config.toml")
+        ft = load_toml(tmp_path / "pomdp" / f"{algo}__seed0__finetune" / "config.toml")
+        stack = 4 if algo == "dqn" else 1
+        assert (pre["obs"], pre["frame_stack"], pre["env_preset"]) == ("state-positions", stack, "changing")
+        assert (ft["obs"], ft["frame_stack"], ft["env_preset"]) == ("state-positions", stack, "double-speed")
+    pretrain_speeds = {float(r["medium_speed"]) for r in results if r["phase"] == "pretrain"}
+    assert len(pretrain_speeds) > 1 and all(0.5 <= s <= 2.0 for s in pretrain_speeds)
+    summary = read(tmp_path / "pomdp" / "summary.csv")
+    assert sorted((r["algorithm"], r["phase"]) for r in summary) == sorted(
+        (a, p) for a in algos for p in ("pretrain", "finetune")
+    )
+    for row in summary:  # the pretraining rows are the pretraining runs' own episodes
+        rewards = [
+            float(r["reward"])
+            for r in results
+            if r["algorithm"] == row["algorithm"] and r["phase"] == row["phase"]
+        ]
+        np.testing.assert_allclose(float(row["final_avg_reward_mean"]), np.mean(rewards[-10:]), rtol=1e-5)
+    forgetting = read(tmp_path / "pomdp" / "forgetting.csv")
+    assert sorted(r["algorithm"] for r in forgetting) == sorted(algos)
+    for row in forgetting:
+        assert row["changing_before"] == row["baseline_before"]  # the medium trained on first
+        assert -2.0 <= float(row["double-speed_after"]) <= 2.0
+    assert (tmp_path / "pomdp" / "pretrain.png").read_bytes()[:4] == b"\x89PNG"
