@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from apex_pong.config import TrainConfig, replay_obs_type
+from apex_pong.config import TrainConfig, lstm_size_of, replay_obs_type
 from apex_pong.replay import NStepAdder, SequenceAdder, make_replay, make_sequence_replay
 
 __all__ = [
@@ -105,12 +105,10 @@ def learner_batch(cfg: TrainConfig) -> int:
 
 
 def state_size(cfg: TrainConfig, obs_shape: tuple[int, ...]) -> int:
-    """The recurrent state's size of ``cfg``'s network (0 for a feed-forward one; r2d2 imports torch)."""
+    """The recurrent state's size of ``cfg``'s network (0 for a feed-forward one); no torch."""
     if not cfg.recurrent:
         return 0
-    from apex_pong.agents.r2d2_learner import resolve_lstm_size
-
-    return resolve_lstm_size(cfg.lstm_size, obs_shape)
+    return lstm_size_of(cfg.lstm_size, "pixels" if len(obs_shape) == 3 else "state")
 
 
 def make_learner(

@@ -24,12 +24,8 @@ from apex_pong.agents.learner import PRECISIONS, DQNLearnerCore, resolve_device
 from apex_pong.agents.networks import DEFAULT_HIDDEN
 from apex_pong.agents.noisy import DEFAULT_SIGMA_0
 from apex_pong.agents.r2d2_loss import DEFAULT_PRIORITY_ETA, r2d2_loss, sequence_tensors
-from apex_pong.agents.recurrent import (
-    DEFAULT_LSTM_PIXELS,
-    DEFAULT_LSTM_STATE,
-    RECURRENT,
-    network_from_record,
-)
+from apex_pong.agents.recurrent import RECURRENT, network_from_record
+from apex_pong.config.constants import lstm_size_of
 from apex_pong.replay.sequence import DEFAULT_BURN_IN
 
 __all__ = ["RECURRENT", "R2D2LearnerCore", "network_from_record", "resolve_lstm_size"]
@@ -38,10 +34,9 @@ __all__ = ["RECURRENT", "R2D2LearnerCore", "network_from_record", "resolve_lstm_
 
 
 def resolve_lstm_size(lstm_size: int, obs_shape: Sequence[int]) -> int:
-    """``lstm_size``, or for 0 the default of the observation (512 for pixels, 64 for state)."""
-    if lstm_size:
-        return int(lstm_size)
-    return DEFAULT_LSTM_PIXELS if len(obs_shape) == 3 else DEFAULT_LSTM_STATE
+    """``lstm_size``, or for 0 the default of the observation (512 for pixels, 64 for state):
+    :func:`apex_pong.config.lstm_size_of` for an observation of shape ``obs_shape``."""
+    return lstm_size_of(lstm_size, "pixels" if len(obs_shape) == 3 else "state")
 
 
 class R2D2LearnerCore(DQNLearnerCore):

@@ -57,6 +57,11 @@ from apex_pong.agents.networks import (
 from apex_pong.agents.noisy import DEFAULT_SIGMA_0
 from apex_pong.agents.noisy import reset_noise as _reset_noise
 
+# Kapturowski et al. 2019 (Atari): an LSTM of 512 units after the conv stack; 64 for state
+# vectors is this project's choice (see the module docstring). Defined in the config layer, which
+# the replay shards read without torch.
+from apex_pong.config.constants import DEFAULT_LSTM_PIXELS, DEFAULT_LSTM_STATE
+
 __all__ = [
     "DEFAULT_LSTM_PIXELS",
     "DEFAULT_LSTM_STATE",
@@ -66,10 +71,6 @@ __all__ = [
     "network_from_record",
 ]
 
-# Kapturowski et al. 2019 (Atari): an LSTM of 512 units after the conv stack.
-DEFAULT_LSTM_PIXELS = 512
-# This project's choice for state vectors (see the module docstring).
-DEFAULT_LSTM_STATE = 64
 
 LSTMState = tuple[torch.Tensor, torch.Tensor]
 

@@ -22,6 +22,7 @@ from apex_pong.config.constants import (
     RECORD_TABLES,
     VECTOR_OBS_TYPES,
     is_vector_obs,
+    lstm_size_of,
     replay_obs_type,
 )
 from apex_pong.config.files import (
@@ -58,6 +59,7 @@ __all__ = [
     "legacy_settings",
     "load_records",
     "load_toml",
+    "lstm_size_of",
     "replay_obs_type",
     "resolve_config",
     "tomllib",

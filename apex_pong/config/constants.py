@@ -30,6 +30,21 @@ LEGACY_GROUPS = {"environment": "env"}
 RECORD_TABLES = ("init_from_source", "identity")
 
 
+# R2D2's LSTM units when ``lstm_size`` is 0. Kapturowski et al. 2019 (Atari): 512 after the conv
+# stack; for state vectors, this project's choice (apex_pong.agents.recurrent explains it).
+DEFAULT_LSTM_PIXELS = 512
+DEFAULT_LSTM_STATE = 64
+
+
+def lstm_size_of(lstm_size: int, obs: str) -> int:
+    """``lstm_size``, or for 0 the default of observation type ``obs`` (512 for pixels, 64 for a
+    vector). Here, below every layer that needs it, so that a replay shard sizes its sequences'
+    stored states without importing torch."""
+    if lstm_size:
+        return int(lstm_size)
+    return DEFAULT_LSTM_STATE if is_vector_obs(obs) else DEFAULT_LSTM_PIXELS
+
+
 def is_vector_obs(obs: str) -> bool:
     """True for an observation that is one float32 vector (``state``, ``state-positions``)."""
     return obs in VECTOR_OBS_TYPES

@@ -35,7 +35,7 @@ from typing import Any
 
 import psutil
 
-from apex_pong.config import TrainConfig, is_vector_obs
+from apex_pong.config import TrainConfig, is_vector_obs, lstm_size_of
 
 __all__ = ["PARTS", "available_memory", "check_memory", "estimate_memory"]
 
@@ -79,7 +79,7 @@ def _sequence_bytes(cfg: TrainConfig) -> int:
     """One r2d2 sequence in SequenceStorage: its observations (pixels: ``L + S`` frames, each
     once), five per-step columns, the two LSTM states and its start."""
     length = cfg.burn_in + cfg.unroll
-    lstm = cfg.lstm_size or (512 if cfg.obs == "pixels" else 64)  # r2d2_learner.resolve_lstm_size
+    lstm = lstm_size_of(cfg.lstm_size, cfg.obs)
     if is_vector_obs(cfg.obs):
         obs = (length + 1) * _vector_dim(cfg) * 4
     else:

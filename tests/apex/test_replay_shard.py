@@ -178,3 +178,24 @@ def test_a_replay_shard_process_does_not_import_torch():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
+
+
+@pytest.mark.parametrize("obs", ["state-positions", "pixels"])
+def test_an_r2d2_replay_shard_sizes_its_sequences_without_torch(obs):
+    """An r2d2 shard stores each sequence's LSTM state: with ``lstm_size`` 0 it takes the
+    observation's default (64 for a vector, 512 for pixels) from the config layer, not from the
+    torch-backed learner (it imported torch into every shard process before)."""
+    shape = "(4, 84, 84)" if obs == "pixels" else "(4,)"
+    code = (
+        "import sys\n"
+        "from apex_pong.apex.replay_actor import ReplayShard\n"
+        "from apex_pong.config import TrainConfig\n"
+        f"cfg = TrainConfig(algo='r2d2', obs={obs!r}, frame_stack={4 if obs == 'pixels' else 1},\n"
+        "                  replay_capacity=2000, lstm_size=0)\n"
+        f"shard = ReplayShard(cfg, {shape})\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+        "print(shard.replay.storage.state_size)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == ("512" if obs == "pixels" else "64")
