@@ -107,6 +107,25 @@ def test_checkpoint_is_recurrent_and_the_run_resumes(r2d2_run, tmp_path):
     assert load_checkpoint(copy)["counters"]["resumes"] == 1
 
 
+def test_two_r2d2_actors_on_one_pixel_frame_feed_a_learner_that_trains(ray_runtime, tmp_path):
+    """`--algo r2d2 --num-actors 2 --obs pixels --frame-stack 1`: the actors' recurrent CNN policies
+    play, their sequences of frames reach the shards, the learner updates the LSTM over the Nature
+    CNN, and the evaluator carries its state through greedy games."""
+    cfg = _cfg(
+        tmp_path, obs="pixels", frame_stack=1, envs=2, hidden=[64], lstm_size=16, points_to_win=1,
+        burn_in=2, unroll=4, period=2, sequence_batch=4, env_steps=1200, learning_starts=300,
+        samples_per_insert=1.0,
+        replay_capacity=4000, weight_sync_interval=100, checkpoint_interval=100_000, eval_episodes=1,
+    )  # fmt: skip
+    summary = run_training(prepare_run(cfg))
+    assert summary["error"] is None and summary["env_steps"] >= cfg.env_steps, summary
+    assert summary["learner_updates"] > 0 and summary["eval"]["episodes"] == 1
+    stored = sum(sh["size"] for sh in summary["shards"].values())
+    assert stored > 0
+    network = load_checkpoint(Path(cfg.run_dir))["learner"]["network"]
+    assert network["kind"] == "recurrent" and network["obs_shape"] == [1, 84, 84]
+
+
 @pytest.mark.slow
 def test_distributed_r2d2_beats_the_scripted_opponent(ray_runtime, tmp_path):
     """`apex-pong train --algo r2d2 --num-actors 2 --obs state-positions --frame-stack 1`, defaults

@@ -125,3 +125,33 @@ def test_r2d2_trains_resumes_evaluates_and_exports(tmp_path, capsys):
     first = [policy.act(obs[t]) for t in range(2)]
     policy.reset()
     np.testing.assert_array_equal(policy.act(obs[0]), first[0])
+
+
+def test_r2d2_on_pixels_trains_its_lstm_over_the_nature_cnn_and_plays(tmp_path):
+    """`--algo r2d2 --obs pixels` on 4 stacked frames: the LSTM on top of the Nature CNN,
+    sequences of frames in replay (each frame kept once), a learner update, a checkpoint recording
+    the recurrent pixel network, and greedy games that carry its state. (One frame, the POMDP
+    setting, runs on two actors in tests/integration/test_apex_r2d2.py.)"""
+    frame_stack = 4
+    run = tmp_path / "run"
+    argv = [
+        "train", "--algo", "r2d2", "--num-actors", "0", "--obs", "pixels", "--frame-stack", str(frame_stack),
+        "--envs", "2", "--points-to-win", "1", "--lstm-size", "16", "--burn-in", "2", "--unroll", "4",
+        "--period", "2", "--learning-starts", "200", "--sequence-batch", "4", "--replay-capacity", "2000",
+        "--env-steps", "400", "--eval-interval", "0", "--eval-episodes", "1", "--metrics-port", "0",
+        "--no-progress", "--seed", "2", "--run-dir", str(run),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["error"] is None and summary["learner_updates"] > 0
+    assert summary["eval"]["episodes"] == 1
+    network = load_checkpoint(run)["learner"]["network"]
+    assert network["kind"] == "recurrent" and network["obs_shape"] == [frame_stack, 84, 84]
+    assert network["lstm_size"] == 16
+
+    from apex_pong.policy.greedy import load_policy
+
+    policy = load_policy(run)
+    frames = np.zeros((3, frame_stack, 84, 84), np.uint8)
+    action, q, state = policy.step(frames, policy.initial_state(3))
+    assert action.shape == (3,) and q.shape[0] == 3 and state[0].shape == (3, 16)
