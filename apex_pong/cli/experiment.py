@@ -85,7 +85,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=(
             "Train every algorithm and seed of one experiment into DIR/<experiment>/, then write "
             "results.csv, summary.csv (means and 95% Student-t CIs over seeds), figure.png and, for "
-            "fig7, forgetting.csv. fig4: baseline; fig5: half-speed layer; fig6: changing medium "
+            "fig7 and pomdp, forgetting.csv. fig4: baseline; fig5: half-speed layer; fig6: changing medium "
             "(random walk clipped to [0.5, 2]; distributed runs on one shared medium); fig7: trained "
             "on the baseline (DIR/fig4's runs when there), then fine-tuned on a double-speed layer; "
             "scaling: time to a 10-episode average of +10 against --num-actors; pomdp: the medium "
@@ -146,7 +146,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=int,
         default=None,
         metavar="N",
-        help="sequential runs (dqn, noisy) trained at once, each in its own process with "
+        help="sequential runs (dqn, noisy, r2d2) trained at once, each in its own process with "
         "cores/N torch threads (default: one per core, at most 4); the distributed runs follow, "
         "one at a time. 1: every run one after another",
     )
@@ -163,7 +163,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--force",
         action="store_true",
-        help="write results.csv, summary.csv, figure.png (fig7: forgetting.csv) again over an "
+        help="write results.csv, summary.csv, figure.png (fig7, pomdp: forgetting.csv; pomdp: "
+        "pretrain.png) again over an "
         "earlier invocation's (claims: claims.md); finished runs are still reused, never trained "
         "again or removed",
     )
