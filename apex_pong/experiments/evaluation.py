@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from apex_pong.config import config_from_dict
-from apex_pong.experiments.paper import FORGETTING_GAMES, TARGET_WINDOW
+from apex_pong.experiments.paper import FIRST_GAMES, FORGETTING_GAMES, TARGET_WINDOW
 from apex_pong.experiments.planner import Experiment
 from apex_pong.experiments.runspec import RunSpec
 from apex_pong.experiments.tables import run_rows
@@ -38,8 +38,9 @@ def evaluate_run(path: Path, preset: str, games: int, seed: int = EVAL_SEED) -> 
 def forgetting_rows(exp: Experiment, specs: Sequence[RunSpec], log: Callable[[str], None]):
     """Per algorithm and seed: greedy scores before/after fine-tuning on both media, the
     forgetting on the medium trained on first, and the fine-tuning episodes to 90% of the
-    pre-shift score. ``baseline_*`` are on that first medium (fig7: the baseline; pomdp: the
-    changing medium, also written as ``changing_*``)."""
+    pre-shift score; ``first_games_mean``: the mean reward of the first :data:`FIRST_GAMES`
+    fine-tuning games (training games, with the run's exploration). ``baseline_*`` are on that
+    first medium (fig7: the baseline; pomdp: the changing medium, also written as ``changing_*``)."""
     from apex_pong.experiments.stats import first_reach
 
     pre = {(s.algorithm, s.seed): s for s in specs if s.phase == "pretrain"}
@@ -68,6 +69,9 @@ def forgetting_rows(exp: Experiment, specs: Sequence[RunSpec], log: Callable[[st
                 f"{new}_after": after_new,
                 "target_90pct": threshold if before_base > 0 else math.nan,
                 "episodes_to_90pct": reach,
+                "first_games_mean": float(sum(rewards[:FIRST_GAMES]) / len(rewards[:FIRST_GAMES]))
+                if rewards
+                else math.nan,
                 "finetune_episodes": len(rewards),
             }
         )

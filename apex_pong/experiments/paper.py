@@ -141,6 +141,9 @@ TARGET_REWARD = 10.0
 TARGET_WINDOW = 10
 #: Greedy games per evaluation of a model in fig7's forgetting table (at least 10).
 FORGETTING_GAMES = 10
+#: Fine-tuning games averaged as "the first games" on the new medium (the paper's figure 7: every
+#: model "consistently missing the ball in the first few episodes").
+FIRST_GAMES = 3
 
 
 @dataclass(frozen=True)

@@ -114,7 +114,15 @@ def summary_rows(exp: Experiment, specs: Sequence[RunSpec], forgetting: list[dic
             row[f"{key}_n"] = f"{ci['n']}/{ci['of']}"
         if forgetting is not None and phase == "finetune":
             mine_f = [f for f in forgetting if f["algorithm"] == algorithm]
-            for key in ("forgetting", "episodes_to_90pct", "baseline_before", "baseline_after"):
+            keys = (
+                "forgetting",
+                "episodes_to_90pct",
+                "baseline_before",
+                "baseline_after",
+                "first_games_mean",
+            )
+            keys += (f"{exp.figure.env_preset}_before",)  # the new medium's greedy score before
+            for key in keys:
                 ci = mean_ci([f[key] for f in mine_f])
                 row[f"{key}_mean"] = ci["mean"]
                 row[f"{key}_ci_low"] = ci["ci_low"]

@@ -325,4 +325,13 @@ def test_pomdp_trains_r2d2_beside_dqn_on_hidden_observations_and_fine_tunes_both
     for row in forgetting:
         assert row["changing_before"] == row["baseline_before"]  # the medium trained on first
         assert -2.0 <= float(row["double-speed_after"]) <= 2.0
+        first = [
+            float(r["reward"])
+            for r in results
+            if r["algorithm"] == row["algorithm"] and r["phase"] == "finetune"
+        ][:3]  # the first fine-tuning games on the new medium
+        assert float(row["first_games_mean"]) == pytest.approx(np.mean(first), abs=1e-5)
+    for row in summary:
+        if row["phase"] == "finetune":
+            assert row["first_games_mean_mean"] != "" and row["double-speed_before_mean"] != ""
     assert (tmp_path / "pomdp" / "pretrain.png").read_bytes()[:4] == b"\x89PNG"
