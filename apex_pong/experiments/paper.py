@@ -124,7 +124,7 @@ FIGURES: dict[str, Figure] = {
             "pomdp",
             "double-speed",
             10,
-            "POMDP: the medium hidden, trained on the changing medium, fine-tuned on a double-speed layer",
+            "POMDP: the medium hidden; the changing medium, then fine-tuned on a double-speed layer",
             pretrain_preset="changing",
             shared_medium=True,
             algos=("dqn", "noisy", "r2d2", "dqn-apex", "noisy-apex", "r2d2-apex"),

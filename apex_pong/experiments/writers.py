@@ -175,7 +175,7 @@ def _draw_phase(exp: Experiment, specs: Sequence[RunSpec], rows: list[dict[str, 
             evals.setdefault(ALGORITHMS[spec.algorithm].label, []).append(plots.evals_of(spec.path))
     title = figure_title(exp)
     if pretrain:
-        first = f"{exp.figure.title}: pretraining on {exp.figure.pretrain_preset}"
+        first = f"{exp.figure.title.split(';')[0]}: the pretraining on {exp.figure.pretrain_preset}"
         title = title.replace(exp.figure.title, first)
     return plots.draw_episodes(groups, exp.figure.window, title, evals=evals)
 
@@ -188,8 +188,9 @@ def figure_title(exp: Experiment) -> str:
         else ""
     )
     obs = exp.figure.obs_of(exp.obs or "state")
+    gap = "\n" if frames else " "  # a long second line is broken before the budget
     return (
-        f"{exp.figure.title}\n{obs} observations{frames}, budget {exp.budget.name}, "
+        f"{exp.figure.title}\n{obs} observations{frames},{gap}budget {exp.budget.name}, "
         f"{exp.seeds} seed{'s' if exp.seeds > 1 else ''}"
         + (
             f", {exp.num_actors} actors for the distributed runs"
