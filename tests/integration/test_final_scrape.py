@@ -23,6 +23,10 @@ from prom_util import query, render_config
 pytestmark = pytest.mark.integration
 
 
+# Serial: its Prometheus scrapes every second with a 1 s timeout, and the run's wait for its last
+# scrape is on the wall clock; with another test's load beside it (CI, two at a time) the last
+# scrape Prometheus stored was an earlier one (778 of 815 updates).
+@pytest.mark.serial
 def test_prometheus_holds_the_final_counts_of_a_run_that_ends_between_scrapes(
     start_prometheus: Any, services: Any, tmp_path
 ):
